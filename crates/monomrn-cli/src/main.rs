@@ -41,6 +41,8 @@ enum Command {
     Train(cmd::train::Args),
     /// Evaluate a checkpoint on a dataset split (MonoScene's protocol), coarse and final outputs.
     Eval(cmd::eval::Args),
+    /// Run the paper's ablation study (Tables 3-6): train and score every variant, write the tables.
+    Ablate(cmd::ablate::Args),
     /// Run a checkpoint on your own image and camera; write the label grid, meshes, renders and a viewer.
     Infer(cmd::infer::Args),
     /// The embedded default: synthesize a scene, run the shipped model, write outputs, print metrics.
@@ -59,6 +61,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Stats(args) => cmd::stats::run(args),
         Command::Train(args) => cmd::train::run(args),
         Command::Eval(args) => cmd::eval::run(args),
+        Command::Ablate(args) => cmd::ablate::run(args),
         Command::Infer(args) => cmd::infer::run(args),
         Command::Demo(args) => cmd::demo::run(args),
         Command::Bench(args) => cmd::bench::run(args),

@@ -199,3 +199,48 @@ fn corrupted_or_truncated_checkpoints_are_refused() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("corrupted"));
     assert_eq!(std::fs::read(&latest).unwrap(), corrupted_bytes);
 }
+
+/// `--set` switches MonoScene's frustum loss on and the scene-class affinity loss off: every step logs a
+/// positive frustum term, no affinity term, and a total that is the sum of the logged terms.
+#[test]
+fn set_switches_the_frustum_and_affinity_losses() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, config) = tiny_nyu_setup(dir.path(), 10, 1);
+    let run = dir.path().join("run");
+    let out = train_cmd(&config, &data, &run)
+        .args(["--max-train-samples", "4", "--max-val-samples", "0"])
+        .args([
+            "--set",
+            "train.frustum_loss=true",
+            "--set",
+            "train.frustum_size=4",
+        ])
+        .args(["--set", "train.scal_loss=false"])
+        .output()
+        .unwrap();
+    common::assert_success(&out);
+    assert!(
+        !run.join("best.ckpt").exists(),
+        "no validation, no best checkpoint"
+    );
+    let steps: Vec<serde_json::Value> = std::fs::read_to_string(run.join(METRICS_LOG))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["type"] == "step")
+        .collect();
+    assert_eq!(steps.len(), 2);
+    for s in &steps {
+        let frustum = s["loss_frustum"].as_f64().unwrap();
+        assert!(frustum.is_finite() && frustum > 0.0, "{s}");
+        assert!(s["loss_scal"].is_null(), "{s}");
+        let sum = s["loss_mssc"].as_f64().unwrap() + s["loss_mask"].as_f64().unwrap() + frustum;
+        let total = s["loss"].as_f64().unwrap();
+        assert!(
+            (total - sum).abs() <= 1e-5 * total.abs(),
+            "{total} vs {sum}"
+        );
+    }
+    let saved = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(saved.contains("frustum_loss = true") && saved.contains("scal_loss = false"));
+}

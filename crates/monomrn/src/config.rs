@@ -56,6 +56,14 @@ pub enum ConfigError {
         /// Entries found.
         actual: usize,
     },
+    /// A `KEY=VALUE` override does not fit the schema.
+    #[error("override `{assignment}`: {message}")]
+    Override {
+        /// The override as given.
+        assignment: String,
+        /// What is wrong with it.
+        message: String,
+    },
     /// Two fields contradict each other.
     #[error("{field} conflicts with {other}: {reason}")]
     Conflict {
@@ -397,6 +405,23 @@ pub struct TrainConfig {
     pub sequence_weighting: SequenceWeighting,
     /// Seed of every RNG (device and host).
     pub seed: u64,
+    /// MonoScene's scene-class affinity loss `L_scal` (sem_scal + geo_scal on `yN`), a term of Eq. 9.
+    #[serde(default = "yes")]
+    pub scal_loss: bool,
+    /// MonoScene's frustum proportion loss on `yN`. Off by default: Eq. 9 has no such term; on, it is added
+    /// with weight 1 as in MonoScene.
+    #[serde(default)]
+    pub frustum_loss: bool,
+    /// The image is cut into `frustum_size x frustum_size` tiles for the frustum loss (MonoScene's config: 8).
+    #[serde(default = "eight")]
+    pub frustum_size: usize,
+}
+
+fn yes() -> bool {
+    true
+}
+fn eight() -> usize {
+    8
 }
 
 fn one() -> usize {
@@ -458,6 +483,45 @@ impl MonoMrnConfig {
         toml::to_string_pretty(self).expect("the config schema serialises to TOML")
     }
 
+    /// The config with one field replaced by a `KEY=VALUE` override such as `mrn.iterations=3`,
+    /// `projection.mrn=sight` or `mask.top_k={ count = 5 }` (what `train --set` and `ablate` apply). `VALUE` is
+    /// read as a TOML value, or as a string when it is none, so enum names need no quotes. The result goes
+    /// through the schema again (an unknown key or a wrong type is refused) but is not validated: several
+    /// overrides may only make sense together.
+    ///
+    /// # Errors
+    /// [`ConfigError::Override`] naming the assignment.
+    pub fn with_override(&self, assignment: &str) -> Result<Self, ConfigError> {
+        let fail = |message: String| ConfigError::Override {
+            assignment: assignment.to_string(),
+            message,
+        };
+        let (key, raw) = assignment
+            .split_once('=')
+            .ok_or_else(|| fail("expected KEY=VALUE, e.g. mrn.iterations=3".into()))?;
+        let (key, raw) = (key.trim(), raw.trim());
+        let value = toml::from_str::<toml::Table>(&format!("v = {raw}"))
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(raw.to_string()));
+        let mut root = toml::Table::try_from(self).expect("the config schema serialises to TOML");
+        let mut parts: Vec<&str> = key.split('.').collect();
+        let leaf = parts.pop().filter(|l| !l.is_empty() && !parts.is_empty());
+        let leaf =
+            leaf.ok_or_else(|| fail("the key must be SECTION.FIELD, e.g. mrn.iterations".into()))?;
+        let mut table = &mut root;
+        for (depth, section) in parts.iter().enumerate() {
+            table = table
+                .get_mut(*section)
+                .and_then(toml::Value::as_table_mut)
+                .ok_or_else(|| fail(format!("no section `{}`", parts[..=depth].join("."))))?;
+        }
+        table.insert(leaf.to_string(), value);
+        toml::Value::Table(root)
+            .try_into()
+            .map_err(|e: toml::de::Error| fail(e.message().trim().to_string()))
+    }
+
     /// True when the mask updater runs at all (it produces the masks the mask loss supervises).
     pub fn mask_updater_runs(&self) -> bool {
         self.mrn.iterations > 0 && (self.mask.update || !self.mask.init)
@@ -512,6 +576,32 @@ mod tests {
         let k = MonoMrnConfig::load(&configs_dir().join("kitti.toml")).unwrap();
         assert_eq!((k.grid.dims, k.grid.eval_upsample), ([128, 128, 16], 2));
         assert_eq!((k.dataset.image_size, k.train.epochs), ([1220, 370], 30));
+    }
+
+    /// Overrides reach nested fields, read enum names and numbers, and refuse keys and types the schema lacks.
+    #[test]
+    fn overrides_set_fields_and_refuse_bad_keys() {
+        let base = MonoMrnConfig::load(&configs_dir().join("synth-tiny.toml")).unwrap();
+        let c = base.with_override("mrn.iterations=3").unwrap();
+        assert_eq!(c.mrn.iterations, 3);
+        let c = c.with_override("projection.mrn = sight").unwrap();
+        assert_eq!(c.projection.mrn, ProjectionKind::Sight);
+        let c = c.with_override("mask.top_k={ count = 7 }").unwrap();
+        assert_eq!(c.mask.top_k, TopK::Count(7));
+        let c = c.with_override("train.frustum_loss=true").unwrap();
+        assert!(c.train.frustum_loss);
+        assert_eq!(base.mrn.iterations, 2, "the base config is untouched");
+        for (bad, says) in [
+            ("mrn.iterations", "KEY=VALUE"),
+            ("iterations=3", "SECTION.FIELD"),
+            ("nope.iterations=3", "no section `nope`"),
+            ("mrn.bogus=1", "bogus"),
+            ("mrn.iterations=many", "iterations"),
+            ("mrn.gru=sideways", "sideways"),
+        ] {
+            let e = base.with_override(bad).unwrap_err().to_string();
+            assert!(e.contains(bad) && e.contains(says), "{bad}: {e}");
+        }
     }
 
     /// Bad values name their field.

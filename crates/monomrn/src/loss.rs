@@ -18,7 +18,7 @@ mod testutil;
 
 pub use affinity::{geo_scal_loss, sem_scal_loss};
 pub use ce::ce_ssc_loss;
-pub use frustum::{FrustumTarget, frustum_proportion_loss};
+pub use frustum::{FrustumSample, FrustumTarget, frustum_proportion_loss};
 pub use sequence::{
     MaskTarget, SequenceLossConfig, SequenceLosses, mask_wbce_loss, monomrn_loss, sequence_ce_loss,
     sequence_mask_loss, step_weights,

@@ -5,15 +5,15 @@
 //! `shared/docs/ssc-data-spec.md`, which was checked against the reference implementations.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
-pub mod labels;
-pub mod grid;
-pub mod npy;
-pub mod depth;
-pub mod nyu;
-pub mod kitti;
 pub mod camera;
-pub mod downsample;
-pub mod metrics;
-pub mod synth;
 pub mod corrupt;
+pub mod depth;
+pub mod downsample;
 pub mod export;
+pub mod grid;
+pub mod kitti;
+pub mod labels;
+pub mod metrics;
+pub mod npy;
+pub mod nyu;
+pub mod synth;

@@ -1,5 +1,6 @@
 //! One module per subcommand: each has an `Args` (its flags, with `--help` text) and a `run`.
 
+pub mod ablate;
 pub mod bench;
 pub mod bench_model;
 pub mod bench_sparse;

@@ -19,6 +19,7 @@ use crate::output::write_json;
 #[command(after_help = "Examples:
   monomrn synth --kind nyu --scenes 240 --out data/synth-nyu
   monomrn train --config configs/synth-tiny.toml --data data/synth-nyu --out runs/tiny --max-minutes 15
+  monomrn train --config configs/synth-tiny.toml --data data/synth-nyu --out runs/frustum --set train.frustum_loss=true
   monomrn train --config runs/tiny/config.toml --data data/synth-nyu --out runs/tiny --resume
 
 The run directory receives config.toml (the resolved config), run.json (seed, git revision, Burn version),
@@ -46,13 +47,16 @@ pub struct Args {
     /// Override train.seed of the config.
     #[arg(long)]
     pub seed: Option<u64>,
+    /// Override any config field, e.g. --set mrn.iterations=3 --set projection.mrn=sight (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
     /// Write latest.ckpt every N steps as well as at every epoch end (0: epoch ends only).
     #[arg(long, default_value_t = 20)]
     pub checkpoint_every: u64,
     /// Train on the first N training scenes only.
     #[arg(long)]
     pub max_train_samples: Option<usize>,
-    /// Validate on the first N validation scenes only.
+    /// Validate on the first N validation scenes only (0: no validation).
     #[arg(long)]
     pub max_val_samples: Option<usize>,
     /// Write a JSON summary (stop reason, steps, last validation, best mIoU) to FILE.
@@ -66,6 +70,9 @@ pub struct Args {
 /// Runs `monomrn train`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut config = MonoMrnConfig::load(&args.config)?;
+    for assignment in &args.overrides {
+        config = config.with_override(assignment)?;
+    }
     if let Some(e) = args.epochs {
         config.train.epochs = e;
     }
@@ -112,7 +119,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// `git rev-parse HEAD` of the working directory, when git and a repository are there.
-fn git_revision() -> Option<String> {
+pub(crate) fn git_revision() -> Option<String> {
     let out = std::process::Command::new("git")
         .args(["rev-parse", "HEAD"])
         .output()
@@ -122,15 +129,16 @@ fn git_revision() -> Option<String> {
         .then(|| String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
-/// Progress bar (stderr, hidden when stderr is not a terminal or with --quiet) plus one line per epoch.
-struct Progress {
-    bar: ProgressBar,
+/// Progress bar (stderr, hidden when stderr is not a terminal or with --quiet) plus one line per epoch; `ablate`
+/// shows each variant's training with it too.
+pub(crate) struct Progress {
+    pub(crate) bar: ProgressBar,
     quiet: bool,
     started: Instant,
 }
 
 impl Progress {
-    fn new(quiet: bool) -> Self {
+    pub(crate) fn new(quiet: bool) -> Self {
         let bar = if quiet || !std::io::stderr().is_terminal() {
             ProgressBar::hidden()
         } else {

@@ -206,6 +206,7 @@ impl MonoMrnConfig {
             tr.gamma_mask > 0.0 && tr.gamma_mask <= 1.0,
             "in (0, 1]",
         )?;
+        positive("train.frustum_size", tr.frustum_size)?;
         Ok(())
     }
 }

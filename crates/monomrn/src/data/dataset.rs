@@ -175,6 +175,10 @@ pub struct Sample {
     pub labels: Vec<u8>,
     /// Camera geometry on the model grid (with the flip applied to the pixel lookup).
     pub geometry: SceneGeometry,
+    /// Camera geometry on the evaluation grid, never flipped: what the frustum masks are built from
+    /// (MonoScene builds them from the 1:1 target before the flip, ssc-data-spec §1a). Only for augmented
+    /// (training) samples when `train.frustum_loss` is on.
+    pub frustum_geometry: Option<SceneGeometry>,
 }
 
 /// One split of a dataset folder, configured for one model config.
@@ -441,6 +445,25 @@ impl SscDataset {
             raw.arithmetic,
         )
         .map_err(geo_err)?;
+        let frustum_geometry = if augment.is_some() && self.config.train.frustum_loss {
+            Some(if eval_grid == grid {
+                geometry.clone()
+            } else {
+                SceneGeometry::new(
+                    &raw.cam_from_world,
+                    &intrinsics,
+                    &eval_grid,
+                    ImageSize {
+                        width: w,
+                        height: h,
+                    },
+                    raw.arithmetic,
+                )
+                .map_err(geo_err)?
+            })
+        } else {
+            None
+        };
 
         if let Some(rng) = augment {
             color_jitter(&mut rgb, rng);
@@ -458,6 +481,7 @@ impl SscDataset {
             depth_m: depth,
             labels,
             geometry,
+            frustum_geometry,
         })
     }
 

@@ -12,6 +12,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 use super::dataset::{DataError, Sample, SscDataset};
+use crate::loss::{FrustumSample, FrustumTarget, LossError};
 use crate::model::{SceneBatch, SceneGeometry};
 
 /// Stream id reserved for the shuffle of an epoch; sample streams use `index + 1`.
@@ -53,6 +54,8 @@ pub struct HostBatch {
     pub geometry: Vec<SceneGeometry>,
     /// `[width, height]`.
     pub image_size: [usize; 2],
+    /// Unflipped evaluation-grid geometry per sample ([`Sample::frustum_geometry`]), when every sample has it.
+    pub frustum_geometry: Option<Vec<SceneGeometry>>,
 }
 
 impl HostBatch {
@@ -72,6 +75,10 @@ impl HostBatch {
             label_dims: [samples.len(), eval_dims[0], eval_dims[1], eval_dims[2]],
             geometry: Vec::with_capacity(samples.len()),
             image_size,
+            frustum_geometry: samples
+                .iter()
+                .all(|s| s.frustum_geometry.is_some())
+                .then(Vec::new),
         };
         for s in samples {
             out.names.push(s.name);
@@ -81,8 +88,43 @@ impl HostBatch {
             }
             out.labels.extend_from_slice(&s.labels);
             out.geometry.push(s.geometry);
+            if let (Some(all), Some(g)) = (out.frustum_geometry.as_mut(), s.frustum_geometry) {
+                all.push(g);
+            }
         }
         out
+    }
+
+    /// The frustum-loss target of the batch (`S = frustum_size`), when its samples carry
+    /// [`Sample::frustum_geometry`].
+    ///
+    /// # Errors
+    /// [`LossError`] from [`FrustumTarget::from_samples`].
+    pub fn frustum_target(
+        &self,
+        frustum_size: usize,
+        num_classes: usize,
+        device: &Device,
+    ) -> Option<Result<FrustumTarget, LossError>> {
+        let geometry = self.frustum_geometry.as_ref()?;
+        let per_sample = self.labels.len() / self.len().max(1);
+        let samples: Vec<FrustumSample<'_>> = geometry
+            .iter()
+            .zip(self.labels.chunks(per_sample.max(1)))
+            .map(|(g, labels)| FrustumSample {
+                pixel_u: &g.voxel_u,
+                pixel_v: &g.voxel_v,
+                depth_m: &g.voxel_depth_m,
+                labels,
+            })
+            .collect();
+        Some(FrustumTarget::from_samples(
+            &samples,
+            self.image_size,
+            frustum_size,
+            num_classes,
+            device,
+        ))
     }
 
     /// Number of samples.

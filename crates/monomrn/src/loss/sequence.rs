@@ -12,12 +12,16 @@
 //! averaged over the voxels whose ground truth is known. The mask ground truth is occupancy ("summing over all
 //! non-empty classes"), pooled to the model grid when the logits are upsampled for evaluation.
 //!
-//! `L_scal` is applied to the final prediction only (Eq. 9 and DESIGN.md §4).
+//! `L_scal` is applied to the final prediction only (Eq. 9 and DESIGN.md §4), and so is MonoScene's frustum
+//! proportion loss when `train.frustum_loss` adds it (it is not part of Eq. 9).
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 
-use super::{IGNORE_LABEL, LossError, SscTarget, ce_ssc_loss, geo_scal_loss, sem_scal_loss};
+use super::{
+    FrustumTarget, IGNORE_LABEL, LossError, SscTarget, ce_ssc_loss, frustum_proportion_loss,
+    geo_scal_loss, sem_scal_loss,
+};
 use crate::config::{MonoMrnConfig, SequenceWeighting};
 use crate::model::{EMPTY_CHANNEL, MonoMrnOutput, OCCUPIED_CHANNEL};
 
@@ -203,6 +207,8 @@ pub struct SequenceLossConfig {
     pub mask_loss: bool,
     /// Scene-class affinity loss (sem + geo on the final prediction) on.
     pub scal_loss: bool,
+    /// `S` of MonoScene's `S x S` frustum proportion loss on the final prediction; `None` = off.
+    pub frustum_size: Option<usize>,
     /// Whether `mask_logits` starts with the updater's output on `y0` (mask initialisation off); that entry
     /// produces `m0` and is not one of the `m_1..m_N` of Eq. 8.
     pub mask_logits_include_m0: bool,
@@ -224,7 +230,11 @@ impl SequenceLossConfig {
             gamma_mask: config.train.gamma_mask,
             weighting: config.train.sequence_weighting,
             mask_loss: config.mask.loss,
-            scal_loss: true,
+            scal_loss: config.train.scal_loss,
+            frustum_size: config
+                .train
+                .frustum_loss
+                .then_some(config.train.frustum_size),
             mask_logits_include_m0: !config.mask.init,
         }
     }
@@ -241,9 +251,11 @@ pub struct SequenceLosses {
     pub mask: Option<Tensor<1>>,
     /// `L_scal` = sem_scal + geo_scal on `yN`, when on.
     pub scal: Option<Tensor<1>>,
+    /// MonoScene's frustum proportion loss on `yN`, when on and some frustum holds known voxels.
+    pub frustum: Option<Tensor<1>>,
 }
 
-/// The whole MonoMRN objective of one batch.
+/// The whole MonoMRN objective of one batch. `frustum_target` is used when `config.frustum_size` is set.
 ///
 /// # Errors
 /// [`LossError::WeightCount`] if the class weights do not match the logits.
@@ -251,6 +263,7 @@ pub fn monomrn_loss(
     output: &MonoMrnOutput,
     target: &SscTarget,
     mask_target: Option<&MaskTarget>,
+    frustum_target: Option<&FrustumTarget>,
     config: &SequenceLossConfig,
 ) -> Result<SequenceLosses, LossError> {
     let mssc = sequence_ce_loss(
@@ -274,8 +287,12 @@ pub fn monomrn_loss(
         let y_n = output.final_logits().clone();
         sem_scal_loss(y_n.clone(), target) + geo_scal_loss(y_n, target)
     });
+    let frustum = match (config.frustum_size, frustum_target) {
+        (Some(_), Some(t)) => frustum_proportion_loss(output.final_logits().clone(), t),
+        _ => None,
+    };
     let mut total = mssc.clone();
-    for term in [&mask, &scal].into_iter().flatten() {
+    for term in [&mask, &scal, &frustum].into_iter().flatten() {
         total = total + term.clone();
     }
     Ok(SequenceLosses {
@@ -283,6 +300,7 @@ pub fn monomrn_loss(
         mssc,
         mask,
         scal,
+        frustum,
     })
 }
 

@@ -28,6 +28,8 @@ pub struct StepReport {
     pub loss_mask: Option<f64>,
     /// Scene-class affinity loss, when on.
     pub loss_scal: Option<f64>,
+    /// Frustum proportion loss, when on.
+    pub loss_frustum: Option<f64>,
     /// Depth-head loss, when the head is trained.
     pub loss_depth: Option<f64>,
     /// Training throughput of this step (samples per second, data wait included).

@@ -62,7 +62,7 @@ pub struct TrainOptions {
     pub checkpoint_every_steps: u64,
     /// Use only the first N training samples.
     pub max_train_samples: Option<usize>,
-    /// Use only the first N validation samples.
+    /// Use only the first N validation samples (`Some(0)`: no validation, no `best.ckpt`).
     pub max_val_samples: Option<usize>,
     /// Stop (like `max_minutes`) after this many steps of this invocation; for tests of resuming.
     pub stop_after_steps: Option<u64>,
@@ -85,6 +85,8 @@ pub struct TrainSummary {
     pub last_val: Option<EvalScores>,
     /// Best final mIoU and its step.
     pub best: Option<(f64, u64)>,
+    /// Wall time of the run so far, every invocation together (validation and checkpoints included).
+    pub elapsed_s: f64,
 }
 
 /// Builds the model of `config` on `device` and loads a checkpoint's weights into it.
@@ -266,6 +268,7 @@ pub fn train(
     }
     let train_set = Arc::new(train_set);
     let val_set = match SscDataset::open(&options.data_root, config, Split::Val) {
+        Ok(_) if options.max_val_samples == Some(0) => None,
         Ok(mut v) => {
             if let Some(n) = options.max_val_samples {
                 v.truncate(n);
@@ -400,7 +403,17 @@ pub fn train(
             } else {
                 None
             };
-            let losses = monomrn_loss(&output, &target, mask_target.as_ref(), &loss_config)?;
+            let frustum_target = match loss_config.frustum_size {
+                Some(size) => host.frustum_target(size, classes, &device).transpose()?,
+                None => None,
+            };
+            let losses = monomrn_loss(
+                &output,
+                &target,
+                mask_target.as_ref(),
+                frustum_target.as_ref(),
+                &loss_config,
+            )?;
             let depth = match (&input.depth_m, output.depth_predicted) {
                 (Some(gt), true) => Some(crate::model::depth::depth_loss(
                     output.depth_m.clone(),
@@ -443,6 +456,7 @@ pub fn train(
                 loss_mssc: scalar(&losses.mssc),
                 loss_mask: losses.mask.as_ref().map(scalar),
                 loss_scal: losses.scal.as_ref().map(scalar),
+                loss_frustum: losses.frustum.as_ref().map(scalar),
                 loss_depth: depth.as_ref().map(scalar),
                 samples_per_s: host.len() as f64 / dt.max(1e-9),
             };
@@ -510,6 +524,7 @@ pub fn train(
         total_steps,
         last_val,
         best: pos.header.best,
+        elapsed_s: pos.header.elapsed_s + start.elapsed().as_secs_f64(),
     })
 }
 

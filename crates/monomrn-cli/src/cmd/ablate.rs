@@ -1,0 +1,202 @@
+//! `monomrn ablate`: the paper's ablation study (Tables 3-5 and supplementary Table 6), every variant trained
+//! from the same base config with the same budget and scored on one split, written as Markdown tables.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use monomrn::ablation::{
+    AblationOptions, TABLES, VARIANTS, Variant, VariantResult, finished_result, markdown_tables,
+    run_variant, variant, variant_config,
+};
+use monomrn::config::MonoMrnConfig;
+use monomrn::train::RunInfo;
+
+use super::eval::{SplitArg, split_of};
+use super::train::{Progress, git_revision};
+use crate::output::{write_atomic, write_json};
+
+/// Flags of `monomrn ablate`.
+#[derive(clap::Args)]
+#[command(after_help = "Examples:
+  monomrn ablate --list
+  monomrn synth --kind nyu --scenes 240 --seed 1 --out data/synth-nyu
+  monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/ablation --epochs 2
+  monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/ablation --only full,dense-gru
+
+Each variant trains into OUT/<variant> (a normal run directory) and leaves OUT/<variant>/ablation-result.json.
+OUT/ablation.md and OUT/ablation.json are rewritten after every variant, with every finished result in OUT
+for the same base config and data (so two processes with different --only lists, one per core, fill one
+set of tables). Rerunning the same command after a kill reuses finished variants and resumes the
+interrupted one from its latest.ckpt.")]
+pub struct Args {
+    /// Base config: the full model (e.g. configs/synth-tiny.toml); each variant changes a few fields.
+    #[arg(long, required_unless_present = "list")]
+    pub config: Option<PathBuf>,
+    /// Dataset root.
+    #[arg(long, required_unless_present = "list")]
+    pub data: Option<PathBuf>,
+    /// Study directory.
+    #[arg(long, required_unless_present = "list")]
+    pub out: Option<PathBuf>,
+    /// Run only these variants (comma-separated ids, see --list); default: all.
+    #[arg(long, value_delimiter = ',', value_name = "IDS")]
+    pub only: Vec<String>,
+    /// Override train.epochs of the base config (the same for every variant).
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Override a field of the base config before the variants' own overrides (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    pub overrides: Vec<String>,
+    /// Train on the first N training scenes only.
+    #[arg(long)]
+    pub max_train_samples: Option<usize>,
+    /// Validate after each epoch on N validation scenes (0: none; variants are scored on their final weights).
+    #[arg(long, default_value_t = 0)]
+    pub max_val_samples: usize,
+    /// Split the final weights are scored on.
+    #[arg(long, value_enum, default_value_t = SplitArg::Test)]
+    pub split: SplitArg,
+    /// Score on the first N scenes of the split only.
+    #[arg(long)]
+    pub max_eval_samples: Option<usize>,
+    /// Also write the results as JSON to FILE (OUT/ablation.json is always written).
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+    /// Print the variants and the tables they fill, and exit.
+    #[arg(long)]
+    pub list: bool,
+    /// No progress bar and no per-variant lines.
+    #[arg(long, short)]
+    pub quiet: bool,
+}
+
+/// Runs `monomrn ablate`.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    if args.list {
+        print!("{}", variant_list());
+        return Ok(());
+    }
+    let (Some(config_path), Some(data), Some(out)) = (&args.config, &args.data, &args.out) else {
+        anyhow::bail!("--config, --data and --out are required");
+    };
+    let mut base = MonoMrnConfig::load(config_path)?;
+    for assignment in &args.overrides {
+        base = base.with_override(assignment)?;
+    }
+    if let Some(e) = args.epochs {
+        base.train.epochs = e;
+    }
+    base.validate()
+        .with_context(|| format!("config {} after overrides", config_path.display()))?;
+    let chosen = chosen_variants(&args.only)?;
+    // Every variant's config is checked before hours of training start.
+    for v in &chosen {
+        variant_config(&base, v)?;
+    }
+    std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+
+    let options = AblationOptions {
+        data_root: data.clone(),
+        out_dir: out.clone(),
+        max_train_samples: args.max_train_samples,
+        max_val_samples: Some(args.max_val_samples),
+        split: split_of(args.split),
+        max_eval_samples: args.max_eval_samples,
+        device: burn::prelude::Device::flex(),
+        run_info: RunInfo {
+            git_revision: git_revision(),
+        },
+    };
+    let header = format!(
+        "Ablation study: base config {}, data {}, {} epochs{}, scored on the {} split{}.\n\n",
+        config_path.display(),
+        data.display(),
+        base.train.epochs,
+        args.max_train_samples.map_or(String::new(), |n| format!(
+            " on the first {n} training scenes"
+        )),
+        format!("{:?}", args.split).to_lowercase(),
+        args.max_eval_samples
+            .map_or(String::new(), |n| format!(" (first {n} scenes)")),
+    );
+    // Results of variants this invocation does not run (another process's `--only`) join the tables too.
+    let mut results: Vec<Option<VariantResult>> = Vec::new();
+    for v in VARIANTS {
+        results.push(finished_result(&base, v, &options)?);
+    }
+    let tables = |results: &[Option<VariantResult>]| {
+        let done: Vec<VariantResult> = results.iter().flatten().cloned().collect();
+        (format!("{header}{}", markdown_tables(&done)), done)
+    };
+    for (i, v) in chosen.iter().enumerate() {
+        if !args.quiet {
+            eprintln!("[{}/{}] {}: {}", i + 1, chosen.len(), v.id, v.summary);
+        }
+        let mut progress = Progress::new(args.quiet);
+        let (result, reused) = run_variant(&base, v, &options, &mut progress)?;
+        progress.bar.finish_and_clear();
+        if !args.quiet {
+            eprintln!(
+                "    {}: SC IoU {:.2} %, mIoU {:.2} % (coarse {:.2} %), {} steps in {:.1} min",
+                if reused { "reused" } else { "done" },
+                100.0 * result.r#final.sc_iou,
+                100.0 * result.r#final.ssc_miou,
+                100.0 * result.coarse.ssc_miou,
+                result.steps,
+                result.train_seconds / 60.0
+            );
+        }
+        let slot = VARIANTS
+            .iter()
+            .position(|w| w.id == v.id)
+            .expect("a study variant");
+        results[slot] = Some(result);
+        let (md, done) = tables(&results);
+        write_atomic(&out.join("ablation.md"), md.as_bytes())?;
+        write_json(&out.join("ablation.json"), &done)?;
+    }
+    let (md, done) = tables(&results);
+    if let Some(path) = &args.json {
+        write_json(path, &done)?;
+    }
+    use std::io::Write;
+    std::io::stdout().write_all(md.as_bytes())?;
+    Ok(())
+}
+
+/// The variants `--only` names, in the study's order (all when it names none).
+fn chosen_variants(only: &[String]) -> anyhow::Result<Vec<&'static Variant>> {
+    for id in only {
+        if variant(id).is_none() {
+            let known: Vec<&str> = VARIANTS.iter().map(|v| v.id).collect();
+            anyhow::bail!(
+                "unknown variant `{id}`; the variants are {}",
+                known.join(", ")
+            );
+        }
+    }
+    Ok(VARIANTS
+        .iter()
+        .filter(|v| only.is_empty() || only.iter().any(|id| id == v.id))
+        .collect())
+}
+
+/// `--list`: each variant with its overrides, then each table with the variants of its rows.
+fn variant_list() -> String {
+    let mut out = String::from("Variants (id: overrides on the base config):\n");
+    for v in VARIANTS {
+        let overrides = if v.overrides.is_empty() {
+            "(none)".to_string()
+        } else {
+            v.overrides.join(" ")
+        };
+        out.push_str(&format!("  {:<18}{overrides:<56}# {}\n", v.id, v.summary));
+    }
+    for t in TABLES {
+        out.push_str(&format!("{}:\n", t.title));
+        for &(label, id) in t.rows.iter().filter(|(l, _)| !l.is_empty()) {
+            out.push_str(&format!("  {label:<34}{id}\n"));
+        }
+    }
+    out
+}

@@ -1,0 +1,146 @@
+//! `monomrn ablate` end to end on tiny synthetic NYU scenes: the tables it writes, the coarse-only baseline
+//! scoring exactly as its coarse output, reuse of finished variants, scoring a finished run again from its
+//! checkpoint, and one-line errors for bad variants and overrides.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output};
+
+use common::{assert_success, monomrn, tiny_nyu_setup};
+
+fn ablate(config: &Path, data: &Path, out: &Path, only: &str) -> Command {
+    let mut cmd = monomrn();
+    cmd.arg("ablate")
+        .arg("--config")
+        .arg(config)
+        .arg("--data")
+        .arg(data)
+        .arg("--out")
+        .arg(out)
+        .args(["--only", only, "--epochs", "1", "--max-train-samples", "4"]);
+    cmd
+}
+
+fn results(out: &Path) -> Vec<serde_json::Value> {
+    let text = std::fs::read_to_string(out.join("ablation.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn list_names_every_variant_and_table() {
+    let out = monomrn().args(["ablate", "--list"]).output().unwrap();
+    assert_success(&out);
+    let text = String::from_utf8_lossy(&out.stdout);
+    for v in monomrn::ablation::VARIANTS {
+        assert!(text.contains(v.id), "{}: {text}", v.id);
+    }
+    for t in monomrn::ablation::TABLES {
+        assert!(text.contains(t.title), "{}", t.title);
+    }
+    assert!(text.contains("mrn.gru=dense"));
+}
+
+#[test]
+fn ablate_trains_scores_and_reuses_variants() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, config) = tiny_nyu_setup(dir.path(), 10, 1);
+    let study = dir.path().join("study");
+    let out = ablate(&config, &data, &study, "coarse-only,full")
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    assert_success(&out);
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("| Baseline (coarse MSSC) | `coarse-only` |")
+            && table.contains("| + Mask Updating | `full` |")
+            && table.contains("| MS-GRU | `full` |"),
+        "{table}"
+    );
+    assert!(
+        !table.contains("`surface`"),
+        "variants not run are left out: {table}"
+    );
+    let md = std::fs::read_to_string(study.join("ablation.md")).unwrap();
+    assert_eq!(md, table, "stdout and ablation.md agree");
+
+    let r = results(&study);
+    assert_eq!(r.len(), 2);
+    let by_id =
+        |r: &[serde_json::Value], id: &str| r.iter().find(|v| v["id"] == id).cloned().unwrap();
+    let (full, coarse_only) = (by_id(&r, "full"), by_id(&r, "coarse-only"));
+    for v in &r {
+        assert_eq!(v["steps"], 2, "4 scenes, batch 2, 1 epoch");
+        assert_eq!(v["samples"], 2, "the tiny set's 2 test scenes");
+        for output in ["coarse", "final"] {
+            let iou = v[output]["sc_iou"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&iou), "{v}");
+        }
+    }
+    // Without iterations the final output is y0, and the GRU costs nothing.
+    assert_eq!(coarse_only["coarse"], coarse_only["final"]);
+    assert_eq!(coarse_only["gru_macs"], 0);
+    assert!(full["gru_macs"].as_u64().unwrap() > 0);
+    assert!(full["params"].as_u64().unwrap() > coarse_only["params"].as_u64().unwrap());
+    assert!(study.join("full/latest.ckpt").is_file() && !study.join("full/best.ckpt").exists());
+
+    // The same command again reuses both results without training.
+    let again = ablate(&config, &data, &study, "coarse-only,full")
+        .output()
+        .unwrap();
+    assert_success(&again);
+    assert_eq!(
+        stderr(&again).matches("reused").count(),
+        2,
+        "{}",
+        stderr(&again)
+    );
+    assert_eq!(results(&study), r);
+
+    // A lost result is scored again from the finished run's checkpoint, with the same numbers.
+    std::fs::remove_file(study.join("full/ablation-result.json")).unwrap();
+    let rescored = ablate(&config, &data, &study, "full").output().unwrap();
+    assert_success(&rescored);
+    assert!(stderr(&rescored).contains("done"), "{}", stderr(&rescored));
+    let rescored = by_id(&results(&study), "full");
+    for key in ["steps", "coarse", "final", "params", "gru_macs"] {
+        assert_eq!(rescored[key], full[key], "{key}");
+    }
+}
+
+#[test]
+fn bad_variants_and_overrides_fail_in_one_line_before_training() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let study = dir.path().join("study");
+    for (extra, says) in [
+        (vec!["--only", "full,bogus"], "unknown variant `bogus`"),
+        (vec!["--set", "mrn.iterations=many"], "mrn.iterations=many"),
+        (vec!["--set", "mask.threshold=2"], "mask.threshold"),
+    ] {
+        let out = monomrn()
+            .args(["ablate", "--config", config, "--data"])
+            .arg(dir.path())
+            .arg("--out")
+            .arg(&study)
+            .args(&extra)
+            .output()
+            .unwrap();
+        assert_eq!(out.status.code(), Some(1), "{extra:?}");
+        let err = stderr(&out);
+        assert!(
+            err.starts_with("error: ") && err.contains(says),
+            "{extra:?}: {err}"
+        );
+        assert_eq!(err.trim_end().lines().count(), 1, "{err}");
+        assert!(
+            !study.exists(),
+            "nothing is created before the configs are checked"
+        );
+    }
+}

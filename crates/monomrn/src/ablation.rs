@@ -1,0 +1,666 @@
+//! The paper's ablation study (MonoMRN arXiv:2507.17661, Tables 3-5 and supplementary Table 6) as data: each
+//! row of those tables is a [`Variant`], the base config with a few `KEY=VALUE` overrides, trained and scored
+//! with the same budget. [`run_variant`] trains one (or picks up where a killed run stopped) and scores its
+//! final weights; [`markdown_tables`] lays the results out as the paper's tables.
+//!
+//! Choices where the paper is silent:
+//! - Table 3's "+ MS-GRU" row (the MRN before the distance attention and mask updating exist) uses the sight
+//!   projection, MonoScene's FLoSP, for the MRN input, with the mask fixed at `m0`.
+//! - Without the mask updating module there is nothing for the mask loss to supervise, so that row turns the
+//!   mask loss off too (the config refuses the combination otherwise).
+//! - Supplementary Table 6 prints its row labels swapped against its own text ("with" scores below "without"
+//!   yet the text says each part helps); here each row says which part is removed.
+//! - Every variant is scored on its final weights, not on the best validation checkpoint: NYU's validation
+//!   split is its test split (as in MonoScene), so picking the best epoch on it would select on the test set.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::config::{GruKind, MonoMrnConfig};
+use crate::data::{Split, SscDataset};
+use crate::model::stats::{model_stats, occupancy_from_labels, trainable_params};
+use crate::train::{
+    Checkpoint, LATEST_CHECKPOINT, NoEvents, RunInfo, TrainError, TrainEvents, TrainOptions,
+    evaluate, load_model, train,
+};
+
+/// One trained configuration of the study.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Variant {
+    /// Short name, also the run directory's name.
+    pub id: &'static str,
+    /// What differs from the full model, in words.
+    pub summary: &'static str,
+    /// Config overrides ([`MonoMrnConfig::with_override`]) on top of the base config.
+    pub overrides: &'static [&'static str],
+}
+
+/// The full model: the base config as it is.
+pub const FULL: &str = "full";
+
+/// Every variant the tables need, each trained once (several tables share `full` and `no-mask-update`).
+pub const VARIANTS: &[Variant] = &[
+    Variant {
+        id: FULL,
+        summary: "full model (the base config)",
+        overrides: &[],
+    },
+    Variant {
+        id: "coarse-only",
+        summary: "no MRN: the coarse MSSC stage alone",
+        overrides: &["mrn.iterations=0"],
+    },
+    Variant {
+        id: "sight-fixed-mask",
+        summary: "MS-GRU on the sight projection, mask fixed at m0",
+        overrides: &[
+            "projection.mrn=sight",
+            "mask.update=false",
+            "mask.loss=false",
+        ],
+    },
+    Variant {
+        id: "no-mask-update",
+        summary: "no mask updating module (mask fixed at m0, so no mask loss)",
+        overrides: &["mask.update=false", "mask.loss=false"],
+    },
+    Variant {
+        id: "surface",
+        summary: "surface projection for the MRN input",
+        overrides: &["projection.mrn=surface"],
+    },
+    Variant {
+        id: "sight",
+        summary: "sight projection for the MRN input",
+        overrides: &["projection.mrn=sight"],
+    },
+    Variant {
+        id: "dense-gru",
+        summary: "dense conv-GRU instead of the MS-GRU",
+        overrides: &["mrn.gru=dense"],
+    },
+    Variant {
+        id: "submanifold",
+        summary: "submanifold convolutions only (the active set never grows)",
+        overrides: &["mrn.conv=submanifold-only"],
+    },
+    Variant {
+        id: "untied",
+        summary: "one GRU per iteration",
+        overrides: &["mrn.weights=untied"],
+    },
+    Variant {
+        id: "iterations-1",
+        summary: "1 iteration",
+        overrides: &["mrn.iterations=1"],
+    },
+    Variant {
+        id: "iterations-3",
+        summary: "3 iterations",
+        overrides: &["mrn.iterations=3"],
+    },
+    Variant {
+        id: "iterations-4",
+        summary: "4 iterations",
+        overrides: &["mrn.iterations=4"],
+    },
+    Variant {
+        id: "no-mask-init",
+        summary: "no mask initialisation (m0 from the mask updater)",
+        overrides: &["mask.init=false"],
+    },
+    Variant {
+        id: "no-mask-loss",
+        summary: "no mask loss",
+        overrides: &["mask.loss=false"],
+    },
+];
+
+/// One of the paper's ablation tables: labelled rows, each naming a variant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct AblationTable {
+    /// The paper's table.
+    pub title: &'static str,
+    /// `(row label, variant id)`, in the paper's order; groups of rows are separated by a `""` label.
+    pub rows: &'static [(&'static str, &'static str)],
+}
+
+/// The paper's four ablation tables.
+pub const TABLES: &[AblationTable] = &[
+    AblationTable {
+        title: "Table 3: core components",
+        rows: &[
+            ("Baseline (coarse MSSC)", "coarse-only"),
+            ("+ MS-GRU", "sight-fixed-mask"),
+            ("+ Distance Attention Projection", "no-mask-update"),
+            ("+ Mask Updating", FULL),
+        ],
+    },
+    AblationTable {
+        title: "Table 4: projection of the MRN input",
+        rows: &[
+            ("Surface Projection", "surface"),
+            ("Sight Projection", "sight"),
+            ("Distance Attention Projection", FULL),
+        ],
+    },
+    AblationTable {
+        title: "Table 5: design choices of the MS-GRU",
+        rows: &[
+            ("GRU (dense)", "dense-gru"),
+            ("MS-GRU", FULL),
+            ("", ""),
+            ("Submanifold Conv", "submanifold"),
+            ("Sparse Conv (mixed)", FULL),
+            ("", ""),
+            ("Untied Weights", "untied"),
+            ("Tied Weights", FULL),
+            ("", ""),
+            ("1x Iteration", "iterations-1"),
+            ("2x Iteration", FULL),
+            ("3x Iteration", "iterations-3"),
+            ("4x Iteration", "iterations-4"),
+        ],
+    },
+    AblationTable {
+        title: "Table 6 (supplementary): mask updating",
+        rows: &[
+            ("Without Mask Updating Module", "no-mask-update"),
+            ("Without Mask Initialization", "no-mask-init"),
+            ("Without Mask Loss", "no-mask-loss"),
+            ("Full model", FULL),
+        ],
+    },
+];
+
+/// The variant called `id`.
+pub fn variant(id: &str) -> Option<&'static Variant> {
+    VARIANTS.iter().find(|v| v.id == id)
+}
+
+/// Errors of the ablation study.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum AblationError {
+    /// A variant's overrides do not make a valid config.
+    #[error("variant {id}: {source}")]
+    Config {
+        /// The variant.
+        id: &'static str,
+        /// What is wrong.
+        #[source]
+        source: crate::config::ConfigError,
+    },
+    /// Training or scoring a variant failed.
+    #[error("variant {id}: {source}")]
+    Train {
+        /// The variant.
+        id: &'static str,
+        /// What failed.
+        #[source]
+        source: TrainError,
+    },
+    /// The GRU's rulebook MACs could not be counted.
+    #[error("variant {id}: counting MACs: {source}")]
+    Stats {
+        /// The variant.
+        id: &'static str,
+        /// What failed.
+        #[source]
+        source: ssc_sparse::SparseError,
+    },
+    /// A result file could not be written.
+    #[error("writing {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+/// The config of `variant`: `base` with the variant's overrides, validated.
+///
+/// # Errors
+/// [`AblationError::Config`] naming the variant.
+pub fn variant_config(
+    base: &MonoMrnConfig,
+    variant: &Variant,
+) -> Result<MonoMrnConfig, AblationError> {
+    let config_error = |source| AblationError::Config {
+        id: variant.id,
+        source,
+    };
+    let mut config = base.clone();
+    for o in variant.overrides {
+        config = config.with_override(o).map_err(config_error)?;
+    }
+    config.validate().map_err(config_error)?;
+    Ok(config)
+}
+
+/// How [`run_variant`] trains and scores.
+#[derive(Debug, Clone)]
+pub struct AblationOptions {
+    /// Dataset root.
+    pub data_root: PathBuf,
+    /// Study directory: one run directory per variant, named by its id.
+    pub out_dir: PathBuf,
+    /// Use only the first N training scenes.
+    pub max_train_samples: Option<usize>,
+    /// Validate after each epoch on the first N validation scenes (`Some(0)`: no validation).
+    pub max_val_samples: Option<usize>,
+    /// Split the final weights are scored on.
+    pub split: Split,
+    /// Score only its first N scenes.
+    pub max_eval_samples: Option<usize>,
+    /// Compute device (without autodiff).
+    pub device: Device,
+    /// Caller-side facts for each run's `run.json`.
+    pub run_info: RunInfo,
+}
+
+/// Headline scores of one output.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Scores {
+    /// Scene completion IoU.
+    pub sc_iou: f64,
+    /// Semantic scene completion mIoU.
+    pub ssc_miou: f64,
+}
+
+/// What a result depends on besides the config: a result is reused only for the same config and setup.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Setup {
+    /// Dataset root (canonical when it exists).
+    pub data_root: PathBuf,
+    /// Training scenes used (`None`: all).
+    pub max_train_samples: Option<usize>,
+    /// Split scored.
+    pub split: String,
+    /// Scenes scored (`None`: all).
+    pub max_eval_samples: Option<usize>,
+}
+
+impl Setup {
+    fn of(options: &AblationOptions) -> Self {
+        Self {
+            data_root: std::fs::canonicalize(&options.data_root)
+                .unwrap_or_else(|_| options.data_root.clone()),
+            max_train_samples: options.max_train_samples,
+            split: format!("{:?}", options.split).to_lowercase(),
+            max_eval_samples: options.max_eval_samples,
+        }
+    }
+}
+
+/// What one variant gave.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct VariantResult {
+    /// The variant's id.
+    pub id: String,
+    /// Its overrides.
+    pub overrides: Vec<String>,
+    /// The resolved config.
+    pub config_toml: String,
+    /// Data and scoring of the run.
+    pub setup: Setup,
+    /// Optimizer steps trained.
+    pub steps: u64,
+    /// Wall time of training, every invocation together (validation and checkpoints included).
+    pub train_seconds: f64,
+    /// Trainable parameters of the whole model.
+    pub params: usize,
+    /// Trainable parameters of the GRU cells.
+    pub gru_params: usize,
+    /// MACs of the GRU over all iterations on the first scored scene (dense: the whole grid; masked-sparse:
+    /// the rulebooks of its ground-truth occupancy, as `monomrn stats` counts them).
+    pub gru_macs: u64,
+    /// Scenes scored.
+    pub samples: usize,
+    /// Scores of the coarse output `y0`.
+    pub coarse: Scores,
+    /// Scores of the final output `yN`.
+    pub r#final: Scores,
+    /// Scenes per second of the scoring forward passes.
+    pub fps: f64,
+}
+
+/// The result file in each variant's run directory.
+pub const RESULT_FILE: &str = "ablation-result.json";
+
+/// The result `out_dir/<id>` already holds for this variant, config and setup, if any (so that studies split
+/// over several processes with `--only` fill one set of tables).
+///
+/// # Errors
+/// [`AblationError::Config`] when the variant's config is invalid.
+pub fn finished_result(
+    base: &MonoMrnConfig,
+    variant: &Variant,
+    options: &AblationOptions,
+) -> Result<Option<VariantResult>, AblationError> {
+    let config_toml = variant_config(base, variant)?.to_toml_string();
+    let setup = Setup::of(options);
+    let path = options.out_dir.join(variant.id).join(RESULT_FILE);
+    Ok(std::fs::read(path)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<VariantResult>(&b).ok())
+        .filter(|r| r.config_toml == config_toml && r.setup == setup))
+}
+
+/// Trains `variant` (from `base`) into `out_dir/<id>` and scores its final weights on the split. A
+/// [`finished_result`] is returned as it is (`reused = true`); a run killed mid-way resumes from its
+/// `latest.ckpt`, so rerunning the study after a kill loses only the unfinished steps.
+///
+/// # Errors
+/// [`AblationError`] naming the variant.
+pub fn run_variant(
+    base: &MonoMrnConfig,
+    variant: &'static Variant,
+    options: &AblationOptions,
+    events: &mut dyn TrainEvents,
+) -> Result<(VariantResult, bool), AblationError> {
+    if let Some(done) = finished_result(base, variant, options)? {
+        return Ok((done, true));
+    }
+    let config = variant_config(base, variant)?;
+    let config_toml = config.to_toml_string();
+    let run_dir = options.out_dir.join(variant.id);
+    let result_path = run_dir.join(RESULT_FILE);
+    let train_error = |source| AblationError::Train {
+        id: variant.id,
+        source,
+    };
+    let train_options = TrainOptions {
+        data_root: options.data_root.clone(),
+        run_dir: run_dir.clone(),
+        resume: run_dir.join(LATEST_CHECKPOINT).is_file(),
+        max_minutes: None,
+        checkpoint_every_steps: 20,
+        max_train_samples: options.max_train_samples,
+        max_val_samples: options.max_val_samples,
+        stop_after_steps: None,
+        device: options.device.clone(),
+        run_info: options.run_info.clone(),
+    };
+    let summary = train(&config, &train_options, events).map_err(train_error)?;
+
+    let latest = run_dir.join(LATEST_CHECKPOINT);
+    let checkpoint = Checkpoint::read(&latest).map_err(|e| train_error(e.into()))?;
+    let model = load_model(&config, &checkpoint, &latest, &options.device).map_err(train_error)?;
+    let mut dataset = SscDataset::open(&options.data_root, &config, options.split)
+        .map_err(|e| train_error(e.into()))?;
+    if let Some(n) = options.max_eval_samples {
+        dataset.truncate(n.max(1));
+    }
+    let first = dataset.load(0, None).map_err(|e| train_error(e.into()))?;
+    let started = Instant::now();
+    let scores = evaluate(
+        &model,
+        Arc::new(dataset),
+        config.train.batch_size,
+        &options.device,
+        &mut NoEvents,
+    )
+    .map_err(train_error)?;
+    tracing::debug!(
+        seconds = started.elapsed().as_secs_f64(),
+        id = variant.id,
+        "scored"
+    );
+
+    let occupancy =
+        occupancy_from_labels(&first.labels, config.grid.dims, config.grid.eval_upsample);
+    let stats = model_stats(&model, Some(&occupancy)).map_err(|source| AblationError::Stats {
+        id: variant.id,
+        source,
+    })?;
+    let per_iteration = match config.mrn.gru {
+        GruKind::Dense => stats.gru.dense_macs_per_iteration,
+        GruKind::MaskedSparse => stats
+            .gru
+            .sparse_macs_per_iteration
+            .unwrap_or(stats.gru.dense_macs_per_iteration),
+    };
+    let headline = |r: &ssc_core::metrics::MetricReport| Scores {
+        sc_iou: r.completion.iou,
+        ssc_miou: r.ssc.miou,
+    };
+    let result = VariantResult {
+        id: variant.id.to_string(),
+        overrides: variant.overrides.iter().map(|o| o.to_string()).collect(),
+        config_toml,
+        setup: Setup::of(options),
+        steps: summary.step,
+        train_seconds: summary.elapsed_s,
+        params: trainable_params(&model),
+        gru_params: stats.gru.params,
+        gru_macs: per_iteration * config.mrn.iterations as u64,
+        samples: scores.samples,
+        coarse: headline(&scores.coarse),
+        r#final: headline(&scores.r#final),
+        fps: scores.fps,
+    };
+    write_json_atomically(&result_path, &result)?;
+    Ok((result, false))
+}
+
+/// Writes `value` as JSON through a temporary file and a rename, so a kill never leaves half a result.
+fn write_json_atomically(path: &Path, value: &impl Serialize) -> Result<(), AblationError> {
+    let io = |source| AblationError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let text = serde_json::to_string_pretty(value).expect("results serialise to JSON");
+    ssc_core::npy::write_atomic(path, text.as_bytes()).map_err(io)
+}
+
+/// The paper's tables filled with `results` (percentages; `Δ` against the full model's final scores), one
+/// Markdown table per paper table. Rows whose variant has no result are left out; a table with none is too.
+pub fn markdown_tables(results: &[VariantResult]) -> String {
+    let find = |id: &str| results.iter().find(|r| r.id == id);
+    let full = find(FULL);
+    let pct = |v: f64| format!("{:.2}", 100.0 * v);
+    let delta = |v: f64, base: Option<f64>| match base {
+        Some(b) => format!("{:+.2}", 100.0 * (v - b)),
+        None => "".to_string(),
+    };
+    let mut out = String::new();
+    for table in TABLES {
+        let rows: Vec<String> = table
+            .rows
+            .iter()
+            .filter_map(|&(label, id)| {
+                if id.is_empty() {
+                    return Some(String::new());
+                }
+                let r = find(id)?;
+                let (iou, miou) = (r.r#final.sc_iou, r.r#final.ssc_miou);
+                Some(format!(
+                    "| {label} | `{id}` | {} | {} | {} | {} | {} | {:.3} | {:.2} | {} | {:.1} |",
+                    pct(iou),
+                    delta(iou, full.map(|f| f.r#final.sc_iou)),
+                    pct(miou),
+                    delta(miou, full.map(|f| f.r#final.ssc_miou)),
+                    pct(r.coarse.ssc_miou),
+                    r.params as f64 / 1e6,
+                    r.gru_macs as f64 / 1e9,
+                    r.steps,
+                    r.train_seconds / 60.0,
+                ))
+            })
+            .collect();
+        // Group separators only between rows that are there.
+        let mut body: Vec<&str> = Vec::new();
+        for row in &rows {
+            if row.is_empty() {
+                if body.last().is_some_and(|l| !l.is_empty()) {
+                    body.push("");
+                }
+            } else {
+                body.push(row);
+            }
+        }
+        while body.last().is_some_and(|l| l.is_empty()) {
+            body.pop();
+        }
+        if body.is_empty() {
+            continue;
+        }
+        out.push_str(&format!("**{}**\n\n", table.title));
+        out.push_str(
+            "| Row | Variant | SC IoU (%) | Δ | SSC mIoU (%) | Δ | coarse mIoU (%) | Params (M) | GRU MACs (G) | Steps | Train (min) |\n",
+        );
+        out.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        for line in body {
+            if line.is_empty() {
+                out.push_str("| | | | | | | | | | | |\n");
+            } else {
+                out.push_str(line);
+                out.push('\n');
+            }
+        }
+        out.push('\n');
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn preset(name: &str) -> MonoMrnConfig {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/");
+        MonoMrnConfig::load(&Path::new(path).join(name)).unwrap()
+    }
+
+    /// Every variant makes a valid config on every shipped preset, and each differs from the full model in
+    /// exactly the switch it names.
+    #[test]
+    fn every_variant_is_a_valid_config_on_every_preset() {
+        for name in ["synth-tiny.toml", "nyu.toml", "kitti.toml"] {
+            let base = preset(name);
+            for v in VARIANTS {
+                let c = variant_config(&base, v).unwrap_or_else(|e| panic!("{name}: {e}"));
+                assert_eq!(c == base, v.id == FULL, "{name}: {}", v.id);
+            }
+        }
+        let base = preset("synth-tiny.toml");
+        let c = variant_config(&base, variant("dense-gru").unwrap()).unwrap();
+        assert_eq!(c.mrn.gru, GruKind::Dense);
+        let c = variant_config(&base, variant("no-mask-update").unwrap()).unwrap();
+        assert!(!c.mask.update && !c.mask.loss && c.mask.init);
+    }
+
+    /// The tables name only variants that exist, every variant appears in some table, and the ids are unique
+    /// (they are directory names).
+    #[test]
+    fn tables_and_variants_agree() {
+        for t in TABLES {
+            for &(label, id) in t.rows {
+                assert!(id.is_empty() == label.is_empty(), "{}: {label}", t.title);
+                assert!(id.is_empty() || variant(id).is_some(), "{}: {id}", t.title);
+            }
+        }
+        for v in VARIANTS {
+            assert!(
+                TABLES
+                    .iter()
+                    .any(|t| t.rows.iter().any(|&(_, id)| id == v.id)),
+                "{} is in no table",
+                v.id
+            );
+            assert_eq!(VARIANTS.iter().filter(|w| w.id == v.id).count(), 1);
+        }
+    }
+
+    /// The brief's ablation switches are all exercised: projection (3), GRU, convolution, weights, iterations,
+    /// mask updating, initialisation and loss.
+    #[test]
+    fn the_study_covers_every_switch_of_the_paper() {
+        let base = preset("synth-tiny.toml");
+        let configs: Vec<MonoMrnConfig> = VARIANTS
+            .iter()
+            .map(|v| variant_config(&base, v).unwrap())
+            .collect();
+        use crate::config::{ConvKind, ProjectionKind, WeightSharing};
+        for p in [
+            ProjectionKind::Surface,
+            ProjectionKind::Sight,
+            ProjectionKind::DistanceAttention,
+        ] {
+            assert!(configs.iter().any(|c| c.projection.mrn == p), "{p:?}");
+        }
+        assert!(configs.iter().any(|c| c.mrn.gru == GruKind::Dense));
+        assert!(
+            configs
+                .iter()
+                .any(|c| c.mrn.conv == ConvKind::SubmanifoldOnly)
+        );
+        assert!(
+            configs
+                .iter()
+                .any(|c| c.mrn.weights == WeightSharing::Untied)
+        );
+        for n in 0..=4 {
+            assert!(
+                configs.iter().any(|c| c.mrn.iterations == n),
+                "{n} iterations"
+            );
+        }
+        assert!(configs.iter().any(|c| !c.mask.update));
+        assert!(configs.iter().any(|c| !c.mask.init));
+        assert!(configs.iter().any(|c| !c.mask.loss && c.mask.update));
+    }
+
+    fn result(id: &str, miou: f64) -> VariantResult {
+        VariantResult {
+            id: id.into(),
+            overrides: vec![],
+            config_toml: String::new(),
+            setup: Setup {
+                data_root: PathBuf::from("data"),
+                max_train_samples: None,
+                split: "test".into(),
+                max_eval_samples: None,
+            },
+            steps: 10,
+            train_seconds: 90.0,
+            params: 1_330_000,
+            gru_params: 1000,
+            gru_macs: 2_500_000_000,
+            samples: 4,
+            coarse: Scores {
+                sc_iou: 0.3,
+                ssc_miou: 0.1,
+            },
+            r#final: Scores {
+                sc_iou: 0.5,
+                ssc_miou: miou,
+            },
+            fps: 1.0,
+        }
+    }
+
+    /// Deltas are against the full model; rows without a result and tables without rows are left out.
+    #[test]
+    fn markdown_fills_the_paper_tables() {
+        let md = markdown_tables(&[result(FULL, 0.25), result("surface", 0.2)]);
+        assert!(md.contains("| Surface Projection | `surface` | 50.00 | +0.00 | 20.00 | -5.00 | 10.00 | 1.330 | 2.50 | 10 | 1.5 |"), "{md}");
+        assert!(md.contains(
+            "| Distance Attention Projection | `full` | 50.00 | +0.00 | 25.00 | +0.00 |"
+        ));
+        assert!(!md.contains("Sight Projection"), "{md}");
+        assert!(md.contains("**Table 5") && md.contains("| MS-GRU | `full`"));
+        // Table 5 with two rows of different groups: one separator between them, none for the empty groups.
+        let md = markdown_tables(&[result("dense-gru", 0.2), result("iterations-3", 0.2)]);
+        assert_eq!(md.matches("| | | | | | | | | | | |").count(), 1, "{md}");
+        assert!(markdown_tables(&[result("surface", 0.2)]).contains("| 20.00 |  |"));
+        assert_eq!(markdown_tables(&[]), "");
+    }
+}
