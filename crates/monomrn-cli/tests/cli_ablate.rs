@@ -1,6 +1,7 @@
 //! `monomrn ablate` end to end on tiny synthetic NYU scenes: the tables it writes, the coarse-only baseline
 //! scoring exactly as its coarse output, reuse of finished variants, scoring a finished run again from its
-//! checkpoint, and one-line errors for bad variants and overrides.
+//! checkpoint while keeping the results of variants it does not run, and one-line errors for bad variants and
+//! overrides.
 
 mod common;
 
@@ -107,7 +108,13 @@ fn ablate_trains_scores_and_reuses_variants() {
     let rescored = ablate(&config, &data, &study, "full").output().unwrap();
     assert_success(&rescored);
     assert!(stderr(&rescored).contains("done"), "{}", stderr(&rescored));
-    let rescored = by_id(&results(&study), "full");
+    let after = results(&study);
+    assert_eq!(
+        after.len(),
+        2,
+        "the tables keep the result this run did not make"
+    );
+    let rescored = by_id(&after, "full");
     for key in ["steps", "coarse", "final", "params", "gru_macs"] {
         assert_eq!(rescored[key], full[key], "{key}");
     }

@@ -119,14 +119,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.max_eval_samples
             .map_or(String::new(), |n| format!(" (first {n} scenes)")),
     );
-    // Results of variants this invocation does not run (another process's `--only`) join the tables too.
-    let mut results: Vec<Option<VariantResult>> = Vec::new();
-    for v in VARIANTS {
-        results.push(finished_result(&base, v, &options)?);
-    }
-    let tables = |results: &[Option<VariantResult>]| {
-        let done: Vec<VariantResult> = results.iter().flatten().cloned().collect();
-        (format!("{header}{}", markdown_tables(&done)), done)
+    // Every finished result in OUT joins the tables, those of another process's `--only` too, read afresh at
+    // each write so that the last process to finish writes the whole study.
+    let tables = || -> anyhow::Result<(String, Vec<VariantResult>)> {
+        let mut done = Vec::new();
+        for v in VARIANTS {
+            done.extend(finished_result(&base, v, &options)?);
+        }
+        Ok((format!("{header}{}", markdown_tables(&done)), done))
     };
     for (i, v) in chosen.iter().enumerate() {
         if !args.quiet {
@@ -146,16 +146,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 result.train_seconds / 60.0
             );
         }
-        let slot = VARIANTS
-            .iter()
-            .position(|w| w.id == v.id)
-            .expect("a study variant");
-        results[slot] = Some(result);
-        let (md, done) = tables(&results);
+        let (md, done) = tables()?;
         write_atomic(&out.join("ablation.md"), md.as_bytes())?;
         write_json(&out.join("ablation.json"), &done)?;
     }
-    let (md, done) = tables(&results);
+    let (md, done) = tables()?;
     if let Some(path) = &args.json {
         write_json(path, &done)?;
     }
