@@ -15,7 +15,6 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::time::Instant;
 
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -399,7 +398,6 @@ pub fn run_variant(
         dataset.truncate(n.max(1));
     }
     let first = dataset.load(0, None).map_err(|e| train_error(e.into()))?;
-    let started = Instant::now();
     let scores = evaluate(
         &model,
         Arc::new(dataset),
@@ -408,11 +406,6 @@ pub fn run_variant(
         &mut NoEvents,
     )
     .map_err(train_error)?;
-    tracing::debug!(
-        seconds = started.elapsed().as_secs_f64(),
-        id = variant.id,
-        "scored"
-    );
 
     let occupancy =
         occupancy_from_labels(&first.labels, config.grid.dims, config.grid.eval_upsample);

@@ -434,32 +434,20 @@ impl SscDataset {
             source,
         };
         let grid = model_grid(&self.config, &eval_grid).map_err(geo_err)?;
-        let mut geometry = SceneGeometry::new(
-            &raw.cam_from_world,
-            &intrinsics,
-            &grid,
-            ImageSize {
+        let vox2pix = |grid: &VoxelGrid| {
+            let size = ImageSize {
                 width: w,
                 height: h,
-            },
-            raw.arithmetic,
-        )
-        .map_err(geo_err)?;
+            };
+            SceneGeometry::new(&raw.cam_from_world, &intrinsics, grid, size, raw.arithmetic)
+                .map_err(geo_err)
+        };
+        let mut geometry = vox2pix(&grid)?;
         let frustum_geometry = if augment.is_some() && self.config.train.frustum_loss {
             Some(if eval_grid == grid {
                 geometry.clone()
             } else {
-                SceneGeometry::new(
-                    &raw.cam_from_world,
-                    &intrinsics,
-                    &eval_grid,
-                    ImageSize {
-                        width: w,
-                        height: h,
-                    },
-                    raw.arithmetic,
-                )
-                .map_err(geo_err)?
+                vox2pix(&eval_grid)?
             })
         } else {
             None
