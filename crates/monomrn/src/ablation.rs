@@ -235,10 +235,9 @@ pub fn variant_config(
         id: variant.id,
         source,
     };
-    let mut config = base.clone();
-    for o in variant.overrides {
-        config = config.with_override(o).map_err(config_error)?;
-    }
+    let config = base
+        .with_overrides(variant.overrides)
+        .map_err(config_error)?;
     config.validate().map_err(config_error)?;
     Ok(config)
 }
@@ -344,12 +343,19 @@ pub fn finished_result(
     options: &AblationOptions,
 ) -> Result<Option<VariantResult>, AblationError> {
     let config_toml = variant_config(base, variant)?.to_toml_string();
-    let setup = Setup::of(options);
-    let path = options.out_dir.join(variant.id).join(RESULT_FILE);
-    Ok(std::fs::read(path)
+    Ok(stored_result(
+        &options.out_dir.join(variant.id),
+        &config_toml,
+        &Setup::of(options),
+    ))
+}
+
+/// The result in `run_dir` if it was made with this config and setup.
+fn stored_result(run_dir: &Path, config_toml: &str, setup: &Setup) -> Option<VariantResult> {
+    std::fs::read(run_dir.join(RESULT_FILE))
         .ok()
         .and_then(|b| serde_json::from_slice::<VariantResult>(&b).ok())
-        .filter(|r| r.config_toml == config_toml && r.setup == setup))
+        .filter(|r| r.config_toml == config_toml && &r.setup == setup)
 }
 
 /// Trains `variant` (from `base`) into `out_dir/<id>` and scores its final weights on the split. A
@@ -364,13 +370,13 @@ pub fn run_variant(
     options: &AblationOptions,
     events: &mut dyn TrainEvents,
 ) -> Result<(VariantResult, bool), AblationError> {
-    if let Some(done) = finished_result(base, variant, options)? {
-        return Ok((done, true));
-    }
     let config = variant_config(base, variant)?;
     let config_toml = config.to_toml_string();
+    let setup = Setup::of(options);
     let run_dir = options.out_dir.join(variant.id);
-    let result_path = run_dir.join(RESULT_FILE);
+    if let Some(done) = stored_result(&run_dir, &config_toml, &setup) {
+        return Ok((done, true));
+    }
     let train_error = |source| AblationError::Train {
         id: variant.id,
         source,
@@ -428,7 +434,7 @@ pub fn run_variant(
         id: variant.id.to_string(),
         overrides: variant.overrides.iter().map(|o| o.to_string()).collect(),
         config_toml,
-        setup: Setup::of(options),
+        setup,
         steps: summary.step,
         train_seconds: summary.elapsed_s,
         params: trainable_params(&model),
@@ -439,7 +445,7 @@ pub fn run_variant(
         r#final: headline(&scores.r#final),
         fps: scores.fps,
     };
-    write_json_atomically(&result_path, &result)?;
+    write_json_atomically(&run_dir.join(RESULT_FILE), &result)?;
     Ok((result, false))
 }
 

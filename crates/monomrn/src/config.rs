@@ -483,6 +483,19 @@ impl MonoMrnConfig {
         toml::to_string_pretty(self).expect("the config schema serialises to TOML")
     }
 
+    /// The config with [`Self::with_override`] applied for each assignment in turn.
+    ///
+    /// # Errors
+    /// The first assignment's [`ConfigError::Override`].
+    pub fn with_overrides<S: AsRef<str>>(
+        &self,
+        assignments: impl IntoIterator<Item = S>,
+    ) -> Result<Self, ConfigError> {
+        assignments
+            .into_iter()
+            .try_fold(self.clone(), |c, a| c.with_override(a.as_ref()))
+    }
+
     /// The config with one field replaced by a `KEY=VALUE` override such as `mrn.iterations=3`,
     /// `projection.mrn=sight` or `mask.top_k={ count = 5 }` (what `train --set` and `ablate` apply). `VALUE` is
     /// read as a TOML value, or as a string when it is none, so enum names need no quotes. The result goes

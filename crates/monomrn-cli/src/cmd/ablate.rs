@@ -79,10 +79,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (Some(config_path), Some(data), Some(out)) = (&args.config, &args.data, &args.out) else {
         anyhow::bail!("--config, --data and --out are required");
     };
-    let mut base = MonoMrnConfig::load(config_path)?;
-    for assignment in &args.overrides {
-        base = base.with_override(assignment)?;
-    }
+    let mut base = MonoMrnConfig::load(config_path)?.with_overrides(&args.overrides)?;
     if let Some(e) = args.epochs {
         base.train.epochs = e;
     }

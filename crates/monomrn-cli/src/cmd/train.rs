@@ -69,10 +69,7 @@ pub struct Args {
 
 /// Runs `monomrn train`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut config = MonoMrnConfig::load(&args.config)?;
-    for assignment in &args.overrides {
-        config = config.with_override(assignment)?;
-    }
+    let mut config = MonoMrnConfig::load(&args.config)?.with_overrides(&args.overrides)?;
     if let Some(e) = args.epochs {
         config.train.epochs = e;
     }
