@@ -389,12 +389,22 @@ mod tests {
     }
 
     /// Forward + backward of `synth-tiny.toml`: every trainable tensor of the model receives a non-zero gradient.
+    ///
+    /// The coarse channel attention squeezes 16 channels to 4 through a ReLU; with all 4 dead for the one sample
+    /// (about 1 init in 16) its weights rightly get no gradient. Burn's device RNG is shared by the tests running
+    /// in parallel in this process, so the seed does not fix the init; a squeeze bias of 10 keeps those units
+    /// alive whatever the init, and the test checks the wiring, not the luck of the draw.
     #[test]
     fn synth_tiny_backward_reaches_every_parameter() {
         let device = Device::flex().autodiff();
         device.seed(42);
         let c = tiny();
-        let model = MonoMrn::init(&c, &device);
+        let mut model = MonoMrn::init(&c, &device);
+        let squeeze = &mut model.coarse.attention.squeeze;
+        let hidden = squeeze.weight.dims()[1];
+        squeeze.bias = Some(burn::module::Param::from_tensor(
+            Tensor::<1>::ones([hidden], &device).mul_scalar(10.0),
+        ));
         let out = model.forward(&batch(&c, 1, &device));
         assert_every_parameter_gets_a_gradient(&model, all_outputs_loss(&out));
     }
