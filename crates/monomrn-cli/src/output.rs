@@ -45,3 +45,47 @@ pub fn peak_rss_mib() -> Option<f64> {
     let kib: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kib / 1024.0)
 }
+
+/// The mask statistics as text lines: each mask's coverage (and agreement with the ground truth when known),
+/// then each MRN step's active set and the MACs it ran against a dense step.
+pub fn mask_report_text(report: &monomrn::mask_stats::MaskReport) -> String {
+    use monomrn::mask_stats::MaskQuality;
+    let quality = |name: &str, q: &MaskQuality| {
+        let mut line = format!("  {name:<8} coverage {:>6.2}%", 100.0 * q.coverage);
+        if let (Some(p), Some(r), Some(iou)) = (q.precision, q.recall, q.iou) {
+            line.push_str(&format!(
+                "  precision {:>6.2}%  recall {:>6.2}%  IoU {:>6.2}%",
+                100.0 * p,
+                100.0 * r,
+                100.0 * iou
+            ));
+        }
+        line + "\n"
+    };
+    let mut out = String::from("masks (model grid):\n");
+    out.push_str(&quality("m0", &report.m0));
+    for (t, s) in report.steps.iter().enumerate() {
+        if t > 0 {
+            out.push_str(&quality(&format!("m{t}"), &s.mask));
+        }
+        let fraction = if s.dense_macs > 0.0 {
+            100.0 * s.macs / s.dense_macs
+        } else {
+            0.0
+        };
+        out.push_str(&format!(
+            "  step {:<3} on m{t}: {:.0} active, {:.0} candidate outputs, {:.3} GMACs ({fraction:.1}% of dense)\n",
+            t + 1,
+            s.active,
+            s.candidate_outputs,
+            s.macs / 1e9,
+        ));
+    }
+    if !report.steps.is_empty() {
+        out.push_str(&quality(
+            &format!("m{}", report.steps.len()),
+            &report.r#final,
+        ));
+    }
+    out
+}

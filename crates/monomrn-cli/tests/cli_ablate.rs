@@ -89,6 +89,21 @@ fn ablate_trains_scores_and_reuses_variants() {
     assert!(full["gru_macs"].as_u64().unwrap() > 0);
     assert!(full["params"].as_u64().unwrap() > coarse_only["params"].as_u64().unwrap());
     assert!(study.join("full/latest.ckpt").is_file() && !study.join("full/best.ckpt").exists());
+    // The MRN's masks were measured as they ran, and the oracle-m0 upper bound scored.
+    assert!(
+        full["mask"]["m0"]["coverage"].as_f64().unwrap() > 0.0,
+        "{full}"
+    );
+    assert_eq!(full["mask"]["steps"].as_array().unwrap().len(), 2);
+    let step_macs: f64 = full["mask"]["steps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["macs"].as_f64().unwrap())
+        .sum();
+    assert_eq!(full["gru_macs"].as_u64().unwrap(), step_macs.round() as u64);
+    assert!(full["oracle"]["ssc_miou"].is_number() && coarse_only["oracle"].is_null());
+    assert!(table.contains("**Oracle m0"), "{table}");
 
     // The same command again reuses both results without training.
     let again = ablate(&config, &data, &study, "coarse-only,full")
@@ -118,6 +133,37 @@ fn ablate_trains_scores_and_reuses_variants() {
     for key in ["steps", "coarse", "final", "params", "gru_macs"] {
         assert_eq!(rescored[key], full[key], "{key}");
     }
+}
+
+/// `--seeds`: each seed trains into OUT/seed-<S>/ with that seed, and the table shows mean ± std over them.
+#[test]
+fn seeds_train_apart_and_aggregate() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, config) = tiny_nyu_setup(dir.path(), 10, 1);
+    let study = dir.path().join("study");
+    let out = ablate(&config, &data, &study, "coarse-only")
+        .args(["--seeds", "7,8", "--quiet"])
+        .output()
+        .unwrap();
+    assert_success(&out);
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("| Baseline (coarse MSSC) | `coarse-only` | 2 | "),
+        "{table}"
+    );
+    assert!(
+        table.contains(" ± ") && table.contains("seeds 7, 8"),
+        "{table}"
+    );
+    for seed in [7, 8] {
+        let saved =
+            std::fs::read_to_string(study.join(format!("seed-{seed}/coarse-only/config.toml")))
+                .unwrap();
+        assert!(saved.contains(&format!("seed = {seed}")), "{saved}");
+    }
+    let r = results(&study);
+    assert_eq!(r.len(), 2);
+    assert_ne!(r[0]["final"], r[1]["final"], "the seeds differ");
 }
 
 #[test]

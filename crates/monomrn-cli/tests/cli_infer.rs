@@ -315,8 +315,9 @@ fn demo_runs_with_a_given_checkpoint() {
 
 /// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room,
 /// writes every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the
-/// printed scores pin the shipped model: its final SC IoU was 59.0 % and mIoU 18.6 % when it was committed, and
-/// the MRN must stay above the coarse stage.
+/// printed scores pin the shipped model: its final SC IoU was 63.94 % and mIoU 17.74 % when it was committed,
+/// and the MRN must stay above the coarse stage. Its m0 is a real mask: it covers 72.6 % of the grid, and the
+/// first MRN step runs on fewer voxels than the grid holds.
 #[test]
 fn demo_runs_the_shipped_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
@@ -341,7 +342,7 @@ fn demo_runs_the_shipped_checkpoint() {
             "{file} missing; stdout:\n{stdout}"
         );
     }
-    // "final        SC IoU 59.00%  precision ...  SSC mIoU 18.64%"
+    // "final        SC IoU 63.94%  precision ...  SSC mIoU 17.74%"
     let percent_after = |line: &str, key: &str| -> f64 {
         let rest = &line[line.find(key).unwrap() + key.len()..];
         rest.trim_start()
@@ -361,10 +362,17 @@ fn demo_runs_the_shipped_checkpoint() {
     let (coarse, fin) = (row("coarse"), row("final"));
     let (final_iou, final_miou) = (percent_after(fin, "SC IoU"), percent_after(fin, "mIoU"));
     assert!(
-        (final_iou - 59.0).abs() < 0.5 && (final_miou - 18.64).abs() < 0.5,
+        (final_iou - 63.94).abs() < 0.5 && (final_miou - 17.74).abs() < 0.5,
         "{stdout}"
     );
     assert!(final_miou > percent_after(coarse, "mIoU"), "{stdout}");
+    let m0 = stdout
+        .lines()
+        .find(|l| l.trim_start().starts_with("m0 "))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    let coverage = percent_after(m0, "coverage");
+    assert!((coverage - 72.58).abs() < 0.5, "{m0}");
+    assert!(stdout.contains("step 1   on m0: 11758 active"), "{stdout}");
 }
 
 /// A missing checkpoint is refused in one line naming it (never a fake result), and nothing is written.

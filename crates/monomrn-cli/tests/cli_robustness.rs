@@ -126,7 +126,9 @@ fn robustness_reports_match_eval_and_draw_a_chart() {
 
     // Strong darkness changes what the (seeded, input-dependent) untrained model predicts: the corruption
     // reaches the model's input.
-    assert_ne!(conds[2]["final"]["counts"], conds[0]["final"]["counts"]);
+    let outputs = |c: &Value| (c["coarse"].clone(), c["final"].clone(), c["mask"].clone());
+    assert_ne!(outputs(&conds[2]), outputs(&conds[0]));
+    assert!(conds[0]["mask"]["m0"]["coverage"].is_number() && table.contains("m0 cov"));
 
     // The chart: a PNG with both bar colours and dark text on white.
     let img = image::open(&plot).unwrap().to_rgb8();

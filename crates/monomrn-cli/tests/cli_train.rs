@@ -102,6 +102,73 @@ fn train_then_eval_writes_reports() {
         let iou = r[out]["completion"]["iou"].as_f64().unwrap();
         assert!((0.0..=1.0).contains(&iou));
     }
+    // The masks' statistics: m0, one entry per MRN step (2 in the tiny config), and m_N.
+    let mask = &r["mask"];
+    assert_mask_quality(&mask["m0"]);
+    assert_mask_quality(&mask["final"]);
+    let steps = mask["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 2, "{mask}");
+    assert_eq!(
+        steps[0]["coverage"], mask["m0"]["coverage"],
+        "step 1 runs on m0"
+    );
+    for s in steps {
+        assert_mask_quality(s);
+        let (macs, dense) = (
+            s["macs"].as_f64().unwrap(),
+            s["dense_macs"].as_f64().unwrap(),
+        );
+        assert!(dense > 0.0 && macs <= dense, "{s}");
+        assert!(s["candidate_outputs"].as_f64().unwrap() >= s["active"].as_f64().unwrap());
+    }
+    assert_eq!(r["initial_mask"], "predicted");
+    assert!(
+        table.contains("masks (model grid)") && table.contains("step 1"),
+        "{table}"
+    );
+    // Every step line of metrics.jsonl carries the batch's mask statistics too.
+    let log = std::fs::read_to_string(run.join(METRICS_LOG)).unwrap();
+    for line in log
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+    {
+        if line["type"] == "step" {
+            assert_mask_quality(&line["mask"]["m0"]);
+            assert_eq!(line["mask"]["steps"].as_array().unwrap().len(), 2);
+        } else if line["val"].is_object() {
+            assert_mask_quality(&line["val"]["mask"]["m0"]);
+        }
+    }
+
+    // The oracle m0 is the ground-truth occupancy: its precision and recall are 1.
+    let oracle = dir.path().join("oracle.json");
+    let out = monomrn()
+        .args(["eval", "--split", "test", "--oracle-mask", "--checkpoint"])
+        .arg(&run)
+        .arg("--data")
+        .arg(&data)
+        .arg("--json")
+        .arg(&oracle)
+        .output()
+        .unwrap();
+    common::assert_success(&out);
+    let o: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&oracle).unwrap()).unwrap();
+    assert_eq!(o["initial_mask"], "oracle");
+    assert_eq!(o["mask"]["m0"]["precision"], 1.0);
+    assert_eq!(o["mask"]["m0"]["recall"], 1.0);
+    assert_eq!(
+        o["coarse"], r["coarse"],
+        "the coarse stage does not see the mask"
+    );
+}
+
+/// A mask entry: coverage, precision, recall and IoU, all fractions.
+fn assert_mask_quality(v: &serde_json::Value) {
+    for key in ["coverage", "precision", "recall", "iou"] {
+        let x = v[key].as_f64().unwrap_or_else(|| panic!("{key} in {v}"));
+        assert!((0.0..=1.0).contains(&x), "{key} = {x}");
+    }
 }
 
 /// SIGKILL after the checkpoint of step 4 but before the run ends (mid-epoch steps unfinished), then

@@ -19,12 +19,13 @@ use std::sync::Arc;
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::config::{GruKind, MonoMrnConfig};
+use crate::config::MonoMrnConfig;
 use crate::data::{Split, SscDataset};
-use crate::model::stats::{model_stats, occupancy_from_labels, trainable_params};
+use crate::mask_stats::MaskReport;
+use crate::model::stats::{model_stats, trainable_params};
 use crate::train::{
-    Checkpoint, LATEST_CHECKPOINT, NoEvents, RunInfo, TrainError, TrainEvents, TrainOptions,
-    evaluate, load_model, train,
+    Checkpoint, InitialMask, LATEST_CHECKPOINT, NoEvents, RunInfo, TrainError, TrainEvents,
+    TrainOptions, evaluate, evaluate_with, load_model, train,
 };
 
 /// One trained configuration of the study.
@@ -117,6 +118,31 @@ pub const VARIANTS: &[Variant] = &[
         summary: "no mask loss",
         overrides: &["mask.loss=false"],
     },
+    Variant {
+        id: "grow-keep",
+        summary: "voxels newly reached in D(A) \\ A keep h_{t-1} instead of taking h'",
+        overrides: &["mrn.grow=keep"],
+    },
+    Variant {
+        id: "mask-input-attached",
+        summary: "the mask updater reads y_t with its gradient (the mask loss also trains the MSSC head)",
+        overrides: &["mask.detach_input=false"],
+    },
+    Variant {
+        id: "dap-as-printed",
+        summary: "Eq. 3 read literally: w_d = 0.5 for every voxel in front of the surface",
+        overrides: &["projection.dap_front=as-printed"],
+    },
+    Variant {
+        id: "scal-final-only",
+        summary: "L_scal on the final prediction only (MonoScene's placement)",
+        overrides: &["train.scal_outputs=final"],
+    },
+    Variant {
+        id: "init-prior-corrected",
+        summary: "m0 thresholds the softmax of y0 with the CE class weights divided out",
+        overrides: &["mask.init_probability=prior-corrected"],
+    },
 ];
 
 /// One of the paper's ablation tables: labelled rows, each naming a variant.
@@ -171,6 +197,20 @@ pub const TABLES: &[AblationTable] = &[
             ("Without Mask Updating Module", "no-mask-update"),
             ("Without Mask Initialization", "no-mask-init"),
             ("Without Mask Loss", "no-mask-loss"),
+            ("Full model", FULL),
+        ],
+    },
+    AblationTable {
+        title: "Choices where the paper is silent",
+        rows: &[
+            ("L_scal on y_N only", "scal-final-only"),
+            (
+                "m0 with the class weights divided out",
+                "init-prior-corrected",
+            ),
+            ("Updater input with gradient", "mask-input-attached"),
+            ("D(A) \\ A keeps h_{t-1}", "grow-keep"),
+            ("Eq. 3 front weight as printed", "dap-as-printed"),
             ("Full model", FULL),
         ],
     },
@@ -316,15 +356,21 @@ pub struct VariantResult {
     pub params: usize,
     /// Trainable parameters of the GRU cells.
     pub gru_params: usize,
-    /// MACs of the GRU over all iterations on the first scored scene (dense: the whole grid; masked-sparse:
-    /// the rulebooks of its ground-truth occupancy, as `monomrn stats` counts them).
+    /// MACs the GRU ran over all iterations, per scored scene, on the masks it predicted (dense: the whole
+    /// grid; masked-sparse: the rulebooks of each step's mask).
     pub gru_macs: u64,
+    /// The masks' coverage and quality, and each step's cost, over the scored scenes.
+    #[serde(default)]
+    pub mask: MaskReport,
     /// Scenes scored.
     pub samples: usize,
     /// Scores of the coarse output `y0`.
     pub coarse: Scores,
     /// Scores of the final output `yN`.
     pub r#final: Scores,
+    /// Scores of `yN` with the MRN started from the ground-truth occupancy (variants that run the MRN).
+    #[serde(default)]
+    pub oracle: Option<Scores>,
     /// Scenes per second of the scoring forward passes.
     pub fps: f64,
 }
@@ -403,29 +449,34 @@ pub fn run_variant(
     if let Some(n) = options.max_eval_samples {
         dataset.truncate(n.max(1));
     }
-    let first = dataset.load(0, None).map_err(|e| train_error(e.into()))?;
+    let dataset = Arc::new(dataset);
     let scores = evaluate(
         &model,
-        Arc::new(dataset),
+        dataset.clone(),
         config.train.batch_size,
         &options.device,
         &mut NoEvents,
     )
     .map_err(train_error)?;
+    let oracle = if config.mrn.iterations > 0 {
+        let s = evaluate_with(
+            &model,
+            dataset,
+            config.train.batch_size,
+            &options.device,
+            &mut NoEvents,
+            InitialMask::Oracle,
+        )
+        .map_err(train_error)?;
+        Some(s.r#final)
+    } else {
+        None
+    };
 
-    let occupancy =
-        occupancy_from_labels(&first.labels, config.grid.dims, config.grid.eval_upsample);
-    let stats = model_stats(&model, Some(&occupancy)).map_err(|source| AblationError::Stats {
+    let stats = model_stats(&model, None).map_err(|source| AblationError::Stats {
         id: variant.id,
         source,
     })?;
-    let per_iteration = match config.mrn.gru {
-        GruKind::Dense => stats.gru.dense_macs_per_iteration,
-        GruKind::MaskedSparse => stats
-            .gru
-            .sparse_macs_per_iteration
-            .unwrap_or(stats.gru.dense_macs_per_iteration),
-    };
     let headline = |r: &ssc_core::metrics::MetricReport| Scores {
         sc_iou: r.completion.iou,
         ssc_miou: r.ssc.miou,
@@ -439,10 +490,12 @@ pub fn run_variant(
         train_seconds: summary.elapsed_s,
         params: trainable_params(&model),
         gru_params: stats.gru.params,
-        gru_macs: per_iteration * config.mrn.iterations as u64,
+        gru_macs: scores.mask.gru_macs().round() as u64,
+        mask: scores.mask.clone(),
         samples: scores.samples,
         coarse: headline(&scores.coarse),
         r#final: headline(&scores.r#final),
+        oracle: oracle.as_ref().map(headline),
         fps: scores.fps,
     };
     write_json_atomically(&run_dir.join(RESULT_FILE), &result)?;
@@ -459,16 +512,43 @@ fn write_json_atomically(path: &Path, value: &impl Serialize) -> Result<(), Abla
     ssc_core::npy::write_atomic(path, text.as_bytes()).map_err(io)
 }
 
+/// Mean and sample standard deviation (0 for a single value).
+fn mean_std(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let var = if values.len() > 1 {
+        values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)
+    } else {
+        0.0
+    };
+    (mean, var.sqrt())
+}
+
 /// The paper's tables filled with `results` (percentages; `Δ` against the full model's final scores), one
-/// Markdown table per paper table. Rows whose variant has no result are left out; a table with none is too.
+/// Markdown table per paper table. A variant with results of several seeds shows `mean ± std` (sample
+/// standard deviation) and its Δ is between means. Rows whose variant has no result are left out; a table
+/// with none is too. A last table compares the final scores from the predicted `m0` with those from the
+/// oracle `m0` (ground-truth occupancy, same weights) for the variants that have both.
 pub fn markdown_tables(results: &[VariantResult]) -> String {
-    let find = |id: &str| results.iter().find(|r| r.id == id);
-    let full = find(FULL);
-    let pct = |v: f64| format!("{:.2}", 100.0 * v);
+    let of = |id: &str| -> Vec<&VariantResult> { results.iter().filter(|r| r.id == id).collect() };
+    let stat = |rs: &[&VariantResult], f: fn(&VariantResult) -> f64| {
+        mean_std(&rs.iter().map(|r| f(r)).collect::<Vec<_>>())
+    };
+    let cell = |(mean, std): (f64, f64), n: usize| {
+        if n > 1 {
+            format!("{:.2} ± {:.2}", 100.0 * mean, 100.0 * std)
+        } else {
+            format!("{:.2}", 100.0 * mean)
+        }
+    };
+    let full = of(FULL);
+    let full_mean = |f: fn(&VariantResult) -> f64| (!full.is_empty()).then(|| stat(&full, f).0);
     let delta = |v: f64, base: Option<f64>| match base {
         Some(b) => format!("{:+.2}", 100.0 * (v - b)),
         None => "".to_string(),
     };
+    let sc: fn(&VariantResult) -> f64 = |r| r.r#final.sc_iou;
+    let miou: fn(&VariantResult) -> f64 = |r| r.r#final.ssc_miou;
     let mut out = String::new();
     for table in TABLES {
         let rows: Vec<String> = table
@@ -478,19 +558,26 @@ pub fn markdown_tables(results: &[VariantResult]) -> String {
                 if id.is_empty() {
                     return Some(String::new());
                 }
-                let r = find(id)?;
-                let (iou, miou) = (r.r#final.sc_iou, r.r#final.ssc_miou);
+                let rs = of(id);
+                if rs.is_empty() {
+                    return None;
+                }
+                let n = rs.len();
+                let (iou, mi) = (stat(&rs, sc), stat(&rs, miou));
                 Some(format!(
-                    "| {label} | `{id}` | {} | {} | {} | {} | {} | {:.3} | {:.2} | {} | {:.1} |",
-                    pct(iou),
-                    delta(iou, full.map(|f| f.r#final.sc_iou)),
-                    pct(miou),
-                    delta(miou, full.map(|f| f.r#final.ssc_miou)),
-                    pct(r.coarse.ssc_miou),
-                    r.params as f64 / 1e6,
-                    r.gru_macs as f64 / 1e9,
-                    r.steps,
-                    r.train_seconds / 60.0,
+                    "| {label} | `{id}` | {n} | {} | {} | {} | {} | {} | {} | {} / {} | {:.3} | {:.2} | {:.0} | {:.1} |",
+                    cell(iou, n),
+                    delta(iou.0, full_mean(sc)),
+                    cell(mi, n),
+                    delta(mi.0, full_mean(miou)),
+                    cell(stat(&rs, |r| r.coarse.ssc_miou), n),
+                    cell(stat(&rs, |r| r.mask.m0.coverage), 1),
+                    cell(stat(&rs, |r| r.mask.m0.precision.unwrap_or(0.0)), 1),
+                    cell(stat(&rs, |r| r.mask.m0.recall.unwrap_or(0.0)), 1),
+                    rs[0].params as f64 / 1e6,
+                    stat(&rs, |r| r.gru_macs as f64).0 / 1e9,
+                    stat(&rs, |r| r.steps as f64).0,
+                    stat(&rs, |r| r.train_seconds).0 / 60.0,
                 ))
             })
             .collect();
@@ -513,16 +600,48 @@ pub fn markdown_tables(results: &[VariantResult]) -> String {
         }
         out.push_str(&format!("**{}**\n\n", table.title));
         out.push_str(
-            "| Row | Variant | SC IoU (%) | Δ | SSC mIoU (%) | Δ | coarse mIoU (%) | Params (M) | GRU MACs (G) | Steps | Train (min) |\n",
+            "| Row | Variant | Seeds | SC IoU (%) | Δ | SSC mIoU (%) | Δ | coarse mIoU (%) | m0 coverage (%) | m0 precision / recall (%) | Params (M) | GRU MACs (G) | Steps | Train (min) |\n",
         );
-        out.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        out.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
         for line in body {
             if line.is_empty() {
-                out.push_str("| | | | | | | | | | | |\n");
+                out.push_str("| | | | | | | | | | | | | | |\n");
             } else {
                 out.push_str(line);
                 out.push('\n');
             }
+        }
+        out.push('\n');
+    }
+    let with_oracle: Vec<&str> = VARIANTS
+        .iter()
+        .map(|v| v.id)
+        .filter(|id| of(id).iter().any(|r| r.oracle.is_some()))
+        .collect();
+    if !with_oracle.is_empty() {
+        out.push_str(
+            "**Oracle m0: the same weights, the MRN started from the ground-truth occupancy**\n\n",
+        );
+        out.push_str("| Variant | Seeds | SC IoU (%) | oracle SC IoU (%) | SSC mIoU (%) | oracle SSC mIoU (%) |\n");
+        out.push_str("|---|---:|---:|---:|---:|---:|\n");
+        for id in with_oracle {
+            let rs: Vec<&VariantResult> =
+                of(id).into_iter().filter(|r| r.oracle.is_some()).collect();
+            let n = rs.len();
+            let oracle = |r: &VariantResult| r.oracle.unwrap_or(r.r#final);
+            out.push_str(&format!(
+                "| `{id}` | {n} | {} | {} | {} | {} |\n",
+                cell(stat(&rs, sc), n),
+                cell(
+                    mean_std(&rs.iter().map(|r| oracle(r).sc_iou).collect::<Vec<_>>()),
+                    n
+                ),
+                cell(stat(&rs, miou), n),
+                cell(
+                    mean_std(&rs.iter().map(|r| oracle(r).ssc_miou).collect::<Vec<_>>()),
+                    n
+                ),
+            ));
         }
         out.push('\n');
     }
@@ -532,6 +651,7 @@ pub fn markdown_tables(results: &[VariantResult]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::GruKind;
 
     fn preset(name: &str) -> MonoMrnConfig {
         let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/");
@@ -633,6 +753,15 @@ mod tests {
             params: 1_330_000,
             gru_params: 1000,
             gru_macs: 2_500_000_000,
+            mask: MaskReport {
+                m0: crate::mask_stats::MaskQuality {
+                    coverage: 0.4,
+                    precision: Some(0.6),
+                    recall: Some(0.9),
+                    iou: Some(0.56),
+                },
+                ..MaskReport::default()
+            },
             samples: 4,
             coarse: Scores {
                 sc_iou: 0.3,
@@ -642,6 +771,7 @@ mod tests {
                 sc_iou: 0.5,
                 ssc_miou: miou,
             },
+            oracle: None,
             fps: 1.0,
         }
     }
@@ -650,16 +780,49 @@ mod tests {
     #[test]
     fn markdown_fills_the_paper_tables() {
         let md = markdown_tables(&[result(FULL, 0.25), result("surface", 0.2)]);
-        assert!(md.contains("| Surface Projection | `surface` | 50.00 | +0.00 | 20.00 | -5.00 | 10.00 | 1.330 | 2.50 | 10 | 1.5 |"), "{md}");
+        assert!(md.contains("| Surface Projection | `surface` | 1 | 50.00 | +0.00 | 20.00 | -5.00 | 10.00 | 40.00 | 60.00 / 90.00 | 1.330 | 2.50 | 10 | 1.5 |"), "{md}");
         assert!(md.contains(
-            "| Distance Attention Projection | `full` | 50.00 | +0.00 | 25.00 | +0.00 |"
+            "| Distance Attention Projection | `full` | 1 | 50.00 | +0.00 | 25.00 | +0.00 |"
         ));
         assert!(!md.contains("Sight Projection"), "{md}");
         assert!(md.contains("**Table 5") && md.contains("| MS-GRU | `full`"));
+        assert!(!md.contains("Oracle"), "{md}");
         // Table 5 with two rows of different groups: one separator between them, none for the empty groups.
         let md = markdown_tables(&[result("dense-gru", 0.2), result("iterations-3", 0.2)]);
-        assert_eq!(md.matches("| | | | | | | | | | | |").count(), 1, "{md}");
+        assert_eq!(
+            md.matches("| | | | | | | | | | | | | | |").count(),
+            1,
+            "{md}"
+        );
         assert!(markdown_tables(&[result("surface", 0.2)]).contains("| 20.00 |  |"));
+    }
+
+    /// Three seeds of `full` (mIoU 0.20, 0.25, 0.30: mean 25, sample std 5) and one of `surface` (0.2): the
+    /// full row shows mean ± std, the surface Δ is against the mean. The oracle table lists `full` only.
+    #[test]
+    fn markdown_aggregates_seeds_and_the_oracle() {
+        let mut fulls: Vec<VariantResult> = [0.2, 0.25, 0.3].map(|m| result(FULL, m)).to_vec();
+        for f in &mut fulls {
+            f.oracle = Some(Scores {
+                sc_iou: 0.6,
+                ssc_miou: f.r#final.ssc_miou + 0.1,
+            });
+        }
+        fulls.push(result("surface", 0.2));
+        let md = markdown_tables(&fulls);
+        assert!(md.contains("| Distance Attention Projection | `full` | 3 | 50.00 ± 0.00 | +0.00 | 25.00 ± 5.00 | +0.00 |"), "{md}");
+        assert!(
+            md.contains("| Surface Projection | `surface` | 1 | 50.00 | +0.00 | 20.00 | -5.00 |"),
+            "{md}"
+        );
+        assert!(
+            md.contains(
+                "| `full` | 3 | 50.00 ± 0.00 | 60.00 ± 0.00 | 25.00 ± 5.00 | 35.00 ± 5.00 |"
+            ),
+            "{md}"
+        );
+        let oracle_table = &md[md.find("**Oracle").unwrap()..];
+        assert!(!oracle_table.contains("`surface`"), "{md}");
         assert_eq!(markdown_tables(&[]), "");
     }
 }

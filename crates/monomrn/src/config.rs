@@ -232,6 +232,21 @@ pub struct ProjectionConfig {
     /// Pixel combination of the surface projection.
     #[serde(default = "surface_mean")]
     pub surface_reduce: SurfaceReduce,
+    /// Distance attention weight of the voxels in front of the observed surface (Eq. 3's third case).
+    #[serde(default = "dap_within_delta")]
+    pub dap_front: DapFront,
+}
+
+/// How the distance attention projection weighs the line of sight in front of the observed surface (Eq. 3
+/// prints `0.5` for `δ < d < d'`, with `d` the voxel's distance from the camera).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DapFront {
+    /// 0.5 only within δ in front of the surface (`d' - δ < d < d'`, the depth's error band), 0 further in
+    /// front: δ is "the RMS of predicted depth", a tolerance around the surface.
+    WithinDelta,
+    /// Eq. 3 read literally: 0.5 for every voxel in front of the surface farther than δ from the camera.
+    AsPrinted,
 }
 
 /// `[coarse]`: the 3D network of appendix A.
@@ -356,6 +371,25 @@ pub struct MaskConfig {
     pub dropout: f64,
     /// Sequential mask loss on (read by [`crate::train`]).
     pub loss: bool,
+    /// Which occupancy probability the initialisation thresholds (absent: `as-trained`, Eq. 5 as printed).
+    #[serde(default = "init_as_trained")]
+    pub init_probability: InitProbability,
+    /// The mask updater reads `y_t` detached, so the mask loss trains the updater only and not the shared
+    /// MSSC head and GRU. The presets detach; absent (earlier checkpoints): not detached.
+    #[serde(default)]
+    pub detach_input: bool,
+}
+
+/// The `P(y = 0)` of the mask initialisation (Eq. 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum InitProbability {
+    /// The softmax of `y0` as trained. Under the class-weighted CE (NYU: empty weighs 0.05) it is biased
+    /// towards occupied: it passes `1 - t = 0.4` only where a voxel is empty with about 93 % certainty.
+    AsTrained,
+    /// The softmax of `y0 - ln w`: the class weights `w` of the CE divided back out, which recovers the
+    /// unweighted class posterior that a weighted-CE optimum `p_c ∝ w_c π_c` encodes.
+    PriorCorrected,
 }
 
 /// Optimizer.
@@ -408,6 +442,10 @@ pub struct TrainConfig {
     /// MonoScene's scene-class affinity loss `L_scal` (sem_scal + geo_scal on `yN`), a term of Eq. 9.
     #[serde(default = "yes")]
     pub scal_loss: bool,
+    /// Which predictions `L_scal` acts on (Eq. 9 does not say). The presets use `sequence`; a config without
+    /// the key (those stored in earlier checkpoints) keeps `final`, what such models were trained with.
+    #[serde(default = "scal_final")]
+    pub scal_outputs: ScalOutputs,
     /// MonoScene's frustum proportion loss on `yN`. Off by default: Eq. 9 has no such term; on, it is added
     /// with weight 1 as in MonoScene.
     #[serde(default)]
@@ -415,6 +453,27 @@ pub struct TrainConfig {
     /// The image is cut into `frustum_size x frustum_size` tiles for the frustum loss (MonoScene's config: 8).
     #[serde(default = "eight")]
     pub frustum_size: usize,
+}
+
+/// The predictions the scene-class affinity loss acts on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ScalOutputs {
+    /// The final prediction `yN` only (MonoScene has a single output).
+    Final,
+    /// Every prediction `y0..yN`, with the sequence weights of `L_MSSC` (Eq. 7), so that the coarse `y0`,
+    /// whose occupancy sets `m0`, is balanced by the same precision / recall terms as `yN`.
+    Sequence,
+}
+
+fn scal_final() -> ScalOutputs {
+    ScalOutputs::Final
+}
+fn init_as_trained() -> InitProbability {
+    InitProbability::AsTrained
+}
+fn dap_within_delta() -> DapFront {
+    DapFront::WithinDelta
 }
 
 fn yes() -> bool {
@@ -465,6 +524,18 @@ impl MonoMrnConfig {
             config.encoder.pretrained = Some(dir.join(w));
         }
         Ok(config)
+    }
+
+    /// The class weights of the CE loss for the dataset kind (NYU `[0.05, 1 x 11]`, KITTI `1/ln(f + 0.001)`;
+    /// docs/data-formats.md), shared by the loss and the prior-corrected mask initialisation.
+    pub fn ce_class_weights(&self) -> Vec<f32> {
+        match self.dataset.kind {
+            DatasetKind::Nyu => ssc_core::labels::NYU_CLASS_WEIGHTS.to_vec(),
+            DatasetKind::Kitti => ssc_core::labels::kitti_class_weights_f64()
+                .iter()
+                .map(|&w| w as f32)
+                .collect(),
+        }
     }
 
     /// Parses TOML text without validating it.

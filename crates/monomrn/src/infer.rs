@@ -33,7 +33,10 @@ use ssc_core::grid::VoxelGrid;
 
 use crate::config::{ConfigError, DatasetKind, DepthSource, MonoMrnConfig};
 use crate::data::normalize_chw;
+use crate::loss::GridOccupancy;
+use crate::mask_stats::{MaskReport, MaskStats};
 use crate::model::geometry::standard_geometry;
+use crate::model::ms_gru::GruStepStats;
 use crate::model::{BatchError, GeometryError, MonoMrn, SceneBatch, SceneGeometry, model_grid};
 mod fit;
 pub use fit::{ImageFit, apply_fit_depth, apply_fit_rgb, fit_image, median_depth_m};
@@ -502,10 +505,21 @@ pub struct Prediction {
     pub final_labels: Vec<u8>,
     /// Coarse labels `y0` on the evaluation grid.
     pub coarse_labels: Vec<u8>,
-    /// Active voxels of each MS-GRU iteration.
-    pub mrn_active_voxels: Vec<usize>,
+    /// The masks `m0..mN` on the model grid (storage order).
+    pub masks: Vec<Vec<bool>>,
+    /// What each MS-GRU step ran (active voxels, MACs).
+    pub gru_steps: Vec<GruStepStats>,
     /// Stage timings.
     pub timings: StageTimings,
+}
+
+impl Prediction {
+    /// The masks' statistics, against the ground-truth occupancy when known ([`crate::mask_stats`]).
+    pub fn mask_report(&self, truth: Option<&GridOccupancy>) -> MaskReport {
+        let mut stats = MaskStats::new();
+        stats.add_host(1, &self.masks, &self.gru_steps, truth);
+        stats.report()
+    }
 }
 
 /// Runs the model once on a prepared input.
@@ -545,7 +559,12 @@ pub fn run_inference(
     Ok(Prediction {
         final_labels,
         coarse_labels,
-        mrn_active_voxels: stats.iter().map(|s| s.active).collect(),
+        masks: out
+            .masks
+            .iter()
+            .map(|m| m.to_data().try_to_vec::<bool>().expect("bool mask"))
+            .collect(),
+        gru_steps: stats,
         timings: StageTimings {
             upload_s,
             forward_s,

@@ -6,5 +6,6 @@ pub mod config;
 pub mod data;
 pub mod infer;
 pub mod loss;
+pub mod mask_stats;
 pub mod model;
 pub mod train;

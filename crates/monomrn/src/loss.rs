@@ -23,7 +23,7 @@ pub use sequence::{
     MaskTarget, SequenceLossConfig, SequenceLosses, mask_wbce_loss, monomrn_loss, sequence_ce_loss,
     sequence_mask_loss, step_weights,
 };
-pub use target::{IGNORE_LABEL, SscTarget};
+pub use target::{GridOccupancy, IGNORE_LABEL, SscTarget};
 
 /// Errors of preparing loss targets from label grids.
 #[derive(Debug, thiserror::Error)]

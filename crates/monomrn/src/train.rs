@@ -17,7 +17,7 @@ mod trainer;
 pub use checkpoint::{
     CHECKPOINT_MAGIC, CHECKPOINT_VERSION, Checkpoint, CheckpointError, CheckpointHeader,
 };
-pub use evaluate::{argmax_labels, class_names, evaluate};
+pub use evaluate::{InitialMask, argmax_labels, class_names, evaluate, evaluate_with};
 pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, TrainEvents};
 pub use plot::write_plot;
 pub use schedule::PolyLr;

@@ -103,7 +103,14 @@ fn learns_on_synthetic_scenes() {
         score(0, "miou"),
         score(7, "miou")
     );
-    assert!(loss(7) < 0.8 * loss(0), "loss {} -> {}", loss(0), loss(7));
+    // L_scal on every output (train.scal_outputs = "sequence") falls more slowly than the CE, hence 0.85.
+    assert!(loss(7) < 0.85 * loss(0), "loss {} -> {}", loss(0), loss(7));
+    assert!(
+        score(7, "miou") > score(0, "miou"),
+        "mIoU {} -> {}",
+        score(0, "miou"),
+        score(7, "miou")
+    );
     assert!(
         score(7, "iou") > score(0, "iou"),
         "SC IoU {} -> {}",

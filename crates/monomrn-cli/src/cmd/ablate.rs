@@ -22,6 +22,8 @@ use crate::output::{write_atomic, write_json};
   monomrn synth --kind nyu --scenes 240 --seed 1 --out data/synth-nyu
   monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/ablation --epochs 2
   monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/ablation --only full,dense-gru
+  monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/table3 --epochs 4 \\
+      --seeds 42,43,44 --only coarse-only,full
 
 Each variant trains into OUT/<variant> (a normal run directory) and leaves OUT/<variant>/ablation-result.json.
 OUT/ablation.md and OUT/ablation.json are rewritten after every variant, with every finished result in OUT
@@ -44,6 +46,10 @@ pub struct Args {
     /// Override train.epochs of the base config (the same for every variant).
     #[arg(long)]
     pub epochs: Option<usize>,
+    /// Train every variant once per seed (comma-separated), into OUT/seed-<S>/<variant>; the tables show
+    /// mean ± std over the seeds. Default: the config's train.seed, into OUT/<variant>.
+    #[arg(long, value_delimiter = ',', value_name = "SEEDS")]
+    pub seeds: Vec<u64>,
     /// Override a field of the base config before the variants' own overrides (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
@@ -92,6 +98,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
 
+    // One study per seed: the base config with that seed, in its own directory.
+    let studies: Vec<(MonoMrnConfig, PathBuf)> = if args.seeds.is_empty() {
+        vec![(base.clone(), out.clone())]
+    } else {
+        args.seeds
+            .iter()
+            .map(|&seed| {
+                let mut c = base.clone();
+                c.train.seed = seed;
+                (c, out.join(format!("seed-{seed}")))
+            })
+            .collect()
+    };
     let options = AblationOptions {
         data_root: data.clone(),
         out_dir: out.clone(),
@@ -104,11 +123,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             git_revision: git_revision(),
         },
     };
+    let seeds: Vec<String> = studies
+        .iter()
+        .map(|(c, _)| c.train.seed.to_string())
+        .collect();
     let header = format!(
-        "Ablation study: base config {}, data {}, {} epochs{}, scored on the {} split{}.\n\n",
+        "Ablation study: base config {}, data {}, {} epochs, seed{} {}{}, scored on the {} split{}.\n\n",
         config_path.display(),
         data.display(),
         base.train.epochs,
+        if seeds.len() > 1 { "s" } else { "" },
+        seeds.join(", "),
         args.max_train_samples.map_or(String::new(), |n| format!(
             " on the first {n} training scenes"
         )),
@@ -118,19 +143,36 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     );
     // Every finished result in OUT joins the tables, those of another process's `--only` too, read afresh at
     // each write so that the last process to finish writes the whole study.
+    let study_options = |dir: &PathBuf| AblationOptions {
+        out_dir: dir.clone(),
+        ..options.clone()
+    };
     let tables = || -> anyhow::Result<(String, Vec<VariantResult>)> {
         let mut done = Vec::new();
         for v in VARIANTS {
-            done.extend(finished_result(&base, v, &options)?);
+            for (config, dir) in &studies {
+                done.extend(finished_result(config, v, &study_options(dir))?);
+            }
         }
         Ok((format!("{header}{}", markdown_tables(&done)), done))
     };
-    for (i, v) in chosen.iter().enumerate() {
+    let runs: Vec<(&Variant, &(MonoMrnConfig, PathBuf))> = chosen
+        .iter()
+        .flat_map(|v| studies.iter().map(move |s| (*v, s)))
+        .collect();
+    for (i, (v, (config, dir))) in runs.iter().enumerate() {
         if !args.quiet {
-            eprintln!("[{}/{}] {}: {}", i + 1, chosen.len(), v.id, v.summary);
+            eprintln!(
+                "[{}/{}] {} (seed {}): {}",
+                i + 1,
+                runs.len(),
+                v.id,
+                config.train.seed,
+                v.summary
+            );
         }
         let mut progress = Progress::new(args.quiet);
-        let (result, reused) = run_variant(&base, v, &options, &mut progress)?;
+        let (result, reused) = run_variant(config, v, &study_options(dir), &mut progress)?;
         progress.bar.finish_and_clear();
         if !args.quiet {
             eprintln!(
@@ -182,7 +224,7 @@ fn variant_list() -> String {
         } else {
             v.overrides.join(" ")
         };
-        out.push_str(&format!("  {:<18}{overrides:<56}# {}\n", v.id, v.summary));
+        out.push_str(&format!("  {:<22}{overrides:<56}# {}\n", v.id, v.summary));
     }
     for t in TABLES {
         out.push_str(&format!("{}:\n", t.title));

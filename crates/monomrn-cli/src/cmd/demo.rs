@@ -18,7 +18,9 @@ use ssc_core::depth::DepthMap;
 use ssc_core::grid::VoxelGrid;
 use ssc_core::synth::dataset::nyu_sample;
 
-use super::infer::{INPUT_PNG, print_files, print_report, print_scores, write_outputs};
+use super::infer::{
+    INPUT_PNG, print_files, print_masks, print_report, print_scores, write_outputs,
+};
 
 /// The shipped demo checkpoint, relative to the workspace root.
 pub const DEMO_CHECKPOINT: &str = "assets/demo.ckpt";
@@ -140,6 +142,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.out.join(INPUT_PNG).display()
     );
     print_scores(&config, &prediction, &target)?;
+    print_masks(&config, &prediction, Some(&target))?;
     print_report(
         &[
             ("load checkpoint", load_s),

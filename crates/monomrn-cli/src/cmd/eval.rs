@@ -8,10 +8,11 @@ use monomrn::config::MonoMrnConfig;
 use monomrn::data::{Split, SscDataset};
 use monomrn::model::MonoMrn;
 use monomrn::train::{
-    BEST_CHECKPOINT, Checkpoint, LATEST_CHECKPOINT, NoEvents, evaluate, load_model,
+    BEST_CHECKPOINT, Checkpoint, InitialMask, LATEST_CHECKPOINT, NoEvents, evaluate_with,
+    load_model,
 };
 
-use crate::output::write_json;
+use crate::output::{mask_report_text, write_json};
 
 /// Dataset split to evaluate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -31,13 +32,19 @@ pub enum SplitArg {
   monomrn eval --checkpoint runs/tiny/latest.ckpt --data data/synth-nyu --json scores.json
 
 A run directory means its best.ckpt (best validation mIoU), or latest.ckpt when there is no best.ckpt.
-JSON: {\"coarse\": <metric JSON>, \"final\": <metric JSON>, \"fps\", \"samples\", \"checkpoint\", \"split\"}.")]
+JSON: {\"coarse\": <metric JSON>, \"final\": <metric JSON>, \"mask\": {\"m0\": {\"coverage\", \"precision\",
+\"recall\", \"iou\"}, \"steps\": [{... of the mask step t ran on, \"active\", \"candidate_outputs\", \"macs\",
+\"dense_macs\"}], \"final\": {...}}, \"initial_mask\", \"fps\", \"samples\", \"checkpoint\", \"split\"}.
+Mask counts pool over the split; step costs are means per sample.")]
 pub struct Args {
     #[command(flatten)]
     pub input: EvalInput,
     /// Write the scores as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Run the MRN from the ground-truth occupancy instead of the predicted m0: the MRN's upper bound.
+    #[arg(long)]
+    pub oracle_mask: bool,
 }
 
 /// What `eval` and `robustness` score: a checkpoint on one split of a dataset.
@@ -150,12 +157,18 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         batch,
         ..
     } = args.input.open(&device)?;
-    let scores = evaluate(
+    let initial_mask = if args.oracle_mask {
+        InitialMask::Oracle
+    } else {
+        InitialMask::Predicted
+    };
+    let scores = evaluate_with(
         &model,
         std::sync::Arc::new(dataset),
         batch,
         &device,
         &mut NoEvents,
+        initial_mask,
     )
     .with_context(|| format!("evaluating {}", path.display()))?;
 
@@ -187,6 +200,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "{:<14}{:>10.4}{:>10.4}\n",
         "mIoU", c.ssc.miou, f.ssc.miou
     ));
+    out.push_str(&mask_report_text(&scores.mask));
     use std::io::Write;
     std::io::stdout().write_all(out.as_bytes())?;
     if let Some(json_path) = &args.json {
@@ -195,6 +209,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "final": scores.r#final,
             "fps": scores.fps,
             "samples": scores.samples,
+            "mask": scores.mask,
+            "initial_mask": if args.oracle_mask { "oracle" } else { "predicted" },
             "checkpoint": path,
             "split": format!("{:?}", args.input.split).to_lowercase(),
         });

@@ -14,10 +14,13 @@ use monomrn::infer::{
     CameraPlacement, DepthFormat, Prediction, PreparedInput, default_placement, load_checkpoint,
     prepare_input, read_depth, read_pose, run_inference,
 };
+use monomrn::loss::GridOccupancy;
 use ssc_core::camera::Intrinsics;
 use ssc_core::export::{ExportCamera, SceneExport, write_scene};
 use ssc_core::labels::{LabelSet, kitti_learning_map_inv};
 use ssc_core::metrics::{MetricReport, SscMetrics};
+
+use crate::output::mask_report_text;
 
 /// Name of the label grid written by `infer` and `demo`.
 pub const PREDICTION_NPY: &str = "prediction.npy";
@@ -176,6 +179,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     if let Some(gt) = &gt {
         print_scores(&config, &prediction, gt)?;
     }
+    print_masks(&config, &prediction, gt.as_deref())?;
     print_report(
         &[
             ("load checkpoint", load_s),
@@ -376,6 +380,27 @@ pub fn score(config: &MonoMrnConfig, labels: &[u8], gt: &[u8]) -> anyhow::Result
     Ok(m.report(&label_set(config).class_names))
 }
 
+/// Prints the masks' statistics, against `gt` (evaluation-grid labels) when given.
+pub fn print_masks(
+    config: &MonoMrnConfig,
+    prediction: &Prediction,
+    gt: Option<&[u8]>,
+) -> anyhow::Result<()> {
+    let truth = match gt {
+        Some(gt) => {
+            let f = config.grid.eval_upsample;
+            let [x, y, z] = config.grid.dims.map(|d| d * f);
+            Some(GridOccupancy::from_labels(gt, [1, x, y, z], f)?)
+        }
+        None => None,
+    };
+    print!(
+        "{}",
+        mask_report_text(&prediction.mask_report(truth.as_ref()))
+    );
+    Ok(())
+}
+
 /// Prints the scores of the coarse and final outputs.
 pub fn print_scores(
     config: &MonoMrnConfig,
@@ -415,16 +440,12 @@ pub fn print_report(
         "encoder + coarse + heads + masks",
         1e3 * t.coarse_and_heads_s
     );
-    for (i, (s, active)) in t
-        .mrn_steps_s
-        .iter()
-        .zip(&prediction.mrn_active_voxels)
-        .enumerate()
-    {
+    for (i, (s, step)) in t.mrn_steps_s.iter().zip(&prediction.gru_steps).enumerate() {
         println!(
-            "    {:<30} {:>9.1} ms  ({active} active voxels)",
+            "    {:<30} {:>9.1} ms  ({} active voxels)",
             format!("MRN step y{}", i + 1),
-            1e3 * s
+            1e3 * s,
+            step.active
         );
     }
     println!("  {:<32} {:>9.1} ms", "arg-max to labels", 1e3 * t.argmax_s);

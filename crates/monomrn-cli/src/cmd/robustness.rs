@@ -167,6 +167,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     "severity": c.severity(),
                     "coarse": c.scores.coarse,
                     "final": c.scores.r#final,
+                    "mask": c.scores.mask,
                 })
             })
             .collect();
@@ -206,8 +207,16 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 fn table(conditions: &[Condition], samples: usize, split: SplitArg) -> String {
     let mut out = format!("{samples} samples of {split:?}\n");
     out.push_str(&format!(
-        "{:<22}{:>9}{:>11}{:>11}{:>11}{:>11}\n",
-        "condition", "severity", "SC coarse", "SC final", "mIoU crs", "mIoU fin"
+        "{:<22}{:>9}{:>11}{:>11}{:>11}{:>11}{:>10}{:>10}{:>11}\n",
+        "condition",
+        "severity",
+        "SC coarse",
+        "SC final",
+        "mIoU crs",
+        "mIoU fin",
+        "m0 cov",
+        "m0 IoU",
+        "GRU GMAC"
     ));
     let pct = |r: &MetricReport| (100.0 * r.completion.iou, 100.0 * r.ssc.miou);
     for c in conditions {
@@ -216,9 +225,13 @@ fn table(conditions: &[Condition], samples: usize, split: SplitArg) -> String {
         let sev = c
             .severity()
             .map_or_else(|| "-".to_owned(), |s| s.to_string());
+        let mask = &c.scores.mask;
         out.push_str(&format!(
-            "{:<22}{sev:>9}{sc0:>11.2}{sc1:>11.2}{m0:>11.2}{m1:>11.2}\n",
-            c.label()
+            "{:<22}{sev:>9}{sc0:>11.2}{sc1:>11.2}{m0:>11.2}{m1:>11.2}{:>10.2}{:>10.2}{:>11.3}\n",
+            c.label(),
+            100.0 * mask.m0.coverage,
+            100.0 * mask.m0.iou.unwrap_or(0.0),
+            mask.gru_macs() / 1e9,
         ));
     }
     out

@@ -12,17 +12,19 @@
 //! averaged over the voxels whose ground truth is known. The mask ground truth is occupancy ("summing over all
 //! non-empty classes"), pooled to the model grid when the logits are upsampled for evaluation.
 //!
-//! `L_scal` is applied to the final prediction only (Eq. 9 and DESIGN.md §4), and so is MonoScene's frustum
-//! proportion loss when `train.frustum_loss` adds it (it is not part of Eq. 9).
+//! `L_scal` (Eq. 9 does not say on which predictions) acts on the final prediction only
+//! ([`ScalOutputs::Final`], MonoScene's single output) or on every `y_i` with the step weights of `L_MSSC`
+//! ([`ScalOutputs::Sequence`]). MonoScene's frustum proportion loss, when `train.frustum_loss` adds it (it is
+//! not part of Eq. 9), acts on the final prediction.
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 
 use super::{
-    FrustumTarget, IGNORE_LABEL, LossError, SscTarget, ce_ssc_loss, frustum_proportion_loss,
+    FrustumTarget, GridOccupancy, LossError, SscTarget, ce_ssc_loss, frustum_proportion_loss,
     geo_scal_loss, sem_scal_loss,
 };
-use crate::config::{MonoMrnConfig, SequenceWeighting};
+use crate::config::{MonoMrnConfig, ScalOutputs, SequenceWeighting};
 use crate::model::{EMPTY_CHANNEL, MonoMrnOutput, OCCUPIED_CHANNEL};
 
 /// Weights of a sequence of `count` predictions (index 0 = first), `count = N + 1` for `y0..yN`.
@@ -83,9 +85,8 @@ pub struct MaskTarget {
 }
 
 impl MaskTarget {
-    /// Pools labels `[batch, X, Y, Z]` (evaluation grid) by the integer `factor` per axis: a block is occupied if
-    /// any voxel holds a class `1..`, empty if none does and some voxel is empty, unknown if all are 255
-    /// (LMSCNet's majority-pooling rule restricted to occupancy). `factor = 1` keeps the grid.
+    /// Pools labels `[batch, X, Y, Z]` (evaluation grid) by the integer `factor` per axis with
+    /// [`GridOccupancy::from_labels`]'s rule.
     ///
     /// # Errors
     /// [`LossError::LabelCount`] if `labels` does not match `dims` or `dims` is not divisible by `factor`.
@@ -95,45 +96,32 @@ impl MaskTarget {
         factor: usize,
         device: &Device,
     ) -> Result<Self, LossError> {
-        let [batch, x, y, z] = dims;
-        let count_error = || LossError::LabelCount {
-            expected: batch * x * y * z,
-            actual: labels.len(),
-            dims,
+        Ok(Self::from_occupancy(
+            &GridOccupancy::from_labels(labels, dims, factor)?,
+            device,
+        ))
+    }
+
+    /// The loss's tensors of a pooled occupancy.
+    pub fn from_occupancy(occupancy: &GridOccupancy, device: &Device) -> Self {
+        let as_float = |v: &[bool]| {
+            v.iter()
+                .map(|&b| f32::from(u8::from(b)))
+                .collect::<Vec<_>>()
         };
-        if labels.len() != batch * x * y * z
-            || factor == 0
-            || x % factor + y % factor + z % factor != 0
-        {
-            return Err(count_error());
-        }
-        let [mx, my, mz] = [x / factor, y / factor, z / factor];
-        let mut occupied = vec![0.0f32; batch * mx * my * mz];
-        let mut valid = vec![0.0f32; batch * mx * my * mz];
-        for b in 0..batch {
-            for (i, j, k) in
-                (0..x).flat_map(|i| (0..y).flat_map(move |j| (0..z).map(move |k| (i, j, k))))
-            {
-                let label = labels[((b * x + i) * y + j) * z + k];
-                if label == IGNORE_LABEL {
-                    continue;
-                }
-                let m = ((b * mx + i / factor) * my + j / factor) * mz + k / factor;
-                valid[m] = 1.0;
-                if label != 0 {
-                    occupied[m] = 1.0;
-                }
-            }
-        }
-        let num_occupied = occupied.iter().filter(|&&o| o > 0.0).count() as u64;
-        let num_valid = valid.iter().filter(|&&v| v > 0.0).count() as u64;
-        let shape = [batch, 1, mx, my, mz];
-        Ok(Self {
-            occupied: Tensor::from_data(TensorData::new(occupied, shape), device),
-            valid: Tensor::from_data(TensorData::new(valid, shape), device),
+        let num_occupied = occupancy.occupied.iter().filter(|&&o| o).count() as u64;
+        let num_valid = occupancy.valid.iter().filter(|&&v| v).count() as u64;
+        let [b, x, y, z] = occupancy.dims;
+        let shape = [b, 1, x, y, z];
+        Self {
+            occupied: Tensor::from_data(
+                TensorData::new(as_float(&occupancy.occupied), shape),
+                device,
+            ),
+            valid: Tensor::from_data(TensorData::new(as_float(&occupancy.valid), shape), device),
             num_occupied,
             num_empty: num_valid - num_occupied,
-        })
+        }
     }
 }
 
@@ -205,8 +193,10 @@ pub struct SequenceLossConfig {
     pub weighting: SequenceWeighting,
     /// Sequential mask loss on.
     pub mask_loss: bool,
-    /// Scene-class affinity loss (sem + geo on the final prediction) on.
+    /// Scene-class affinity loss (sem + geo) on.
     pub scal_loss: bool,
+    /// The predictions it acts on.
+    pub scal_outputs: ScalOutputs,
     /// `S` of MonoScene's `S x S` frustum proportion loss on the final prediction; `None` = off.
     pub frustum_size: Option<usize>,
     /// Whether `mask_logits` starts with the updater's output on `y0` (mask initialisation off); that entry
@@ -217,20 +207,14 @@ pub struct SequenceLossConfig {
 impl SequenceLossConfig {
     /// The paper's objective for a model config (class weights from the dataset kind).
     pub fn from_config(config: &MonoMrnConfig) -> Self {
-        let class_weights = match config.dataset.kind {
-            crate::config::DatasetKind::Nyu => ssc_core::labels::NYU_CLASS_WEIGHTS.to_vec(),
-            crate::config::DatasetKind::Kitti => ssc_core::labels::kitti_class_weights_f64()
-                .iter()
-                .map(|&w| w as f32)
-                .collect(),
-        };
         Self {
-            class_weights,
+            class_weights: config.ce_class_weights(),
             gamma_ssc: config.train.gamma_ssc,
             gamma_mask: config.train.gamma_mask,
             weighting: config.train.sequence_weighting,
             mask_loss: config.mask.loss,
             scal_loss: config.train.scal_loss,
+            scal_outputs: config.train.scal_outputs,
             frustum_size: config
                 .train
                 .frustum_loss
@@ -283,9 +267,20 @@ pub fn monomrn_loss(
         ),
         _ => None,
     };
-    let scal = config.scal_loss.then(|| {
-        let y_n = output.final_logits().clone();
-        sem_scal_loss(y_n.clone(), target) + geo_scal_loss(y_n, target)
+    let scal_of =
+        |y: &Tensor<5>| sem_scal_loss(y.clone(), target) + geo_scal_loss(y.clone(), target);
+    let scal = config.scal_loss.then(|| match config.scal_outputs {
+        ScalOutputs::Final => scal_of(output.final_logits()),
+        ScalOutputs::Sequence => {
+            let weights = step_weights(output.logits.len(), config.gamma_ssc, config.weighting);
+            output
+                .logits
+                .iter()
+                .zip(weights)
+                .map(|(y, w)| scal_of(y).mul_scalar(w))
+                .reduce(|a, b| a + b)
+                .expect("forward always produces y0")
+        }
     });
     let frustum = match (config.frustum_size, frustum_target) {
         (Some(_), Some(t)) => frustum_proportion_loss(output.final_logits().clone(), t),
@@ -381,6 +376,60 @@ mod tests {
         let expected = -(2.0 * sig(-1.0).ln() + 2.0 * sig(1.0).ln()) / 3.0;
         let loss = mask_wbce_loss(logits, &t).into_scalar::<f32>() as f64;
         assert!((loss - expected).abs() < 1e-6, "{loss} vs {expected}");
+    }
+
+    /// `L_scal` on the sequence is `Σ w_i scal(y_i)` with the CE's step weights (0.8, 1 for two outputs), and on
+    /// the final output only `scal(y_1)`; the other terms do not change.
+    #[test]
+    fn scal_on_every_output_uses_the_sequence_weights() {
+        let device = Device::flex();
+        let labels = [1u8, 0, 2, 255, 0, 1];
+        let target = SscTarget::from_labels(&labels, [1, 1, 2, 3], 3, &device).unwrap();
+        let logits = |v: [f32; 18]| {
+            Tensor::<5>::from_data(TensorData::new(v.to_vec(), [1, 3, 1, 2, 3]), &device)
+        };
+        let y0 = logits([
+            0.1, 0.5, -0.3, 0.2, 0.9, 0.0, 0.4, -0.2, 0.3, 0.7, 0.1, -0.5, 0.2, 0.3, 0.6, -0.1,
+            0.0, 0.8,
+        ]);
+        let y1 = logits([
+            1.0, -0.5, 0.2, 0.3, 0.1, 0.4, -0.6, 0.9, 0.5, 0.2, -0.3, 0.7, 0.0, 0.6, -0.2, 0.8,
+            0.1, -0.4,
+        ]);
+        let output = MonoMrnOutput {
+            logits: vec![y0.clone(), y1.clone()],
+            mask_logits: vec![],
+            masks: vec![],
+            depth_m: Tensor::zeros([1, 1, 1], &device),
+            depth_predicted: false,
+        };
+        let mut config = SequenceLossConfig {
+            class_weights: vec![0.05, 1.0, 1.0],
+            gamma_ssc: 0.8,
+            gamma_mask: 0.6,
+            weighting: SequenceWeighting::FinalHeaviest,
+            mask_loss: false,
+            scal_loss: true,
+            scal_outputs: ScalOutputs::Final,
+            frustum_size: None,
+            mask_logits_include_m0: false,
+        };
+        let value = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+        let scal = |y: &Tensor<5>| {
+            value(&(sem_scal_loss(y.clone(), &target) + geo_scal_loss(y.clone(), &target)))
+        };
+        let final_only = monomrn_loss(&output, &target, None, None, &config).unwrap();
+        assert!((value(final_only.scal.as_ref().unwrap()) - scal(&y1)).abs() < 1e-5);
+        config.scal_outputs = ScalOutputs::Sequence;
+        let sequence = monomrn_loss(&output, &target, None, None, &config).unwrap();
+        let want = 0.8 * scal(&y0) + scal(&y1);
+        assert!(
+            (value(sequence.scal.as_ref().unwrap()) - want).abs() < 1e-5,
+            "{want}"
+        );
+        assert_eq!(value(&sequence.mssc), value(&final_only.mssc));
+        let total = value(&sequence.mssc) + want;
+        assert!((value(&sequence.total) - total).abs() < 1e-4);
     }
 
     #[test]

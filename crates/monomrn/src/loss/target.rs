@@ -7,6 +7,70 @@ use super::LossError;
 /// The ignore label of both datasets (ssc-data-spec §1a, §1b): voxels with this label count nowhere.
 pub const IGNORE_LABEL: u8 = 255;
 
+/// Ground-truth occupancy of a batch on the model grid, host side: what the mask loss is trained on and what
+/// the mask statistics ([`crate::mask_stats`]) score the masks against.
+///
+/// Labels at the evaluation grid are pooled by an integer `factor` per axis: a block is occupied if any voxel
+/// holds a class `1..`, known (`valid`) unless every voxel is 255 (LMSCNet's majority-pooling rule restricted
+/// to occupancy). `factor = 1` keeps the grid.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct GridOccupancy {
+    /// `[batch, X, Y, Z]` of the model grid.
+    pub dims: [usize; 4],
+    /// Occupied blocks, C order.
+    pub occupied: Vec<bool>,
+    /// Blocks whose ground truth is known, C order.
+    pub valid: Vec<bool>,
+}
+
+impl GridOccupancy {
+    /// Pools C-order labels `[batch, X, Y, Z]` (evaluation grid) by `factor`.
+    ///
+    /// # Errors
+    /// [`LossError::LabelCount`] if `labels` does not match `dims` or `dims` is not divisible by `factor`.
+    pub fn from_labels(labels: &[u8], dims: [usize; 4], factor: usize) -> Result<Self, LossError> {
+        let [batch, x, y, z] = dims;
+        if labels.len() != batch * x * y * z
+            || factor == 0
+            || x % factor + y % factor + z % factor != 0
+        {
+            return Err(LossError::LabelCount {
+                expected: batch * x * y * z,
+                actual: labels.len(),
+                dims,
+            });
+        }
+        let [mx, my, mz] = [x / factor, y / factor, z / factor];
+        let mut occupied = vec![false; batch * mx * my * mz];
+        let mut valid = vec![false; batch * mx * my * mz];
+        for (i, &label) in labels.iter().enumerate() {
+            if label == IGNORE_LABEL {
+                continue;
+            }
+            let (k, rest) = (i % z, i / z);
+            let (j, rest) = (rest % y, rest / y);
+            let (ii, b) = (rest % x, rest / x);
+            let m = ((b * mx + ii / factor) * my + j / factor) * mz + k / factor;
+            valid[m] = true;
+            occupied[m] |= label != 0;
+        }
+        Ok(Self {
+            dims: [batch, mx, my, mz],
+            occupied,
+            valid,
+        })
+    }
+
+    /// The occupied voxels as a mask `[batch, 1, X, Y, Z]` (the oracle m0).
+    pub fn occupied_mask(&self, device: &Device) -> Tensor<5, Bool> {
+        let [b, x, y, z] = self.dims;
+        Tensor::from_data(
+            TensorData::new(self.occupied.clone(), [b, 1, x, y, z]),
+            device,
+        )
+    }
+}
+
 /// Labels of one batch, prepared on the host once and shared by every loss term.
 ///
 /// # Invariants

@@ -63,6 +63,18 @@ impl MaskUpdater {
     }
 }
 
+/// `logits - ln w`, channel by channel: the logits of the unweighted class posterior when `logits` were
+/// trained with a CE whose class `c` weighs `w_c` (its optimum is `p_c ∝ w_c π_c`).
+///
+/// # Shapes
+/// `logits`: `[b, classes, X, Y, Z]`, `class_weights`: `classes` positive weights -> like `logits`.
+pub fn prior_corrected(logits: Tensor<5>, class_weights: &[f32]) -> Tensor<5> {
+    let c = class_weights.len();
+    let log_w: Vec<f32> = class_weights.iter().map(|w| w.ln()).collect();
+    let log_w = Tensor::<1>::from_data(TensorData::new(log_w, [c]), &logits.device());
+    logits - log_w.reshape([1, c, 1, 1, 1])
+}
+
 /// m0 = [1 - P(y = 0) >= threshold] (Eq. 5).
 ///
 /// # Shapes
@@ -223,6 +235,34 @@ mod tests {
             .try_to_vec::<bool>()
             .unwrap();
         assert_eq!(m, vec![true, false]);
+    }
+
+    /// NYU's empty weight 0.05: logits (0, 0) give P(empty) = 0.5 as trained and, with the weights divided
+    /// out, 20 / 21 (empty) against 1 / 21: occupancy 0.048 < 0.6, out of the mask. (ln 0.05, 0) -> P(empty)
+    /// = 1/21 as trained, 1/2 corrected.
+    #[test]
+    fn prior_correction_divides_the_class_weights_out() {
+        let device = Device::flex();
+        let logits = Tensor::<5>::from_data(
+            TensorData::new(vec![0.0f32, 0.05f32.ln(), 0.0, 0.0], [1, 2, 2, 1, 1]),
+            &device,
+        );
+        let p = softmax(prior_corrected(logits.clone(), &[0.05, 1.0]), 1)
+            .narrow(1, 0, 1)
+            .to_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert!(
+            (p[0] - 20.0 / 21.0).abs() < 1e-6 && (p[1] - 0.5).abs() < 1e-6,
+            "{p:?}"
+        );
+        let m = initial_mask(prior_corrected(logits.clone(), &[0.05, 1.0]), 0.6);
+        assert_eq!(
+            m.to_data().try_to_vec::<bool>().unwrap(),
+            vec![false, false]
+        );
+        let m = initial_mask(logits, 0.6);
+        assert_eq!(m.to_data().try_to_vec::<bool>().unwrap(), vec![false, true]);
     }
 
     /// The updater keeps odd grids.

@@ -8,12 +8,12 @@ use super::coarse::{CoarseNet, MsscHead};
 use super::depth::DepthHead;
 use super::encoder::ImageEncoder;
 use super::io::{MonoMrnOutput, SceneBatch};
-use super::mask_updater::{MaskUpdater, argmax_mask, initial_mask, update_mask};
+use super::mask_updater::{MaskUpdater, argmax_mask, initial_mask, prior_corrected, update_mask};
 use super::ms_gru::{GruStepStats, MsGru, StepOptions};
 use super::projection::{distance_attention_weights, sight_projection, surface_projection};
 use super::resample::upsample_trilinear;
 use super::weights::{LoadReport, WeightsError, load_torchvision_resnet};
-use crate::config::{DepthSource, MonoMrnConfig, ProjectionKind, WeightSharing};
+use crate::config::{DepthSource, InitProbability, MonoMrnConfig, ProjectionKind, WeightSharing};
 
 /// Errors of checking a batch against the model.
 #[derive(Debug, thiserror::Error)]
@@ -239,23 +239,33 @@ impl MonoMrn {
                 ProjectionKind::Surface => x_surface,
                 ProjectionKind::Sight => sight_projection(features, stride, geometry),
                 ProjectionKind::DistanceAttention => {
-                    let w =
-                        distance_attention_weights(depth_m.clone(), geometry, c.depth.rms_error_m);
+                    let w = distance_attention_weights(
+                        depth_m.clone(),
+                        geometry,
+                        c.depth.rms_error_m,
+                        c.projection.dap_front,
+                    );
                     sight_projection(features, stride, geometry) * w
                 }
             };
             // x is computed once and fed to every iteration (DESIGN.md §4).
             let x = input_aic.forward(projected);
 
+            let updater_input = |y: Tensor<5>| if c.mask.detach_input { y.detach() } else { y };
             let mut mask = if let Some(m0) = given_mask {
                 let [b, _, _, _, _] = y0.dims();
                 let [gx, gy, gz] = c.grid.dims;
                 assert_eq!(m0.dims(), [b, 1, gx, gy, gz], "initial mask shape");
                 m0
             } else if c.mask.init {
-                initial_mask(y0.clone().detach(), c.mask.threshold)
+                let y0 = y0.clone().detach();
+                let y0 = match c.mask.init_probability {
+                    InitProbability::AsTrained => y0,
+                    InitProbability::PriorCorrected => prior_corrected(y0, &c.ce_class_weights()),
+                };
+                initial_mask(y0, c.mask.threshold)
             } else {
-                let ml = self.updater().forward(y0);
+                let ml = self.updater().forward(updater_input(y0));
                 let m = argmax_mask(ml.clone().detach());
                 mask_logits.push(ml);
                 m
@@ -276,7 +286,7 @@ impl MonoMrn {
                 h = h_t;
                 let y_t = self.head.forward(h.clone());
                 if let Some(updater) = &self.mask_updater {
-                    let ml = updater.forward(y_t.clone());
+                    let ml = updater.forward(updater_input(y_t.clone()));
                     if c.mask.update {
                         mask = update_mask(mask, ml.clone(), k).0;
                     }
@@ -400,13 +410,19 @@ mod tests {
         device.seed(42);
         let c = tiny();
         let mut model = MonoMrn::init(&c, &device);
+        keep_attention_alive(&mut model, &device);
+        let out = model.forward(&batch(&c, 1, &device));
+        assert_every_parameter_gets_a_gradient(&model, all_outputs_loss(&out));
+    }
+
+    /// A squeeze bias of 10 keeps the 4 ReLU units of the coarse channel attention alive whatever the init
+    /// (see [`synth_tiny_backward_reaches_every_parameter`]).
+    fn keep_attention_alive(model: &mut MonoMrn, device: &Device) {
         let squeeze = &mut model.coarse.attention.squeeze;
         let hidden = squeeze.weight.dims()[1];
         squeeze.bias = Some(burn::module::Param::from_tensor(
-            Tensor::<1>::ones([hidden], &device).mul_scalar(10.0),
+            Tensor::<1>::ones([hidden], device).mul_scalar(10.0),
         ));
-        let out = model.forward(&batch(&c, 1, &device));
-        assert_every_parameter_gets_a_gradient(&model, all_outputs_loss(&out));
     }
 
     /// The depth head variant runs without a given depth map and its loss trains the head.
@@ -415,7 +431,8 @@ mod tests {
         let device = Device::flex().autodiff();
         let mut c = tiny();
         c.depth.source = DepthSource::Head;
-        let model = MonoMrn::init(&c, &device);
+        let mut model = MonoMrn::init(&c, &device);
+        keep_attention_alive(&mut model, &device);
         let mut b = batch(&c, 1, &device);
         let gt = b.depth_m.take().unwrap();
         let out = model.forward(&b);
@@ -423,6 +440,48 @@ mod tests {
         let loss =
             all_outputs_loss(&out) + crate::model::depth::depth_loss(out.depth_m.clone(), gt);
         assert_every_parameter_gets_a_gradient(&model, loss);
+    }
+
+    /// With `mask.detach_input` the mask updater's loss reaches the updater but not the MSSC head it reads
+    /// from; without it, it reaches both.
+    #[test]
+    fn detached_updater_input_keeps_the_mask_loss_off_the_head() {
+        use crate::model::stats::TensorInfo;
+        let device = Device::flex().autodiff();
+        for detach in [true, false] {
+            let mut c = tiny();
+            c.mask.detach_input = detach;
+            c.mask.init = true;
+            let model = MonoMrn::init(&c, &device);
+            let out = model.forward(&batch(&c, 1, &device));
+            let mask_loss = out
+                .mask_logits
+                .iter()
+                .map(|m| m.clone().powf_scalar(2.0).mean())
+                .reduce(|a, b| a + b)
+                .unwrap();
+            let grads = mask_loss.backward();
+            let head = model
+                .head
+                .fc2
+                .weight
+                .val()
+                .grad_abs_sum(&grads)
+                .unwrap_or(0.0);
+            let updater = model
+                .updater()
+                .conv2
+                .weight
+                .val()
+                .grad_abs_sum(&grads)
+                .unwrap_or(0.0);
+            assert!(updater > 0.0, "detach = {detach}: the updater learns");
+            assert_eq!(
+                head > 0.0,
+                !detach,
+                "detach = {detach}: head gradient {head}"
+            );
+        }
     }
 
     /// Every ablation switch builds and runs with the expected number of outputs.

@@ -10,6 +10,7 @@ use burn::prelude::*;
 use burn::tensor::IndexingUpdateOp;
 
 use super::io::SceneGeometry;
+use crate::config::DapFront;
 
 /// Where each voxel reads the feature map, as flat cell indices `cy * w + cx`, `h * w` (a zero column) for
 /// out-of-FOV voxels. Cells are clamped into the map (a map of size floor(H / s) can miss the last row or
@@ -158,9 +159,10 @@ pub const MISSING_DEPTH_WEIGHT: f32 = 0.5;
 
 /// The distance attention w_d of every voxel (Eq. 6, with DESIGN.md §4's reading): with `d` the voxel centre's
 /// camera depth and `d'` the depth map at its pixel,
-/// `1 / (d - d' + 1)` behind the surface, `1` at the surface (`|d - d'| <= voxel_size / 2`), `0.5` within `delta`
-/// in front of it, `0` further in front (observed free space); `0` outside the FOV, [`MISSING_DEPTH_WEIGHT`]
-/// where `d'` is missing.
+/// `1 / (d - d' + 1)` behind the surface, `1` at the surface (`|d - d'| <= voxel_size / 2`); in front of it
+/// ([`DapFront::WithinDelta`]) `0.5` within `delta` and `0` further in front (observed free space), or
+/// ([`DapFront::AsPrinted`]) `0.5` wherever `d > delta`; `0` outside the FOV, [`MISSING_DEPTH_WEIGHT`] where
+/// `d'` is missing.
 ///
 /// # Shapes
 /// `depth_m`: `[batch, H, W]` at the geometry's image size -> `[batch, 1, X, Y, Z]`.
@@ -168,6 +170,7 @@ pub fn distance_attention_weights(
     depth_m: Tensor<3>,
     geometry: &[SceneGeometry],
     delta_m: f32,
+    front: DapFront,
 ) -> Tensor<5> {
     let [b, dh, dw] = depth_m.dims();
     assert_eq!(geometry.len(), b, "one geometry per sample");
@@ -201,16 +204,17 @@ pub fn distance_attention_weights(
                 Tensor::<1>::from_data(TensorData::new(g.voxel_depth_m.clone(), [n]), &device);
             let fov =
                 Tensor::<1, Bool>::from_data(TensorData::new(g.voxel_in_fov.clone(), [n]), &device);
-            let diff = d_voxel - d_surface.clone();
+            let diff = d_voxel.clone() - d_surface.clone();
             // Behind: 1 / (diff + 1); clamp first so the unused branch never divides by zero (its gradient is
             // masked, but 0 * inf would still be NaN).
             let behind = (diff.clone().clamp_min(0.0) + 1.0).recip();
             let ones = Tensor::<1>::ones([n], &device);
             let w = ones.clone().mul_scalar(0.0);
-            let w = w.mask_where(
-                diff.clone().greater_elem(-delta_m),
-                ones.clone().mul_scalar(0.5),
-            );
+            let front_half = match front {
+                DapFront::WithinDelta => diff.clone().greater_elem(-delta_m),
+                DapFront::AsPrinted => d_voxel.greater_elem(delta_m),
+            };
+            let w = w.mask_where(front_half, ones.clone().mul_scalar(0.5));
             let w = w.mask_where(diff.clone().greater_elem(half_voxel), behind);
             let w = w.mask_where(diff.abs().lower_equal_elem(half_voxel), ones.clone());
             let w = w.mask_where(
@@ -337,16 +341,36 @@ mod tests {
         .unwrap();
         assert!(g.voxel_in_fov.iter().all(|&f| f));
         let depth = Tensor::<3>::from_data(TensorData::new(vec![2.0f32], [1, 1, 1]), &device);
-        let w = distance_attention_weights(depth, &[g.clone()], 0.8)
-            .to_data()
-            .try_to_vec::<f32>()
-            .unwrap();
+        let weights = |front| {
+            distance_attention_weights(depth.clone(), &[g.clone()], 0.8, front)
+                .to_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+        };
+        let w = weights(DapFront::WithinDelta);
         let want = [0.0, 0.0, 0.5, 1.0, 1.0, 1.0 / 1.75, 1.0 / 2.25, 1.0 / 2.75];
         for (a, b) in w.iter().zip(want) {
             assert!((a - b).abs() < 1e-6, "{w:?}");
         }
+        // As printed, 0.5 for every voxel in front farther than delta = 0.8 from the camera: z = 1.25 only
+        // (z = 0.25, 0.75 are closer than delta).
+        let w = weights(DapFront::AsPrinted);
+        let want = [0.0, 0.0, 0.5, 1.0, 1.0, 1.0 / 1.75, 1.0 / 2.25, 1.0 / 2.75];
+        for (a, b) in w.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{w:?}");
+        }
+        let w = distance_attention_weights(depth.clone(), &[g.clone()], 0.1, DapFront::AsPrinted)
+            .to_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_eq!(&w[..3], &[0.5, 0.5, 0.5], "{w:?}");
+        let w = distance_attention_weights(depth.clone(), &[g.clone()], 0.1, DapFront::WithinDelta)
+            .to_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_eq!(&w[..3], &[0.0, 0.0, 0.0], "{w:?}");
         let missing = Tensor::<3>::zeros([1, 1, 1], &device);
-        let w = distance_attention_weights(missing, &[g], 0.8)
+        let w = distance_attention_weights(missing, &[g], 0.8, DapFront::WithinDelta)
             .to_data()
             .try_to_vec::<f32>()
             .unwrap();

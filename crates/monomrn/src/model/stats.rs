@@ -334,32 +334,16 @@ pub fn model_stats(
     })
 }
 
-/// Occupancy of the model grid from labels at the evaluation resolution (C order over the eval grid): a model
-/// voxel is occupied when any of its `f^3` evaluation voxels holds a class (1..=254; 0 empty, 255 unknown).
+/// Occupancy of the model grid from one sample's labels at the evaluation resolution (C order over the eval
+/// grid), pooled by [`crate::loss::GridOccupancy`]'s rule.
 ///
 /// # Panics
 /// If `labels.len()` is not the evaluation grid's size (a caller bug; check the file first).
 pub fn occupancy_from_labels(labels: &[u8], model_dims: [usize; 3], factor: usize) -> Vec<bool> {
-    let e = model_dims.map(|d| d * factor);
-    assert_eq!(
-        labels.len(),
-        vol(e),
-        "labels must cover the evaluation grid"
-    );
-    let mut occ = vec![false; vol(model_dims)];
-    for i in 0..e[0] {
-        for j in 0..e[1] {
-            for k in 0..e[2] {
-                let l = labels[(i * e[1] + j) * e[2] + k];
-                if l != 0 && l != 255 {
-                    let m =
-                        ((i / factor) * model_dims[1] + j / factor) * model_dims[2] + k / factor;
-                    occ[m] = true;
-                }
-            }
-        }
-    }
-    occ
+    let [x, y, z] = model_dims.map(|d| d * factor);
+    crate::loss::GridOccupancy::from_labels(labels, [1, x, y, z], factor)
+        .expect("labels must cover the evaluation grid")
+        .occupied
 }
 
 #[cfg(test)]

@@ -1,6 +1,6 @@
 //! Evaluation with MonoScene's protocol (ssc-data-spec §1d, `ssc_core::metrics`): every voxel with a label
 //! other than 255 counts, counts accumulate over the split; the coarse `y0` and the final `yN` are scored side
-//! by side.
+//! by side, with the masks' statistics ([`crate::mask_stats`]).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -11,6 +11,8 @@ use ssc_core::metrics::SscMetrics;
 use super::TrainError;
 use super::events::{EvalScores, TrainEvents};
 use crate::data::{Prefetcher, SscDataset};
+use crate::loss::GridOccupancy;
+use crate::mask_stats::MaskStats;
 use crate::model::MonoMrn;
 
 /// Per-voxel argmax over the class axis, as labels.
@@ -26,6 +28,16 @@ pub fn argmax_labels(logits: Tensor<5>) -> Vec<u8> {
         .unwrap_or_else(|_| data.iter::<i64>().map(|v| v as u8).collect())
 }
 
+/// Where the MRN's initial mask comes from during an evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InitialMask {
+    /// The model's own m0 (Eq. 5, or the updater without mask initialisation).
+    #[default]
+    Predicted,
+    /// The ground-truth occupancy of the model grid: the MRN's upper bound for given weights.
+    Oracle,
+}
+
 /// Runs `model` (in validation mode, on a device without autodiff) over `dataset`, `batch_size` samples at a
 /// time, the next batch loading while the current one runs.
 ///
@@ -39,6 +51,28 @@ pub fn evaluate(
     device: &Device,
     events: &mut dyn TrainEvents,
 ) -> Result<EvalScores, TrainError> {
+    evaluate_with(
+        model,
+        dataset,
+        batch_size,
+        device,
+        events,
+        InitialMask::Predicted,
+    )
+}
+
+/// [`evaluate`] with the initial mask taken from `initial_mask`.
+///
+/// # Errors
+/// As [`evaluate`].
+pub fn evaluate_with(
+    model: &MonoMrn,
+    dataset: Arc<SscDataset>,
+    batch_size: usize,
+    device: &Device,
+    events: &mut dyn TrainEvents,
+    initial_mask: InitialMask,
+) -> Result<EvalScores, TrainError> {
     let config = model.config().clone();
     let classes = config.dataset.num_classes;
     let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
@@ -50,17 +84,22 @@ pub fn evaluate(
         .collect();
     let mut coarse = SscMetrics::new(classes);
     let mut final_ = SscMetrics::new(classes);
+    let mut masks = MaskStats::new();
     events.on_validation_start(n);
     let start = Instant::now();
     let mut done = 0;
     for batch in Prefetcher::new(dataset, batches, None, eval_dims) {
         let batch = batch?;
         let input = batch.to_scene_batch(device);
-        let out = model.forward(&input);
+        let truth =
+            GridOccupancy::from_labels(&batch.labels, batch.label_dims, config.grid.eval_upsample)?;
+        let given = (initial_mask == InitialMask::Oracle).then(|| truth.occupied_mask(device));
+        let (out, gru) = model.forward_with(&input, given);
         let y0 = argmax_labels(out.logits[0].clone());
         let y_n = argmax_labels(out.final_logits().clone());
         coarse.add_batch(&y0, &batch.labels)?;
         final_.add_batch(&y_n, &batch.labels)?;
+        masks.add_batch(&out.masks, &gru, Some(&truth));
         done += batch.len();
         events.on_validation_progress(done, n);
     }
@@ -71,6 +110,7 @@ pub fn evaluate(
         r#final: final_.report(&names),
         samples: done,
         fps: done as f64 / seconds.max(1e-9),
+        mask: masks.report(),
     })
 }
 

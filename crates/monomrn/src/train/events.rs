@@ -5,6 +5,8 @@ use std::path::Path;
 
 use ssc_core::metrics::MetricReport;
 
+use crate::mask_stats::MaskReport;
+
 /// One optimizer step.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct StepReport {
@@ -34,6 +36,8 @@ pub struct StepReport {
     pub loss_depth: Option<f64>,
     /// Training throughput of this step (samples per second, data wait included).
     pub samples_per_s: f64,
+    /// The batch's masks against its ground truth, and the MRN steps' costs.
+    pub mask: MaskReport,
 }
 
 /// Validation scores of the coarse output `y0` and the final output `yN`.
@@ -47,6 +51,9 @@ pub struct EvalScores {
     pub samples: usize,
     /// Samples per second of the forward passes (data loading included).
     pub fps: f64,
+    /// What the masks covered and what the MRN steps cost on them.
+    #[serde(default)]
+    pub mask: MaskReport,
 }
 
 /// End of an epoch.

@@ -22,7 +22,8 @@ use super::plot::{ValPoint, write_plot};
 use super::schedule::PolyLr;
 use crate::config::{MonoMrnConfig, OptimizerKind};
 use crate::data::{DataError, Prefetcher, Split, SscDataset, epoch_order};
-use crate::loss::{MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
+use crate::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
+use crate::mask_stats::MaskStats;
 use crate::model::MonoMrn;
 
 /// The latest state of a run (continued by `--resume`).
@@ -390,19 +391,17 @@ pub fn train(
                     source,
                 })?;
             device.seed(step_seed(seed, pos.header.step));
-            let output = model.forward(&input);
+            let (output, gru) = model.forward_with_stats(&input);
             let target = SscTarget::from_labels(&host.labels, host.label_dims, classes, &device)?;
-            let mask_target = if loss_config.mask_loss && !output.mask_logits.is_empty() {
-                let f = config.grid.eval_upsample;
-                Some(MaskTarget::from_labels(
-                    &host.labels,
-                    host.label_dims,
-                    f,
-                    &device,
-                )?)
-            } else {
-                None
-            };
+            let occupancy = GridOccupancy::from_labels(
+                &host.labels,
+                host.label_dims,
+                config.grid.eval_upsample,
+            )?;
+            let mut mask_stats = MaskStats::new();
+            mask_stats.add_batch(&output.masks, &gru, Some(&occupancy));
+            let mask_target = (loss_config.mask_loss && !output.mask_logits.is_empty())
+                .then(|| MaskTarget::from_occupancy(&occupancy, &device));
             let frustum_target = match loss_config.frustum_size {
                 Some(size) => host.frustum_target(size, classes, &device).transpose()?,
                 None => None,
@@ -459,6 +458,7 @@ pub fn train(
                 loss_frustum: losses.frustum.as_ref().map(scalar),
                 loss_depth: depth.as_ref().map(scalar),
                 samples_per_s: host.len() as f64 / dt.max(1e-9),
+                mask: mask_stats.report(),
             };
             let mut line = serde_json::to_value(&report).unwrap_or_default();
             line["type"] = json!("step");
