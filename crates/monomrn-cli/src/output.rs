@@ -68,11 +68,7 @@ pub fn mask_report_text(report: &monomrn::mask_stats::MaskReport) -> String {
         if t > 0 {
             out.push_str(&quality(&format!("m{t}"), &s.mask));
         }
-        let fraction = if s.dense_macs > 0.0 {
-            100.0 * s.macs / s.dense_macs
-        } else {
-            0.0
-        };
+        let fraction = 100.0 * s.dense_fraction();
         out.push_str(&format!(
             "  step {:<3} on m{t}: {:.0} active, {:.0} candidate outputs, {:.3} GMACs ({fraction:.1}% of dense)\n",
             t + 1,

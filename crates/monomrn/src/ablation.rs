@@ -628,19 +628,12 @@ pub fn markdown_tables(results: &[VariantResult]) -> String {
             let rs: Vec<&VariantResult> =
                 of(id).into_iter().filter(|r| r.oracle.is_some()).collect();
             let n = rs.len();
-            let oracle = |r: &VariantResult| r.oracle.unwrap_or(r.r#final);
             out.push_str(&format!(
                 "| `{id}` | {n} | {} | {} | {} | {} |\n",
                 cell(stat(&rs, sc), n),
-                cell(
-                    mean_std(&rs.iter().map(|r| oracle(r).sc_iou).collect::<Vec<_>>()),
-                    n
-                ),
+                cell(stat(&rs, |r| r.oracle.map_or(0.0, |o| o.sc_iou)), n),
                 cell(stat(&rs, miou), n),
-                cell(
-                    mean_std(&rs.iter().map(|r| oracle(r).ssc_miou).collect::<Vec<_>>()),
-                    n
-                ),
+                cell(stat(&rs, |r| r.oracle.map_or(0.0, |o| o.ssc_miou)), n),
             ));
         }
         out.push('\n');

@@ -34,7 +34,7 @@ use ssc_core::grid::VoxelGrid;
 use crate::config::{ConfigError, DatasetKind, DepthSource, MonoMrnConfig};
 use crate::data::normalize_chw;
 use crate::loss::GridOccupancy;
-use crate::mask_stats::{MaskReport, MaskStats};
+use crate::mask_stats::{MaskReport, MaskStats, host_masks};
 use crate::model::geometry::standard_geometry;
 use crate::model::ms_gru::GruStepStats;
 use crate::model::{BatchError, GeometryError, MonoMrn, SceneBatch, SceneGeometry, model_grid};
@@ -559,11 +559,7 @@ pub fn run_inference(
     Ok(Prediction {
         final_labels,
         coarse_labels,
-        masks: out
-            .masks
-            .iter()
-            .map(|m| m.to_data().try_to_vec::<bool>().expect("bool mask"))
-            .collect(),
+        masks: host_masks(&out.masks),
         gru_steps: stats,
         timings: StageTimings {
             upload_s,

@@ -136,16 +136,28 @@ impl MaskReport {
     pub fn gru_macs(&self) -> f64 {
         self.steps.iter().map(|s| s.macs).sum()
     }
+}
 
-    /// The cost of the first step against a dense step (`None` without steps).
-    pub fn first_step_dense_fraction(&self) -> Option<f64> {
-        let s = self.steps.first()?;
-        Some(if s.dense_macs > 0.0 {
-            s.macs / s.dense_macs
+impl StepQuality {
+    /// The step's MACs against a dense step's (0 when the dense count is 0).
+    pub fn dense_fraction(&self) -> f64 {
+        if self.dense_macs > 0.0 {
+            self.macs / self.dense_macs
         } else {
             0.0
-        })
+        }
     }
+}
+
+/// `[b, 1, X, Y, Z]` masks on the host, each in C order.
+///
+/// # Panics
+/// If a tensor does not hold booleans.
+pub fn host_masks(masks: &[Tensor<5, Bool>]) -> Vec<Vec<bool>> {
+    masks
+        .iter()
+        .map(|m| m.to_data().try_to_vec::<bool>().expect("bool mask"))
+        .collect()
 }
 
 /// Accumulates [`MaskReport`]s over batches.
@@ -179,11 +191,7 @@ impl MaskStats {
         let Some(first) = masks.first() else {
             return;
         };
-        let host: Vec<Vec<bool>> = masks
-            .iter()
-            .map(|m| m.to_data().try_to_vec::<bool>().expect("bool mask"))
-            .collect();
-        self.add_host(first.dims()[0], &host, gru, truth);
+        self.add_host(first.dims()[0], &host_masks(masks), gru, truth);
     }
 
     /// [`Self::add_batch`] on host masks (`batch` samples each).
@@ -331,7 +339,7 @@ mod tests {
             (5.0, 10.0, 200.0)
         );
         assert_eq!(r.gru_macs(), 200.0);
-        assert_eq!(r.first_step_dense_fraction(), Some(0.2));
+        assert_eq!(r.steps[0].dense_fraction(), 0.2);
         // final = m1: {1, 2, 3, 5} then nothing: coverage 4/12, TP 2, FP 1, FN 1 + 3.
         assert_eq!(r.r#final.coverage, 4.0 / 12.0);
         assert_eq!(r.r#final.recall, Some(2.0 / 6.0));
