@@ -8,7 +8,7 @@ mod output;
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 
 /// Monocular semantic scene completion (MonoMRN, ICCV 2025) in Rust.
 #[derive(Parser)]
@@ -51,6 +51,16 @@ enum Command {
     Bench(cmd::bench::Args),
 }
 
+impl Command {
+    /// A flag combination that clap's attributes cannot express, reported as clap reports its own.
+    fn usage_error(&self) -> Option<String> {
+        match self {
+            Command::Corrupt(args) => args.usage_error(),
+            _ => None,
+        }
+    }
+}
+
 fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Score(args) => cmd::score::run(args),
@@ -70,6 +80,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(message) = cli.command.usage_error() {
+        Cli::command()
+            .error(clap::error::ErrorKind::ArgumentConflict, message)
+            .exit();
+    }
     output::init_logging();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,

@@ -167,12 +167,33 @@ fn seeds_train_apart_and_aggregate() {
 }
 
 #[test]
-fn bad_variants_and_overrides_fail_in_one_line_before_training() {
+fn an_unknown_variant_is_a_bad_argument() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let study = dir.path().join("study");
+    let out = monomrn()
+        .args(["ablate", "--config", config, "--data"])
+        .arg(dir.path())
+        .arg("--out")
+        .arg(&study)
+        .args(["--only", "full,bogus"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = stderr(&out);
+    assert!(
+        err.starts_with("error: ") && err.contains("'bogus'") && err.contains("coarse-only"),
+        "{err}"
+    );
+    assert!(!study.exists());
+}
+
+#[test]
+fn bad_overrides_fail_in_one_line_before_training() {
     let dir = tempfile::tempdir().unwrap();
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
     let study = dir.path().join("study");
     for (extra, says) in [
-        (vec!["--only", "full,bogus"], "unknown variant `bogus`"),
         (vec!["--set", "mrn.iterations=many"], "mrn.iterations=many"),
         (vec!["--set", "mask.threshold=2"], "mask.threshold"),
     ] {

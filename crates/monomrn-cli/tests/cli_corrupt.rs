@@ -140,21 +140,24 @@ fn seeded_kinds_are_reproducible() {
     }
 }
 
-/// Runs a failing `corrupt` and checks: exit 1, one `error:` line that contains `needle`, no output file.
-fn fails(args: &[&str], input: &Path, needle: &str) {
+/// Runs a failing `corrupt` and checks: exit `code`, stderr starting `error: ` and containing `needle`, one line
+/// for a bad input (exit 1; clap adds its usage lines to a bad argument, exit 2), no output file.
+fn fails_with(code: i32, args: &[&str], input: &Path, needle: &str) {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out.png");
-    monomrn()
+    let assert = monomrn()
         .arg("corrupt")
         .args(args)
         .arg(input)
         .arg(&out)
         .assert()
-        .code(1)
-        .stderr(predicate::str::starts_with("error: ").and(predicate::str::contains(needle)))
-        .stderr(predicate::function(|s: &str| {
+        .code(code)
+        .stderr(predicate::str::starts_with("error: ").and(predicate::str::contains(needle)));
+    if code == 1 {
+        assert.stderr(predicate::function(|s: &str| {
             s.trim_end().lines().count() == 1
         }));
+    }
     assert!(!out.exists(), "no output on failure");
     assert_eq!(
         std::fs::read_dir(dir.path()).unwrap().count(),
@@ -168,50 +171,42 @@ fn bad_input_exits_1_with_one_line_and_no_output() {
     let dir = tempfile::tempdir().unwrap();
     let junk = dir.path().join("junk.png");
     std::fs::write(&junk, b"definitely not a PNG").unwrap();
-    let photo = fixture("photo.png");
-    fails(&["--kind", "fog", "--severity", "2"], &junk, "junk.png");
-    fails(
-        &["--kind", "fog", "--severity", "2"],
-        &dir.path().join("missing.png"),
-        "missing.png",
-    );
-    fails(
-        &["--kind", "fog", "--severity", "6"],
-        &photo,
-        "severity \"6\"",
-    );
-    fails(
-        &["--kind", "fog", "--severity", "0"],
-        &photo,
-        "out of range",
-    );
-    fails(
-        &["--kind", "fog", "--severity", "medium"],
-        &photo,
-        "out of range",
-    );
-    fails(
-        &["--kind", "snow", "--severity", "2"],
-        &photo,
-        "unknown corruption kind",
-    );
-    fails(
-        &["--kind", "fog", "--severity", "2", "--angle", "10"],
-        &photo,
-        "--angle",
-    );
-    fails(
-        &[
-            "--kind",
-            "dark",
-            "--severity",
-            "weak",
+    let args = ["--kind", "fog", "--severity", "2"];
+    fails_with(1, &args, &junk, "junk.png");
+    fails_with(1, &args, &dir.path().join("missing.png"), "missing.png");
+}
+
+#[test]
+fn bad_arguments_exit_2_before_the_input_is_read() {
+    // The input does not exist: an argument check that ran after reading it would report the file instead.
+    let dir = tempfile::tempdir().unwrap();
+    let missing = dir.path().join("missing.png");
+    for (args, needle) in [
+        (&["--kind", "fog", "--severity", "6"][..], "severity \"6\""),
+        (&["--kind", "fog", "--severity", "0"], "out of range"),
+        (&["--kind", "fog", "--severity", "medium"], "out of range"),
+        (
+            &["--kind", "snow", "--severity", "2"],
+            "unknown corruption kind",
+        ),
+        (
+            &["--kind", "fog", "--severity", "2", "--angle", "10"],
+            "--angle",
+        ),
+        (
+            &[
+                "--kind",
+                "dark",
+                "--severity",
+                "weak",
+                "--weak-severity",
+                "9",
+            ],
             "--weak-severity",
-            "9",
-        ],
-        &photo,
-        "--weak-severity",
-    );
+        ),
+    ] {
+        fails_with(2, args, &missing, needle);
+    }
 }
 
 #[test]

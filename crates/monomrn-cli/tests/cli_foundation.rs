@@ -105,7 +105,7 @@ fn convert_nyu_bin_writes_targets_and_meta() {
 }
 
 /// A target scored against itself is perfect: completion 1, every present class IoU 1 − ε, and the JSON has
-/// the DESIGN.md §5 keys.
+/// the docs/design.md §5 keys.
 #[test]
 fn score_identity_and_json_schema() {
     let dir = tempfile::tempdir().unwrap();

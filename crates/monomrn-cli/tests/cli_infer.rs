@@ -287,6 +287,31 @@ fn bad_inputs_fail_cleanly() {
     }
 }
 
+/// Malformed `--intrinsics` are a bad argument: exit 2 before the (here missing) checkpoint is read.
+#[test]
+fn malformed_intrinsics_exit_2_before_anything_is_loaded() {
+    let inputs = Inputs::new();
+    let out = inputs.path("out");
+    let none = inputs.path("none.ckpt").display().to_string();
+    for bad in ["1,2,3", "a,b,c,d", "0,100,80,60", "100,100,80,inf"] {
+        let assert = inputs
+            .infer(
+                &out,
+                &[("--intrinsics", bad.into()), ("--checkpoint", none.clone())],
+            )
+            .assert()
+            .code(2);
+        let stderr = String::from_utf8_lossy(&assert.get_output().stderr).into_owned();
+        assert!(
+            stderr.starts_with("error: ")
+                && stderr.contains("--intrinsics")
+                && !stderr.contains("none.ckpt"),
+            "{bad}: {stderr}"
+        );
+        assert!(!out.exists());
+    }
+}
+
 /// The demo pipeline on the untrained tiny checkpoint (a plumbing run, not the shipped model): scores against
 /// the synthesized ground truth are printed and every output is written.
 #[test]

@@ -226,7 +226,7 @@ pub fn variant(id: &str) -> Option<&'static Variant> {
 #[non_exhaustive]
 pub enum AblationError {
     /// A variant's overrides do not make a valid config.
-    #[error("variant {id}: {source}")]
+    #[error("variant {id}")]
     Config {
         /// The variant.
         id: &'static str,
@@ -235,7 +235,7 @@ pub enum AblationError {
         source: crate::config::ConfigError,
     },
     /// Training or scoring a variant failed.
-    #[error("variant {id}: {source}")]
+    #[error("variant {id}")]
     Train {
         /// The variant.
         id: &'static str,
@@ -244,7 +244,7 @@ pub enum AblationError {
         source: TrainError,
     },
     /// The GRU's rulebook MACs could not be counted.
-    #[error("variant {id}: counting MACs: {source}")]
+    #[error("variant {id}: counting MACs")]
     Stats {
         /// The variant.
         id: &'static str,
@@ -253,7 +253,7 @@ pub enum AblationError {
         source: ssc_sparse::SparseError,
     },
     /// A result file could not be written.
-    #[error("writing {path}: {source}")]
+    #[error("writing {path}")]
     Io {
         /// The file.
         path: PathBuf,

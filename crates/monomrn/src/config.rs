@@ -1,7 +1,7 @@
 //! Model and training configs: the TOML presets of `configs/*.toml`, parsed with serde and validated into typed
 //! errors that name the offending field.
 //!
-//! Flow (STYLE.md §3): file -> [`MonoMrnConfig::load`] (parse + [`MonoMrnConfig::validate`]) ->
+//! Flow: file -> [`MonoMrnConfig::load`] (parse + [`MonoMrnConfig::validate`]) ->
 //! [`crate::model::MonoMrn::init`], which cannot fail. Every ablation of the paper is a switch here:
 //! [`ProjectionKind`] (Table 4), [`GruKind`], [`ConvKind`], [`WeightSharing`] and `mrn.iterations` (Table 5),
 //! `mask.{update, init, loss}` (appendix Table 7; the printed table has its With/W/O labels swapped, the text is
@@ -298,7 +298,7 @@ pub enum WeightSharing {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum GrowRule {
-    /// h_t = h' (the update gate is not defined there; DESIGN.md §4).
+    /// h_t = h' (the update gate is not defined there; docs/design.md §4).
     Candidate,
     /// h_t = h_{t-1} (the sparse conv output is discarded outside A).
     Keep,
@@ -327,6 +327,41 @@ pub struct MrnConfig {
     /// Rule for the voxels the sparse conv newly reaches.
     #[serde(default = "grow_candidate")]
     pub grow: GrowRule,
+    /// Which MSSC head turns the MRN's hidden states into `y_t` (absent, earlier checkpoints: `shared`).
+    #[serde(default = "head_shared")]
+    pub head: MrnHead,
+    /// Whether the MRN's losses reach the coarse stage (absent, earlier checkpoints: `flows`).
+    #[serde(default = "coarse_gradient_flows")]
+    pub coarse_gradient: CoarseGradient,
+}
+
+/// Whether the losses of `y_1..y_N` train the coarse stage (image encoder, depth head, 3D network) through
+/// `h0` and the MRN's projection of the image features. Sec. 3.1 writes the model as `F1(θ1)` and `F2(θ2)`
+/// trained by one objective (Eq. 9) and does not say; `stopped` trains `θ1` by `y0`'s losses alone, as a
+/// coarse baseline is trained, and the MRN on top of it. A head shared with `y0` is trained by every output
+/// either way.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CoarseGradient {
+    /// Every loss trains every parameter it depends on.
+    Flows,
+    /// h0, the image features and the depth enter the MRN detached.
+    Stopped,
+}
+
+/// The MSSC head of the MRN's predictions `y_1..y_N`.
+///
+/// Sec. 3.1 writes the model as two stages `F1(θ1)` (image to `h0`, `m0`) and `F2(θ2)` (`h0`, `m0`, `x0` to
+/// `Ŷ`), which reads as `F2` owning the head that produces `Ŷ`. One head shared with `y0` has to serve the coarse
+/// features and the GRU's states at once; measured on synthetic NYU it costs the coarse prediction (and so m0)
+/// more than the MRN gains (README, "Choices where the paper is silent").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MrnHead {
+    /// The coarse stage's head also reads every `h_t`.
+    Shared,
+    /// The MRN has a head of its own (one for all iterations).
+    Own,
 }
 
 /// How many voxels the mask updater adds and removes per sample and iteration.
@@ -406,7 +441,7 @@ pub enum OptimizerKind {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SequenceWeighting {
-    /// gamma^(N - i): the final prediction weighs most (RAFT's convention; DESIGN.md §4).
+    /// gamma^(N - i): the final prediction weighs most (RAFT's convention; docs/design.md §4).
     FinalHeaviest,
     /// gamma^i as printed in the paper's Eq. 7.
     AsPrinted,
@@ -488,6 +523,12 @@ fn one() -> usize {
 }
 fn surface_mean() -> SurfaceReduce {
     SurfaceReduce::Mean
+}
+fn coarse_gradient_flows() -> CoarseGradient {
+    CoarseGradient::Flows
+}
+fn head_shared() -> MrnHead {
+    MrnHead::Shared
 }
 fn grow_candidate() -> GrowRule {
     GrowRule::Candidate
@@ -633,7 +674,7 @@ mod tests {
         }
     }
 
-    /// The paper's NYU settings (Sec. 4.1, DESIGN.md §4).
+    /// The paper's NYU settings (Sec. 4.1, docs/design.md §4).
     #[test]
     fn nyu_preset_has_paper_settings() {
         let c = MonoMrnConfig::load(&configs_dir().join("nyu.toml")).unwrap();

@@ -4,7 +4,7 @@
 //!
 //! Synthetic datasets (`monomrn synth`) are written in the real file formats and load through the same code.
 //!
-//! Randomness is explicit (STYLE.md §10): the shuffle of epoch `e` and the augmentation of sample `i` in epoch
+//! Randomness is explicit: the shuffle of epoch `e` and the augmentation of sample `i` in epoch
 //! `e` come from `ChaCha8Rng` streams derived from `(seed, e, i)` ([`sample_rng`], [`epoch_order`]), so a run
 //! is reproducible, independent of thread scheduling, and resumable mid-epoch.
 

@@ -7,7 +7,7 @@
 //! 1. **as is** when `(w, h) == (W, H)`;
 //! 2. **KITTI-style crop** when `W <= w <= W * (1 + KITTI_CROP_SLACK)` and the same for the height: the top-left
 //!    W x H crop, intrinsics unchanged (SemanticKITTI's 1241x376 / 1226x370 frames against the 1220x370 crop,
-//!    exactly what the dataset loader does, ssc-data-spec);
+//!    exactly what the dataset loader does, docs/data-formats.md §1b);
 //! 3. otherwise the largest **centred crop** with the model's aspect ratio, resized (bilinear for RGB, nearest
 //!    for depth, which must not blend across edges): the principal point moves by the crop offset, then every
 //!    intrinsic is scaled by the resize factors ([`Intrinsics::scaled`]).
@@ -64,7 +64,7 @@ pub enum InferError {
         path: PathBuf,
     },
     /// The checkpoint's config does not parse.
-    #[error("checkpoint {path} holds an unreadable config: {source}")]
+    #[error("checkpoint {path} holds an unreadable config")]
     ConfigParse {
         /// The checkpoint.
         path: PathBuf,
@@ -73,7 +73,7 @@ pub enum InferError {
         source: Box<toml::de::Error>,
     },
     /// The checkpoint's config does not validate.
-    #[error("checkpoint {path} holds an invalid config: {source}")]
+    #[error("checkpoint {path} holds an invalid config")]
     ConfigInvalid {
         /// The checkpoint.
         path: PathBuf,
@@ -150,7 +150,7 @@ pub enum InferError {
         path: PathBuf,
     },
     /// A pose file could not be read.
-    #[error("pose file {}: {source}", path.display())]
+    #[error("pose file {}", path.display())]
     PoseIo {
         /// The file.
         path: PathBuf,

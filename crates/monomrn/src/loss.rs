@@ -1,7 +1,7 @@
 //! Losses: weighted CE, MonoScene's scene-class affinity (sem_scal, geo_scal), the frustum proportion loss,
 //! and MonoMRN's sequence losses over the recurrent steps (MonoMRN arXiv:2507.17661, Sec. 3.4).
 //!
-//! Every formula follows ssc-data-spec §1c (MonoScene `ssc_loss.py`, `MonoScene.step`, commit f52bbb18) and is
+//! Every formula follows docs/data-formats.md §1c (MonoScene `ssc_loss.py`, `MonoScene.step`, commit f52bbb18) and is
 //! checked against the reference vectors `fixtures/reference/loss_*.json` and `kitti_frustum_loss.json`.
 //!
 //! Labels are prepared once per batch on the host ([`SscTarget`]): the one-hot encoding, the validity mask
@@ -72,7 +72,7 @@ pub enum LossError {
 }
 
 /// `BCE(x, 1) = -max(ln x, -100)`: torch's `binary_cross_entropy` against a target of 1, which clamps the log
-/// at -100 (ssc-data-spec §1c, "BCE1").
+/// at -100 (docs/data-formats.md §1c, "BCE1").
 ///
 /// # Shapes
 /// any shape, element-wise.

@@ -1,6 +1,6 @@
 //! Training loop, checkpoints, evaluation (MonoMRN arXiv:2507.17661 Sec. 3.4 and Sec. 5).
 //!
-//! [`train`] runs the hand-written loop (MonoMRN's sequential outputs make Burn's `Learner` awkward; DESIGN.md
+//! [`train`] runs the hand-written loop (MonoMRN's sequential outputs make Burn's `Learner` awkward; docs/design.md
 //! §2): SGD with momentum (dampening 0, PyTorch's) or AdamW, polynomial LR decay per step, validation after
 //! every epoch with the coarse and final outputs scored side by side, `metrics.jsonl`, a PNG plot, and atomic
 //! checkpoints (`latest.ckpt` every few steps and at every epoch end, `best.ckpt` on the best final mIoU).
@@ -51,7 +51,7 @@ pub enum TrainError {
     #[error(transparent)]
     Metrics(#[from] ssc_core::metrics::MetricsError),
     /// A run-directory file could not be written.
-    #[error("writing {path}: {source}")]
+    #[error("writing {path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -92,7 +92,7 @@ pub enum TrainError {
         value: f64,
     },
     /// The model rejected a batch.
-    #[error("batch of {first_sample}: {source}")]
+    #[error("batch of {first_sample}")]
     Batch {
         /// First sample of the batch.
         first_sample: String,
@@ -101,7 +101,7 @@ pub enum TrainError {
         source: crate::model::BatchError,
     },
     /// Drawing the plot failed.
-    #[error("writing plot {path}: {source}")]
+    #[error("writing plot {path}")]
     Plot {
         /// The PNG.
         path: PathBuf,

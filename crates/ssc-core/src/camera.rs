@@ -2,7 +2,7 @@
 //!
 //! The camera frame is x right, y down, z forward; pixel `(u, v)` = (column, row), `u = fx·x/z + cx`.
 //!
-//! [`vox2pix`] is MonoScene's `vox2pix` (ssc-data-spec §1a "vox2pix"), reproduced bit for bit:
+//! [`vox2pix`] is MonoScene's `vox2pix` (docs/data-formats.md §1a "vox2pix"), reproduced bit for bit:
 //! 1. voxels are enumerated in **world (X, Y, Z) order** (flat `n = (i·dY + j)·dZ + k`), whatever the storage
 //!    order of the grid's label array ([`crate::grid::AxisOrder`]);
 //! 2. centre `p = origin + s·idx + s·0.5`, computed in f64 from the f32 origin and stored as f32;
@@ -305,7 +305,7 @@ mod tests {
     use crate::npy::reference::{f64s, i64s, load, u8s, usizes};
 
     /// KITTI vox2pix at 1.6 m (32×32×4) and 3.2 m (16×16×2) with the reference calib: pixels, FOV mask and
-    /// depth agree with MonoScene (±1 px allowed on at most a handful of voxels, spec §1a; depth to 1e-12).
+    /// depth agree with MonoScene (±1 px allowed on at most a handful of voxels, docs/data-formats.md §1a; depth to 1e-12).
     #[test]
     fn kitti_vox2pix_matches_reference() {
         let r = load("kitti_io_vox2pix.json");
@@ -349,7 +349,7 @@ mod tests {
         }
     }
 
-    /// NYU demo scene: 91,093 of the 129,600 voxel centres are in the view (spec §1a), ±a handful.
+    /// NYU demo scene: 91,093 of the 129,600 voxel centres are in the view (docs/data-formats.md §1a), ±a handful.
     #[test]
     fn nyu_demo_fov_count() {
         let path = format!(

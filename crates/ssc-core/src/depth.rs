@@ -2,7 +2,7 @@
 //!
 //! A [`DepthMap`] is row-major metres with 0.0 meaning "no depth". Three encodings:
 //! * **NYU** ([`DepthMap::read_nyu_png`], [`DepthMap::write_nyu_png`]): SSCNet's 16-bit grey PNG with the bits
-//!   rotated, `mm = rotate_right(raw, 3)`, metres = mm / 1000 (`readDepth.m`, spec §1a). The rotation keeps
+//!   rotated, `mm = rotate_right(raw, 3)`, metres = mm / 1000 (`readDepth.m`, docs/data-formats.md §1a). The rotation keeps
 //!   the PNG viewable as an image; depths up to 65.535 m encode.
 //! * **KITTI** ([`DepthMap::read_kitti_png`], [`DepthMap::write_kitti_png`]): the KITTI depth benchmark's
 //!   16-bit PNG, `raw = depth_m · 256` (rounded), 0 = missing; depths up to 255.996 m encode.
@@ -350,7 +350,7 @@ mod tests {
         ))
     }
 
-    /// The demo depth (spec §1a): 640×480, 42,011 missing pixels, range 0..3.703 m; every raw value has
+    /// The demo depth (docs/data-formats.md §1a): 640×480, 42,011 missing pixels, range 0..3.703 m; every raw value has
     /// its low 3 bits 0 (so `raw / 8000` of AICNet agrees).
     #[test]
     fn nyu_demo_depth() {

@@ -1,7 +1,7 @@
 //! Label downsampling: MonoScene's 95%-empty rule and LMSCNet's majority pooling.
 //!
 //! Both take a C-order `u8` label grid of shape `dims`, a block factor `ds` that divides every dimension, and
-//! return the `dims / ds` grid (C order). They differ on sparse blocks (ssc-data-spec §1a, §1b):
+//! return the `dims / ds` grid (C order). They differ on sparse blocks (docs/data-formats.md §1a, §1b):
 //! * [`downsample_label`] (`_downsample_label` of AICNet/MonoScene; NYU 1:4 and 1:16, KITTI 1:8): a block whose
 //!   empty (0) plus unknown (255) voxels are **more than 95%** of its `ds³` becomes 0 if `n0 > n255`, else 255
 //!   (a tie gives 255); any other block becomes its most frequent label in `1..=254` (ties to the smallest id).

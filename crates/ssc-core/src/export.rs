@@ -2,7 +2,7 @@
 //! a self-contained WebGL viewer (HTML), all from one call, [`write_scene`], which `monomrn infer` and
 //! `monomrn demo` use.
 //!
-//! What is drawn follows MonoScene's visualisation (spec §1g): classes `1..C` with the dataset palette, never
+//! What is drawn follows MonoScene's visualisation (docs/data-formats.md §1g): classes `1..C` with the dataset palette, never
 //! 0 (empty) or 255 (ignore); voxels outside the camera's view (vox2pix FOV mask) dimmed to RGB·2/3 (integer
 //! `//3*2`); with ground truth given, prediction voxels where the ground truth is 255 are hidden ("only draw
 //! the scene inside the room") and a difference panel is added.

@@ -5,7 +5,7 @@
 //! along, `origin_m` is the world position of the *corner* of voxel `[0, 0, 0]`, and every voxel is a cube of
 //! `voxel_size_m`. Voxel centres carry the +0.5 offset (MonoScene's vox2pix convention).
 //!
-//! # Conventions (ssc-data-spec §1a, §1b)
+//! # Conventions (docs/data-formats.md §1a, §1b)
 //! * **NYUv2** ([`AxisOrder::XZY`]): the target arrays `(60, 36, 60)` at 0.08 m (and `(240, 144, 240)` at
 //!   0.02 m, `(15, 9, 15)` at 0.32 m) are indexed `[a][b][c]` = **[world X, world Z (height), world Y]**.
 //!   The world frame is z-up with the floor near z = 0; `origin_m` comes from the scene's `.bin` file.
@@ -224,7 +224,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// NYU [X,Z,Y]: target voxel [a,b,c] is vox2pix entry a·2160 + c·36 + b (spec §1a); 60·36 = 2160.
+    /// NYU [X,Z,Y]: target voxel [a,b,c] is vox2pix entry a·2160 + c·36 + b (docs/data-formats.md §1a); 60·36 = 2160.
     #[test]
     fn nyu_world_order_permutation() {
         let g = VoxelGrid::nyu_target([0.0; 3]);
@@ -241,7 +241,7 @@ mod tests {
         assert_eq!(g.world_dims(), [256, 256, 32]);
         let s = g.scene_size_m();
         assert!((s[0] - 51.2).abs() < 1e-4 && (s[2] - 6.4).abs() < 1e-5);
-        // Sensor at z = 0 lies in z-index 10 (spec §1b): (0 − (−2)) / 0.2 = 10.
+        // Sensor at z = 0 lies in z-index 10 (docs/data-formats.md §1b): (0 − (−2)) / 0.2 = 10.
         assert_eq!(g.voxel_at([0.1, 0.1, 0.01]), Some([0, 128, 10]));
         assert_eq!(g.voxel_at([-0.1, 0.0, 0.0]), None);
         assert_eq!(g.downsampled(8).dims, [32, 32, 4]);

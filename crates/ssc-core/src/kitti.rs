@@ -1,6 +1,6 @@
 //! SemanticKITTI SSC data: bit-packed voxel files, `.label`, `calib.txt`, frame enumeration.
 //!
-//! # Voxel files (`dataset/sequences/XX/voxels/NNNNNN.*`, ssc-data-spec §1b)
+//! # Voxel files (`dataset/sequences/XX/voxels/NNNNNN.*`, docs/data-formats.md §1b)
 //! The grid is 256×256×32 ([`crate::grid::VoxelGrid::semantic_kitti`]), flat `n = (x·256 + y)·32 + z`,
 //! x forward, y left, z up.
 //! * `.bin`, `.invalid`, `.occluded`: one bit per voxel, **MSB first** (voxel `8m + b` is bit `7 − b` of byte

@@ -6,9 +6,9 @@
 //!
 //! Raw-label remaps live here too:
 //! * NYU: [`NYU_37_TO_12`] / [`map_nyu_37_to_12`] turn SSCNet's 36 raw classes (plus 0 = empty) into the 12 SSC
-//!   classes (ssc-data-spec §1a, MonoScene `seg_class_map`). Note that 36 (dont_care) becomes objs (11).
+//!   classes (docs/data-formats.md §1a, MonoScene `seg_class_map`). Note that 36 (dont_care) becomes objs (11).
 //! * SemanticKITTI: [`kitti_learning_map`], [`kitti_learning_map_inv`] and [`kitti_remap_lut`]
-//!   (semantic-kitti-api `get_remap_lut`, spec §1b): raw 0 becomes empty (0); raw 1, 52, 99 and every raw id
+//!   (semantic-kitti-api `get_remap_lut`, docs/data-formats.md §1b): raw 0 becomes empty (0); raw 1, 52, 99 and every raw id
 //!   that is not listed become 255.
 //!
 //! ```
@@ -36,14 +36,14 @@ pub struct LabelSet {
     pub class_names: Vec<&'static str>,
     /// RGB colour per class (MonoScene's visualisation palette). Class 0 is never drawn.
     pub palette_rgb: Vec<[u8; 3]>,
-    /// Colour of ignored (255) voxels where a renderer chooses to show them (NYU's grey, spec §1g).
+    /// Colour of ignored (255) voxels where a renderer chooses to show them (NYU's grey, docs/data-formats.md §1g).
     pub ignore_rgb: [u8; 3],
     /// Cross-entropy class weights, as float32 like MonoScene's training tensors.
     pub class_weights: Vec<f32>,
 }
 
 impl LabelSet {
-    /// NYUv2, 12 classes (spec §1g). Weights `[0.05, 1 × 11]` (MonoScene `NYU` config; AICNet uses the same).
+    /// NYUv2, 12 classes (docs/data-formats.md §1g). Weights `[0.05, 1 × 11]` (MonoScene `NYU` config; AICNet uses the same).
     pub fn nyu() -> Self {
         Self {
             dataset: "nyu",
@@ -54,7 +54,7 @@ impl LabelSet {
         }
     }
 
-    /// SemanticKITTI, 20 classes (spec §1b/§1g). Weights `1 / ln(f + 0.001)` of [`KITTI_CLASS_FREQUENCIES`],
+    /// SemanticKITTI, 20 classes (docs/data-formats.md §1b/§1g). Weights `1 / ln(f + 0.001)` of [`KITTI_CLASS_FREQUENCIES`],
     /// computed in float64 and then rounded to float32, as MonoScene does (`torch.from_numpy(...).float()`).
     pub fn semantic_kitti() -> Self {
         Self {
@@ -75,13 +75,13 @@ impl LabelSet {
     }
 }
 
-/// NYUv2 SSC class names (spec §1g).
+/// NYUv2 SSC class names (docs/data-formats.md §1g).
 pub const NYU_CLASS_NAMES: [&str; 12] = [
     "empty", "ceiling", "floor", "wall", "window", "chair", "bed", "sofa", "table", "tvs", "furn",
     "objs",
 ];
 
-/// NYUv2 palette (MonoScene vis / SSCNet palette, spec §1g). Floor is 43,160,43; AICNet's 43,160,4 is a typo.
+/// NYUv2 palette (MonoScene vis / SSCNet palette, docs/data-formats.md §1g). Floor is 43,160,43; AICNet's 43,160,4 is a typo.
 pub const NYU_PALETTE_RGB: [[u8; 3]; 12] = [
     [22, 191, 206],
     [214, 38, 40],
@@ -161,7 +161,7 @@ pub fn map_nyu_37_to_12(raw: u8) -> Option<u8> {
     }
 }
 
-/// SemanticKITTI SSC class names (spec §1b).
+/// SemanticKITTI SSC class names (docs/data-formats.md §1b).
 pub const KITTI_CLASS_NAMES: [&str; 20] = [
     "empty",
     "car",
@@ -185,7 +185,7 @@ pub const KITTI_CLASS_NAMES: [&str; 20] = [
     "traffic-sign",
 ];
 
-/// SemanticKITTI palette (MonoScene vis, RGB, spec §1g). MonoScene never draws class 0; white stands in.
+/// SemanticKITTI palette (MonoScene vis, RGB, docs/data-formats.md §1g). MonoScene never draws class 0; white stands in.
 pub const KITTI_PALETTE_RGB: [[u8; 3]; 20] = [
     [255, 255, 255],
     [100, 150, 245],
@@ -301,7 +301,7 @@ pub fn kitti_learning_map_inv(class: u8) -> Option<u16> {
     KITTI_LEARNING_MAP_INV.get(usize::from(class)).copied()
 }
 
-/// `get_remap_lut` (spec §1b): size 359; `lut[k] = learning_map[k]`, then every 0 becomes 255, then
+/// `get_remap_lut` (docs/data-formats.md §1b): size 359; `lut[k] = learning_map[k]`, then every 0 becomes 255, then
 /// `lut[0] = 0`. Raw ids beyond the LUT are ignored labels too: use [`kitti_remap`] for a checked lookup.
 pub fn kitti_remap_lut() -> Vec<u8> {
     let mut lut: Vec<u8> = (0..KITTI_REMAP_LUT_LEN)

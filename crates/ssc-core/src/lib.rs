@@ -2,7 +2,7 @@
 //!
 //! Label sets, voxel grids, cameras and vox2pix, the NYUv2 and SemanticKITTI file formats, `.npy` I/O,
 //! label downsampling and the SSC metrics of MonoScene's protocol. Every convention follows
-//! `shared/docs/ssc-data-spec.md`, which was checked against the reference implementations.
+//! `docs/data-formats.md`, which was checked against the reference implementations.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod camera;

@@ -1,6 +1,6 @@
 //! SSC metrics exactly as MonoScene's `SSCMetrics`: dataset-level TP/FP/FN over labelled voxels.
 //!
-//! Protocol (ssc-data-spec §1d):
+//! Protocol (docs/data-formats.md §1d):
 //! * only voxels with ground truth ≠ 255 count, over the whole grid (no FOV or occlusion mask);
 //! * counts are summed over every batch of the split (micro accumulation), so batch size and file order do not
 //!   change the result: [`SscMetrics::add_batch`] per grid, [`SscMetrics::merge`] to combine per-thread
@@ -10,7 +10,7 @@
 //! * SSC: `IoU_c = tp_c / (tp_c + fp_c + fn_c + 1e-5)`; mIoU is the mean over classes 1..C−1, including
 //!   classes that never occur (IoU 0).
 //!
-//! [`MetricReport`] is the metric JSON of DESIGN.md §5, `{"completion": {"precision", "recall", "iou"},
+//! [`MetricReport`] is the metric JSON of docs/design.md §5, `{"completion": {"precision", "recall", "iou"},
 //! "ssc": {"iou": [...], "miou"}, "classes": [...]}` (fractions in [0, 1]), plus the raw `counts` so reports
 //! can be checked and combined.
 //!
@@ -154,7 +154,7 @@ pub struct MetricCounts {
     pub r#fn: Vec<u64>,
 }
 
-/// The metric JSON of DESIGN.md §5 (values are fractions in [0, 1]).
+/// The metric JSON of docs/design.md §5 (values are fractions in [0, 1]).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct MetricReport {
     /// Scene-completion scores.

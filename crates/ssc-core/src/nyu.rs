@@ -1,6 +1,6 @@
 //! NYUv2 SSC data in SSCNet's format: the `.bin` label volume, intrinsics, targets, the dataset folders.
 //!
-//! # The `.bin` file (ssc-data-spec §1a; little-endian, no length field)
+//! # The `.bin` file (docs/data-formats.md §1a; little-endian, no length field)
 //! | bytes | content |
 //! |---|---|
 //! | 0–11 | `vox_origin`: `f32[3]`, world position of the **corner** of voxel (0,0,0) of the 240×144×240 grid |
@@ -375,7 +375,7 @@ mod tests {
         ))
     }
 
-    /// The demo scene (spec §1a): 86,494 runs totalling 8,294,400 voxels, first runs (255×1,285,533), (9×1),
+    /// The demo scene (docs/data-formats.md §1a): 86,494 runs totalling 8,294,400 voxels, first runs (255×1,285,533), (9×1),
     /// (255×238), (9×2), (255×22,089); origin (−1.5459, 0.8907, −0.05); camera centre (0, 0, 1.1795),
     /// camera z-axis ≈ (0.251, 0.968, 0.012); 78% unknown.
     #[test]
@@ -415,7 +415,7 @@ mod tests {
         assert!((inv[2][3] - (-(z_axis[2] * 1.1795))).abs() < 1e-3);
     }
 
-    /// Targets: floor voxels at b = 0 and ceiling voxels around b = 26..30 at 1:4 (spec §1a); every value is
+    /// Targets: floor voxels at b = 0 and ceiling voxels around b = 26..30 at 1:4 (docs/data-formats.md §1a); every value is
     /// a 12-class id or 255.
     #[test]
     fn demo_targets_are_plausible() {

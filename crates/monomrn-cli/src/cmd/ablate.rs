@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use monomrn::ablation::{
     AblationOptions, TABLES, VARIANTS, Variant, VariantResult, finished_result, markdown_tables,
-    run_variant, variant, variant_config,
+    run_variant, variant_config,
 };
 use monomrn::config::MonoMrnConfig;
 use monomrn::train::RunInfo;
@@ -41,7 +41,7 @@ pub struct Args {
     #[arg(long, required_unless_present = "list")]
     pub out: Option<PathBuf>,
     /// Run only these variants (comma-separated ids, see --list); default: all.
-    #[arg(long, value_delimiter = ',', value_name = "IDS")]
+    #[arg(long, value_delimiter = ',', value_name = "IDS", value_parser = variant_ids())]
     pub only: Vec<String>,
     /// Override train.epochs of the base config (the same for every variant).
     #[arg(long)]
@@ -83,7 +83,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         return Ok(());
     }
     let (Some(config_path), Some(data), Some(out)) = (&args.config, &args.data, &args.out) else {
-        anyhow::bail!("--config, --data and --out are required");
+        unreachable!("clap requires --config, --data and --out unless --list");
     };
     let mut base = MonoMrnConfig::load(config_path)?.with_overrides(&args.overrides)?;
     if let Some(e) = args.epochs {
@@ -91,7 +91,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     base.validate()
         .with_context(|| format!("config {} after overrides", config_path.display()))?;
-    let chosen = chosen_variants(&args.only)?;
+    let chosen = chosen_variants(&args.only);
     // Every variant's config is checked before hours of training start.
     for v in &chosen {
         variant_config(&base, v)?;
@@ -118,7 +118,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_val_samples: Some(args.max_val_samples),
         split: split_of(args.split),
         max_eval_samples: args.max_eval_samples,
-        device: burn::prelude::Device::flex(),
+        device: super::device(),
         run_info: RunInfo {
             git_revision: git_revision(),
         },
@@ -198,21 +198,17 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The ids `--only` accepts, so that clap refuses an unknown one (exit 2) and lists the others.
+fn variant_ids() -> clap::builder::PossibleValuesParser {
+    clap::builder::PossibleValuesParser::new(VARIANTS.iter().map(|v| v.id))
+}
+
 /// The variants `--only` names, in the study's order (all when it names none).
-fn chosen_variants(only: &[String]) -> anyhow::Result<Vec<&'static Variant>> {
-    for id in only {
-        if variant(id).is_none() {
-            let known: Vec<&str> = VARIANTS.iter().map(|v| v.id).collect();
-            anyhow::bail!(
-                "unknown variant `{id}`; the variants are {}",
-                known.join(", ")
-            );
-        }
-    }
-    Ok(VARIANTS
+fn chosen_variants(only: &[String]) -> Vec<&'static Variant> {
+    VARIANTS
         .iter()
         .filter(|v| only.is_empty() || only.iter().any(|id| id == v.id))
-        .collect())
+        .collect()
 }
 
 /// `--list`: each variant with its overrides, then each table with the variants of its rows.

@@ -39,8 +39,8 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     pub config: Vec<PathBuf>,
     /// Timed forward passes per configuration (after one warm-up pass).
-    #[arg(long, default_value_t = 3)]
-    pub repeat: usize,
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    pub repeat: u32,
     /// Override mrn.iterations.
     #[arg(long)]
     pub iterations: Option<usize>,
@@ -189,9 +189,6 @@ fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow:
 
 /// Runs `monomrn bench model`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.repeat == 0 {
-        anyhow::bail!("--repeat must be at least 1");
-    }
     let configs = if args.config.is_empty() {
         vec![
             PathBuf::from("configs/nyu.toml"),
@@ -201,9 +198,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.config.clone()
     };
     let device = if args.backward {
-        Device::flex().autodiff()
+        super::device().autodiff()
     } else {
-        Device::flex()
+        super::device()
     };
     let mut rows = Vec::new();
     for path in &configs {
@@ -244,7 +241,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             path,
             &Report {
                 threads,
-                repeat: args.repeat,
+                repeat: args.repeat as usize,
                 rows,
             },
         )?;

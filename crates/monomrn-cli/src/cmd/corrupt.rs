@@ -20,10 +20,10 @@ use crate::output::write_atomic;
 pub struct Args {
     /// The corruption: brightness, fog, motion-blur or dark.
     #[arg(long, value_name = "KIND")]
-    pub kind: String,
+    pub kind: Corruption,
     /// Severity 1..5, or `weak` / `strong` (see --weak-severity, --strong-severity).
     #[arg(long, value_name = "1..5|weak|strong")]
-    pub severity: String,
+    pub severity: SeveritySpec,
     /// Motion-blur direction in degrees (0 = along +x); default: random in [-45, 45) from --seed.
     #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
     pub angle: Option<f64>,
@@ -42,10 +42,10 @@ pub struct Args {
 #[derive(clap::Args)]
 pub struct LevelArgs {
     /// The severity that `weak` stands for.
-    #[arg(long, default_value_t = 2, value_name = "1..5")]
+    #[arg(long, default_value_t = 2, value_name = "1..5", value_parser = clap::value_parser!(u8).range(1..=5))]
     pub weak_severity: u8,
     /// The severity that `strong` stands for.
-    #[arg(long, default_value_t = 5, value_name = "1..5")]
+    #[arg(long, default_value_t = 5, value_name = "1..5", value_parser = clap::value_parser!(u8).range(1..=5))]
     pub strong_severity: u8,
 }
 
@@ -59,14 +59,23 @@ impl LevelArgs {
     }
 }
 
-/// Runs `monomrn corrupt`: validates every flag, then reads, corrupts and writes.
-pub fn run(args: Args) -> anyhow::Result<()> {
-    let kind: Corruption = args.kind.parse()?;
-    let levels = args.levels.resolve()?;
-    let severity = args.severity.parse::<SeveritySpec>()?.resolve(&levels);
-    if args.angle.is_some() && kind != Corruption::MotionBlur {
-        anyhow::bail!("--angle applies only to --kind motion-blur, not {kind}");
+impl Args {
+    /// The flag combination clap's attributes cannot express.
+    pub fn usage_error(&self) -> Option<String> {
+        (self.angle.is_some() && self.kind != Corruption::MotionBlur).then(|| {
+            format!(
+                "--angle applies only to --kind motion-blur, not {}",
+                self.kind
+            )
+        })
     }
+}
+
+/// Runs `monomrn corrupt`: reads, corrupts and writes (clap and [`Args::usage_error`] checked the flags).
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let kind = args.kind;
+    let levels = args.levels.resolve()?;
+    let severity = args.severity.resolve(&levels);
     let format = OutputFormat::from_path(&args.output)?;
     let image = read_rgb(&args.input)?;
     let options = CorruptOptions {

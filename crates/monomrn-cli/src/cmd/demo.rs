@@ -11,7 +11,6 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use burn::prelude::Device;
 use monomrn::config::DatasetKind;
 use monomrn::infer::{CameraPlacement, load_checkpoint, prepare_input, run_inference};
 use ssc_core::depth::DepthMap;
@@ -70,7 +69,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             p
         }
     };
-    let device = Device::flex();
+    let device = super::device();
     let t = Instant::now();
     let (model, ckpt_path) = load_checkpoint(&ckpt, &device)?;
     let load_s = t.elapsed().as_secs_f64();

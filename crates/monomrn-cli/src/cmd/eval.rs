@@ -149,7 +149,7 @@ pub(crate) fn split_of(arg: SplitArg) -> Split {
 
 /// Runs `monomrn eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let device = burn::prelude::Device::flex();
+    let device = super::device();
     let OpenedEval {
         path,
         model,

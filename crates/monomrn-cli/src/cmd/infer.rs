@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
-use burn::prelude::Device;
 use image::RgbImage;
 use monomrn::config::{DatasetKind, MonoMrnConfig};
 use monomrn::infer::{
@@ -84,8 +83,8 @@ pub struct Args {
     #[arg(long, value_enum, default_value = "auto")]
     pub depth_format: DepthFormatArg,
     /// Pinhole intrinsics of the image in pixels: fx,fy,cx,cy.
-    #[arg(long, value_name = "FX,FY,CX,CY", value_delimiter = ',')]
-    pub intrinsics: Option<Vec<f64>>,
+    #[arg(long, value_name = "FX,FY,CX,CY", value_parser = parse_intrinsics, allow_negative_numbers = true)]
+    pub intrinsics: Option<Intrinsics>,
     /// KITTI calib.txt: P2 gives the intrinsics, Tr the camera placement (unless --pose).
     #[arg(long, value_name = "FILE")]
     pub calib: Option<PathBuf>,
@@ -104,7 +103,7 @@ pub struct Args {
 /// Runs `monomrn infer`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
-    let device = Device::flex();
+    let device = super::device();
     let t = Instant::now();
     let (model, ckpt_path) = load_checkpoint(&args.checkpoint, &device)?;
     let load_s = t.elapsed().as_secs_f64();
@@ -200,13 +199,28 @@ pub fn read_image(path: &Path) -> anyhow::Result<RgbImage> {
         .to_rgb8())
 }
 
+/// `--intrinsics`: four finite numbers, the focal lengths positive (where the principal point may lie
+/// depends on the image, which `prepare_input` checks).
+fn parse_intrinsics(s: &str) -> Result<Intrinsics, String> {
+    let numbers: Result<Vec<f64>, _> = s.split(',').map(|v| v.trim().parse::<f64>()).collect();
+    match numbers.as_deref() {
+        Ok(&[fx, fy, cx, cy]) if [fx, fy, cx, cy].iter().all(|v| v.is_finite()) => {
+            if fx > 0.0 && fy > 0.0 {
+                Ok(Intrinsics { fx, fy, cx, cy })
+            } else {
+                Err(format!(
+                    "the focal lengths must be positive, got fx={fx} fy={fy}"
+                ))
+            }
+        }
+        _ => Err(format!("expected four numbers fx,fy,cx,cy, got {s}")),
+    }
+}
+
 /// The intrinsics (and, with --calib, calib.txt's `Tr` = cam_from_velo).
 fn camera_from_args(args: &Args) -> anyhow::Result<(Intrinsics, Option<[[f64; 4]; 4]>)> {
-    if let Some(v) = &args.intrinsics {
-        let [fx, fy, cx, cy] = v[..] else {
-            anyhow::bail!("--intrinsics needs four numbers fx,fy,cx,cy")
-        };
-        return Ok((Intrinsics { fx, fy, cx, cy }, None));
+    if let Some(k) = args.intrinsics {
+        return Ok((k, None));
     }
     let path = args
         .calib

@@ -14,3 +14,9 @@ pub mod score;
 pub mod stats;
 pub mod synth;
 pub mod train;
+
+/// The device every subcommand computes on: Burn's Flex CPU backend (its threads and SIMD on). The one place
+/// where a backend is chosen.
+pub fn device() -> burn::prelude::Device {
+    burn::prelude::Device::flex()
+}

@@ -119,7 +119,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let levels = args.levels.resolve()?;
-    let device = burn::prelude::Device::flex();
+    let device = super::device();
     let OpenedEval {
         path,
         config,

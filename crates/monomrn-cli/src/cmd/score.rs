@@ -56,7 +56,7 @@ pub struct Args {
     /// Ground-truth labels (255 = ignore): one file or a folder, like --pred.
     #[arg(long, value_name = "PATH")]
     pub gt: PathBuf,
-    /// Also write the metric JSON (DESIGN.md §5) to FILE, atomically.
+    /// Also write the metric JSON (docs/design.md §5) to FILE, atomically.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
 }

@@ -10,7 +10,6 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
-use burn::prelude::*;
 use monomrn::config::{DatasetKind, MonoMrnConfig};
 use monomrn::model::MonoMrn;
 use monomrn::model::stats::{ModelStats, model_stats, occupancy_from_labels};
@@ -178,7 +177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let config = MonoMrnConfig::load(&args.config)?;
     let labels = scene_labels(&config, args.scene.as_deref(), args.seed)?;
     let occupancy = occupancy_from_labels(&labels, config.grid.dims, config.grid.eval_upsample);
-    let device = Device::flex();
+    let device = super::device();
     let model = MonoMrn::init(&config, &device);
     let stats = model_stats(&model, Some(&occupancy)).context("building the MS-GRU rulebooks")?;
     let mut out = std::io::stdout().lock();
@@ -206,7 +205,7 @@ mod tests {
             scene_labels(&config, Some(&repo("fixtures/nyu/NYU0001_0000.bin")), 0).unwrap();
         assert_eq!(labels.len(), 60 * 36 * 60);
         let occ = occupancy_from_labels(&labels, config.grid.dims, 1);
-        let model = MonoMrn::init(&config, &Device::flex());
+        let model = MonoMrn::init(&config, &super::device());
         let stats = model_stats(&model, Some(&occ)).unwrap();
         let sparse = stats.gru.sparse_macs_per_iteration.unwrap();
         assert!(sparse > 0 && sparse < stats.gru.dense_macs_per_iteration / 2);

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use ssc_core::labels::{KITTI_CLASS_NAMES, NYU_CLASS_NAMES};
@@ -44,7 +44,7 @@ pub struct Args {
     #[arg(long, value_enum)]
     pub kind: Kind,
     /// Number of scenes.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub scenes: u64,
     /// Random seed; the same seed gives the same files.
     #[arg(long, default_value_t = 42)]
@@ -54,7 +54,7 @@ pub struct Args {
     pub out: PathBuf,
     /// Image scale (1 = 640x480 NYU / 1241x376 KITTI); below 1 for small test images. KITTI's calib.txt is
     /// scaled with it; NYU readers must scale the fixed NYU intrinsics by the same factor.
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = 1.0, value_parser = image_scale)]
     pub scale: f32,
     /// Also write OUT/preview.png: a contact sheet of up to 8 images and their depth maps.
     #[arg(long)]
@@ -65,6 +65,14 @@ pub struct Args {
     /// With --stats: also write the figures as JSON to this file.
     #[arg(long, requires = "stats")]
     pub json: Option<PathBuf>,
+}
+
+/// `--scale`: a number in (0, 4] (a larger image would take minutes per scene to render).
+fn image_scale(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v > 0.0 && v <= 4.0 => Ok(v),
+        _ => Err(format!("expected a number in (0, 4], got {s}")),
+    }
 }
 
 /// Scenes shown in the preview sheet.
@@ -90,12 +98,6 @@ struct StatsReport {
 
 /// Runs `monomrn synth`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    if args.scenes == 0 {
-        bail!("--scenes must be at least 1");
-    }
-    if !(args.scale > 0.0 && args.scale <= 4.0) {
-        bail!("--scale must be in (0, 4], got {}", args.scale);
-    }
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let bar = ProgressBar::new(args.scenes);

@@ -88,7 +88,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_train_samples: args.max_train_samples,
         max_val_samples: args.max_val_samples,
         stop_after_steps: None,
-        device: burn::prelude::Device::flex(),
+        device: super::device(),
         run_info: RunInfo {
             git_revision: git_revision(),
         },

@@ -1,4 +1,4 @@
-//! Image augmentation and normalisation (MonoScene `NYUDataset` / `KittiDataset`, ssc-data-spec §1a).
+//! Image augmentation and normalisation (MonoScene `NYUDataset` / `KittiDataset`, docs/data-formats.md §1a).
 
 use rand::Rng;
 use rand::seq::SliceRandom;

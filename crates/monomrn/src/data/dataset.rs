@@ -30,7 +30,7 @@ pub enum DataError {
     #[error(transparent)]
     Depth(#[from] ssc_core::depth::DepthError),
     /// An image could not be decoded.
-    #[error("reading image {path}: {source}")]
+    #[error("reading image {path}")]
     Image {
         /// The image file.
         path: PathBuf,
@@ -57,7 +57,7 @@ pub enum DataError {
         source_kind: DepthSource,
     },
     /// The camera geometry could not be built.
-    #[error("camera geometry of {path}: {source}")]
+    #[error("camera geometry of {path}")]
     Geometry {
         /// The scene's label file.
         path: PathBuf,
@@ -78,7 +78,7 @@ pub enum DataError {
         config: [usize; 3],
     },
     /// Downsampling the target failed.
-    #[error("downsampling the target of {path}: {source}")]
+    #[error("downsampling the target of {path}")]
     Downsample {
         /// The scene's label file.
         path: PathBuf,
@@ -105,7 +105,7 @@ pub enum DataError {
         kind: DatasetKind,
     },
     /// The dataset's [`ImageTransform`] failed.
-    #[error("transforming the image of sample {sample}: {source}")]
+    #[error("transforming the image of sample {sample}")]
     Transform {
         /// The sample's name.
         sample: String,
@@ -171,12 +171,12 @@ pub struct Sample {
     pub image_chw: Vec<f32>,
     /// Depth `[H * W]` in metres (0 = missing), mirrored with the image; `None` if the dataset has none.
     pub depth_m: Option<Vec<f32>>,
-    /// Target labels on the evaluation grid (C order), class ids or 255. Never flipped (ssc-data-spec §1a).
+    /// Target labels on the evaluation grid (C order), class ids or 255. Never flipped (docs/data-formats.md §1a).
     pub labels: Vec<u8>,
     /// Camera geometry on the model grid (with the flip applied to the pixel lookup).
     pub geometry: SceneGeometry,
     /// Camera geometry on the evaluation grid, never flipped: what the frustum masks are built from
-    /// (MonoScene builds them from the 1:1 target before the flip, ssc-data-spec §1a). Only for augmented
+    /// (MonoScene builds them from the 1:1 target before the flip, docs/data-formats.md §1a). Only for augmented
     /// (training) samples when `train.frustum_loss` is on.
     pub frustum_geometry: Option<SceneGeometry>,
 }
@@ -473,7 +473,7 @@ impl SscDataset {
         })
     }
 
-    /// The dataset target pooled (95% rule, ssc-data-spec §1a) to the config's evaluation grid
+    /// The dataset target pooled (95% rule, docs/data-formats.md §1a) to the config's evaluation grid
     /// `grid.dims * grid.eval_upsample`, when the config asks for a coarser grid than the files hold.
     fn to_eval_grid(
         &self,

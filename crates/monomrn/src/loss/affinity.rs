@@ -1,4 +1,4 @@
-//! MonoScene's scene-class affinity loss: `sem_scal_loss` and `geo_scal_loss` (ssc-data-spec §1c), the
+//! MonoScene's scene-class affinity loss: `sem_scal_loss` and `geo_scal_loss` (docs/data-formats.md §1c), the
 //! `L_scal` of MonoMRN Eq. 9. Both optimise per-class precision, recall and specificity directly.
 
 use burn::prelude::*;

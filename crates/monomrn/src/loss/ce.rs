@@ -1,4 +1,4 @@
-//! Weighted cross-entropy with ignore label 255 (MonoScene `CE_ssc_loss`, ssc-data-spec §1c).
+//! Weighted cross-entropy with ignore label 255 (MonoScene `CE_ssc_loss`, docs/data-formats.md §1c).
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -20,7 +20,7 @@ pub(crate) fn class_sums(t: Tensor<5>) -> Tensor<1> {
 /// `L_ce = Σ_{v∈V} w_{y_v}·(−ln p_{v,y_v}) / Σ_{v∈V} w_{y_v}`: torch's `CrossEntropyLoss(weight, ignore_index=255,
 /// reduction="mean")`, which normalises by the **sum of the weights** of the counted voxels, not their number.
 ///
-/// Burn's own `CrossEntropyLoss` works on `[N, C]` only and rejects the ignore label (DESIGN.md §2), so the
+/// Burn's own `CrossEntropyLoss` works on `[N, C]` only and rejects the ignore label (docs/design.md §2), so the
 /// masked form is written directly: the one-hot target is zero at ignored voxels, which drops them from the sum.
 /// NaN when no voxel is valid, as in torch.
 ///

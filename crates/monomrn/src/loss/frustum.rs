@@ -1,4 +1,4 @@
-//! MonoScene's frustum proportion loss (`fp_loss`, ssc-data-spec §1c): in each image tile's frustum, the KL
+//! MonoScene's frustum proportion loss (`fp_loss`, docs/data-formats.md §1c): in each image tile's frustum, the KL
 //! divergence from the ground-truth class proportions to the predicted ones.
 
 use burn::prelude::*;

@@ -3,7 +3,7 @@
 //!
 //! Step weights. Eq. 7 prints `Σ_{i=0}^{N} γ^i L_ce(ŷ^i)`, which would weigh the coarse `y0` most; the
 //! recurrent-refinement convention (RAFT) and the mask loss of Eq. 8 use `γ^{N−i}`, the final prediction
-//! weighing most. [`SequenceWeighting::FinalHeaviest`] (the default, DESIGN.md §4) uses `γ^{N−i}` for both;
+//! weighing most. [`SequenceWeighting::FinalHeaviest`] (the default, docs/design.md §4) uses `γ^{N−i}` for both;
 //! [`SequenceWeighting::AsPrinted`] follows both printed formulas literally (Eq. 7 `γ^i`; Eq. 8 sums
 //! `i = 1..N−1`, leaving the last mask unsupervised).
 //!
@@ -183,7 +183,7 @@ pub fn sequence_mask_loss(
 /// What the objective needs besides the network output.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SequenceLossConfig {
-    /// CE class weights (NYU `[0.05, 1 x 11]`, KITTI `1/ln(f + 0.001)`; ssc-data-spec §1g).
+    /// CE class weights (NYU `[0.05, 1 x 11]`, KITTI `1/ln(f + 0.001)`; docs/data-formats.md §1g).
     pub class_weights: Vec<f32>,
     /// γ of the sequential MSSC loss (0.8).
     pub gamma_ssc: f64,

@@ -4,7 +4,7 @@ use burn::prelude::*;
 
 use super::LossError;
 
-/// The ignore label of both datasets (ssc-data-spec §1a, §1b): voxels with this label count nowhere.
+/// The ignore label of both datasets (docs/data-formats.md §1a, §1b): voxels with this label count nowhere.
 pub const IGNORE_LABEL: u8 = 255;
 
 /// Ground-truth occupancy of a batch on the model grid, host side: what the mask loss is trained on and what
@@ -75,7 +75,7 @@ impl GridOccupancy {
 ///
 /// # Invariants
 /// `one_hot` is zero at ignored voxels, so `one_hot.sum_dim(1) == valid`; `class_counts[c]` is the number of
-/// voxels of the whole batch labelled `c` and `num_valid` their sum (ssc-data-spec §1c: the batch is
+/// voxels of the whole batch labelled `c` and `num_valid` their sum (docs/data-formats.md §1c: the batch is
 /// flattened, with no per-sample normalisation).
 #[derive(Debug, Clone)]
 pub struct SscTarget {

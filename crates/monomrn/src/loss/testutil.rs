@@ -1,4 +1,4 @@
-//! Test helpers: reading the reference vectors of `fixtures/reference/` (ssc-data-spec §2).
+//! Test helpers: reading the reference vectors of `fixtures/reference/` (docs/data-formats.md §2).
 //!
 //! float32 arrays are printed with 9 significant digits; each number is re-parsed from its decimal text as
 //! `f32` (never rounded through an `f64` computation) so the inputs are bit-exact.

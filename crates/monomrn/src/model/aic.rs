@@ -1,6 +1,6 @@
 //! AIC module (anisotropic convolution, AICNet CVPR'20 `BasicAIC3d` / `BottleneckAIC3d`) and the 3D channel
 //! attention placed between the coarse network's two AIC blocks. MonoMRN appendix A, Sec. 3.3.2 (the DAP's
-//! AIC module); the layer follows ssc-data-spec §1e, which was read from `waterljwant/SSC@0a347ca`
+//! AIC module); the layer follows docs/data-formats.md §1e, which was read from `waterljwant/SSC@0a347ca`
 //! `models/AICNet.py`.
 
 use burn::nn::conv::{Conv3d, Conv3dConfig};
@@ -193,7 +193,7 @@ pub struct ChannelAttention3dConfig {
 }
 
 /// 3D channel attention (squeeze-excite): `x * sigmoid(W2 relu(W1 mean_XYZ(x)))`, the "CA" module of appendix
-/// A. The paper cites channel attention without details; this is the standard SE form of ssc-data-spec §1e.
+/// A. The paper cites channel attention without details; this is the standard SE form of docs/data-formats.md §1e.
 #[derive(Module, Debug)]
 pub struct ChannelAttention3d {
     /// `C -> C / r`.
@@ -273,7 +273,7 @@ mod tests {
         out
     }
 
-    /// The module equals a direct host evaluation of ssc-data-spec §1e on a random 1x3x4x5x6 input
+    /// The module equals a direct host evaluation of docs/data-formats.md §1e on a random 1x3x4x5x6 input
     /// (every axis a different length, so a swapped axis or padding shows).
     #[test]
     fn aic_matches_direct_dense_evaluation() {

@@ -6,9 +6,9 @@
 //! the grid, which is what makes 4 + 4 AIC modules affordable), and each transposed conv adds the encoder feature
 //! of its resolution (a U-Net skip; without it the 1/4 bottleneck would blur thin structures such as walls).
 //!
-//! Head: `h0 = tanh(W_h f)` (1x1x1), `y0 = MsscHead(h0)`; the same [`MsscHead`] turns every MRN hidden state
-//! `h_t` into `y_t`, so h0 and h_t live in one space and the GRU refines the coarse estimate instead of starting
-//! over. tanh matches the range of the GRU's candidate state.
+//! Head: `h0 = tanh(W_h f)` (1x1x1), `y0 = MsscHead(h0)`. The GRU starts from h0, so it refines the coarse
+//! estimate instead of starting over; tanh matches the range of its candidate state. An [`MsscHead`] of the same
+//! shape turns every MRN hidden state `h_t` into `y_t`: the MRN's own (`mrn.head = "own"`) or this one.
 
 use burn::nn::conv::{Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig3d};
@@ -105,7 +105,7 @@ impl MsscHead {
     }
 }
 
-/// The coarse 3D network up to `h0` (the head is shared, see the module docs).
+/// The coarse 3D network up to `h0` (the head is separate, see the module docs).
 #[derive(Module, Debug)]
 pub struct CoarseNet {
     /// Full-resolution stem, projected channels -> c1.

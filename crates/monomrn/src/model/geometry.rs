@@ -67,7 +67,7 @@ pub fn model_grid(
     Ok(g)
 }
 
-/// NYU's camera intrinsics at 640x480 (MonoScene `NYUDataset.cam_k`, ssc-data-spec §1a).
+/// NYU's camera intrinsics at 640x480 (MonoScene `NYUDataset.cam_k`, docs/data-formats.md §1a).
 pub const NYU_INTRINSICS: Intrinsics = Intrinsics {
     fx: 518.8579,
     fy: 518.8579,
@@ -226,7 +226,8 @@ impl SceneGeometry {
     /// For every pixel of a depth map (row-major `v * W + u`, metres, `0` = missing), the storage-order flat
     /// index of the voxel its back-projection lands in, or `None` (missing or non-finite depth, outside the
     /// grid). SSCNet / SATNet convention: the pixel's integer coordinates, floor into the grid
-    /// (ssc-data-spec §1f); with a flipped image, pixel `u` of the mirrored map is pixel `W - 1 - u` of the camera.
+    /// (docs/data-formats.md §1f); with a flipped image, pixel `u` of the mirrored map is pixel `W - 1 - u`
+    /// of the camera.
     ///
     /// # Errors
     /// [`GeometryError::DepthSize`] when `depth_m` does not have `W * H` entries.
@@ -332,8 +333,8 @@ mod tests {
 
     /// The real scene NYU0001 (label volume + depth PNG): back-projected depth pixels land on occupied 1:4
     /// voxels for most valid pixels under the [X, Z, Y] storage order, and vox2pix puts 91,093 voxel centres in
-    /// the FOV (ssc-data-spec §1a). Reading the storage as [X, Y, Z] instead makes the hits collapse, so the test pins
-    /// the axis order.
+    /// the FOV (docs/data-formats.md §1a). Reading the storage as [X, Y, Z] instead makes the hits collapse, so
+    /// the test pins the axis order.
     #[test]
     fn nyu0001_depth_lands_on_occupied_voxels() {
         let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/nyu");

@@ -6,7 +6,7 @@
 //!
 //! Voxel order. Every per-voxel quantity here is in the **model grid order**: the C-order flattening of the
 //! tensor axes `[X, Y, Z]` of the logits `[batch, classes, X, Y, Z]`. For NYU the tensor axes are the world
-//! axes `[X, Z(height), Y]` of the label volume (ssc-data-spec §1a), for SemanticKITTI `[x, y, z]` = forward,
+//! axes `[X, Z(height), Y]` of the label volume (docs/data-formats.md §1a), for SemanticKITTI `[x, y, z]` = forward,
 //! left, up. [`SceneGeometry::from_vox2pix`] performs the reordering from vox2pix's world (X, Y, Z)
 //! enumeration, so no other code needs to know about it.
 
@@ -42,7 +42,7 @@ pub struct SceneGeometry {
     pub voxel_in_fov: Vec<bool>,
     /// Camera-frame depth `z` of each voxel centre, metres (vox2pix `pix_z`).
     pub voxel_depth_m: Vec<f32>,
-    /// The image (and depth map) were mirrored left-right (training augmentation, ssc-data-spec §1a): the
+    /// The image (and depth map) were mirrored left-right (training augmentation, docs/data-formats.md §1a): the
     /// pixel lookup is mirrored, the 3D geometry is not.
     pub flipped: bool,
 }
@@ -50,7 +50,7 @@ pub struct SceneGeometry {
 /// One batch for [`crate::model::MonoMrn::forward`].
 #[derive(Debug, Clone)]
 pub struct SceneBatch {
-    /// RGB images, `[batch, 3, H, W]`, normalised with the ImageNet mean and std (ssc-data-spec §1a).
+    /// RGB images, `[batch, 3, H, W]`, normalised with the ImageNet mean and std (docs/data-formats.md §1a).
     pub image: Tensor<4>,
     /// Depth maps `[batch, H, W]` in metres, `0` where depth is missing. Required when the depth source is
     /// `file` or `oracle` (it is then the depth the projections use); with `head` it is optional and, when

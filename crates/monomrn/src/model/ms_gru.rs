@@ -1,6 +1,6 @@
 //! Masked Sparse GRU (MS-GRU), MonoMRN Sec. 3.3.1, Eq. 1-4, with its dense counterpart (Table 5 "GRU").
 //!
-//! With `A` the active set of `m_{t-1}` and `D(A)` its dilation by the 3x3x3 kernel (DESIGN.md §4):
+//! With `A` the active set of `m_{t-1}` and `D(A)` its dilation by the 3x3x3 kernel (docs/design.md §4):
 //! `z, r = sigmoid(SubConv_A([m h, m x]))`; `h' = tanh(SConv_{A -> D(A)}([r h, m x]))`;
 //! on `A`: `h_t = (1 - z) h_{t-1} + z h'`; on `D(A) \ A`: `h_t = h'` ([`GrowRule::Candidate`]) or `h_{t-1}`
 //! ([`GrowRule::Keep`]); elsewhere `h_t = h_{t-1}`. With [`ConvKind::SubmanifoldOnly`] the candidate is a

@@ -13,7 +13,10 @@ use super::ms_gru::{GruStepStats, MsGru, StepOptions};
 use super::projection::{distance_attention_weights, sight_projection, surface_projection};
 use super::resample::upsample_trilinear;
 use super::weights::{LoadReport, WeightsError, load_torchvision_resnet};
-use crate::config::{DepthSource, InitProbability, MonoMrnConfig, ProjectionKind, WeightSharing};
+use crate::config::{
+    CoarseGradient, DepthSource, InitProbability, MonoMrnConfig, MrnHead, ProjectionKind,
+    WeightSharing,
+};
 
 /// Errors of checking a batch against the model.
 #[derive(Debug, thiserror::Error)]
@@ -53,8 +56,10 @@ pub struct MonoMrn {
     pub depth_head: Option<DepthHead>,
     /// Coarse 3D network up to h0.
     pub coarse: CoarseNet,
-    /// MSSC head (shared by y0 and every y_t).
+    /// MSSC head of y0 (and of every y_t with `mrn.head = "shared"`).
     pub head: MsscHead,
+    /// The MRN's own MSSC head (`mrn.head = "own"`).
+    pub mrn_head: Option<MsscHead>,
     /// Bottleneck AIC turning the MRN projection into x (absent with 0 iterations).
     pub input_aic: Option<BottleneckAic>,
     /// GRU cells: one when tied, one per iteration when untied.
@@ -84,6 +89,8 @@ impl MonoMrn {
                 .then(|| DepthHead::new(f, config.depth.max_depth_m, device)),
             coarse: CoarseNet::new(&config.coarse, f, hidden, device),
             head: MsscHead::new(hidden, classes, device),
+            mrn_head: (iterations > 0 && config.mrn.head == MrnHead::Own)
+                .then(|| MsscHead::new(hidden, classes, device)),
             input_aic: (iterations > 0).then(|| {
                 BottleneckAicConfig::new(
                     f,
@@ -235,6 +242,16 @@ impl MonoMrn {
         let k = c.mask.top_k.resolve(geometry[0].num_voxels());
 
         if let Some(input_aic) = &self.input_aic {
+            let stop = c.mrn.coarse_gradient == CoarseGradient::Stopped;
+            let (features, depth_m, x_surface) = if stop {
+                (
+                    features.detach(),
+                    depth_m.clone().detach(),
+                    x_surface.detach(),
+                )
+            } else {
+                (features, depth_m.clone(), x_surface)
+            };
             let projected = match c.projection.mrn {
                 ProjectionKind::Surface => x_surface,
                 ProjectionKind::Sight => sight_projection(features, stride, geometry),
@@ -248,7 +265,7 @@ impl MonoMrn {
                     sight_projection(features, stride, geometry) * w
                 }
             };
-            // x is computed once and fed to every iteration (DESIGN.md §4).
+            // x is computed once and fed to every iteration (docs/design.md §4).
             let x = input_aic.forward(projected);
 
             let updater_input = |y: Tensor<5>| if c.mask.detach_input { y.detach() } else { y };
@@ -276,7 +293,8 @@ impl MonoMrn {
                 conv: c.mrn.conv,
                 grow: c.mrn.grow,
             };
-            let mut h = h0;
+            let mrn_head = self.mrn_head.as_ref().unwrap_or(&self.head);
+            let mut h = if stop { h0.detach() } else { h0 };
             for t in 0..c.mrn.iterations {
                 let gru = &self.grus[t.min(self.grus.len() - 1)];
                 let started = std::time::Instant::now();
@@ -284,7 +302,7 @@ impl MonoMrn {
                 stats.elapsed = started.elapsed();
                 gru_stats.push(stats);
                 h = h_t;
-                let y_t = self.head.forward(h.clone());
+                let y_t = mrn_head.forward(h.clone());
                 if let Some(updater) = &self.mask_updater {
                     let ml = updater.forward(updater_input(y_t.clone()));
                     if c.mask.update {

@@ -3,7 +3,7 @@
 //! 2D features (they are gathers and scatter-adds of feature columns); the DAP weights are differentiable with
 //! respect to the depth map too (the 1/(d - d' + 1) branch).
 //!
-//! Conventions: ssc-data-spec §1f. Features of a map with output stride `s` (image pixels per feature cell) are
+//! Conventions: docs/data-formats.md §1f. Features of a map with output stride `s` (image pixels per feature cell) are
 //! read at cell `(floor(u / s), floor(v / s))`, a single nearest cell, zero outside the FOV.
 
 use burn::prelude::*;
@@ -157,7 +157,7 @@ pub fn surface_projection(
 /// 0.5, so that missing depth neither erases the sight feature nor trusts it fully (the paper is silent).
 pub const MISSING_DEPTH_WEIGHT: f32 = 0.5;
 
-/// The distance attention w_d of every voxel (Eq. 6, with DESIGN.md §4's reading): with `d` the voxel centre's
+/// The distance attention w_d of every voxel (Eq. 6, with docs/design.md §4's reading): with `d` the voxel centre's
 /// camera depth and `d'` the depth map at its pixel,
 /// `1 / (d - d' + 1)` behind the surface, `1` at the surface (`|d - d'| <= voxel_size / 2`); in front of it
 /// ([`DapFront::WithinDelta`]) `0.5` within `delta` and `0` further in front (observed free space), or

@@ -1,4 +1,4 @@
-//! 3D resampling Burn 0.22 lacks (DESIGN.md §2), composed from differentiable ops: 2x average pooling, 2x
+//! 3D resampling Burn 0.22 lacks (docs/design.md §2), composed from differentiable ops: 2x average pooling, 2x
 //! nearest upsampling and 2x trilinear upsampling (PyTorch `align_corners=False` semantics).
 
 use burn::prelude::*;

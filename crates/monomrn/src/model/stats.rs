@@ -17,6 +17,7 @@ use serde::Serialize;
 use ssc_sparse::{ActiveSet, Rulebook};
 
 use super::aic::{AicModule, BottleneckAic};
+use super::coarse::MsscHead;
 use super::encoder::{ImageEncoder, ResidualBlock};
 use super::ms_gru::GRU_KERNEL;
 use super::network::MonoMrn;
@@ -282,12 +283,24 @@ pub fn model_stats(
         params: trainable_params(cn),
         macs: coarse_macs,
     });
-    let head_once = conv3d(&model.head.fc1, n) + conv3d(&model.head.fc2, n);
+    let head_macs = |h: &MsscHead| conv3d(&h.fc1, n) + conv3d(&h.fc2, n);
+    let head_runs = if model.mrn_head.is_some() {
+        1
+    } else {
+        1 + iters
+    };
     modules.push(ModuleStats {
         name: "head".into(),
         params: trainable_params(&model.head),
-        macs: head_once * (1 + iters),
+        macs: head_macs(&model.head) * head_runs,
     });
+    if let Some(h) = &model.mrn_head {
+        modules.push(ModuleStats {
+            name: "mrn_head".into(),
+            params: trainable_params(h),
+            macs: head_macs(h) * iters,
+        });
+    }
     if let Some(b) = &model.input_aic {
         modules.push(ModuleStats {
             name: "input_aic".into(),

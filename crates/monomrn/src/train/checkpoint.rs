@@ -31,7 +31,7 @@ const PREAMBLE_BYTES: usize = 16 + 4 + 3 * 8 + 4;
 #[non_exhaustive]
 pub enum CheckpointError {
     /// I/O failure.
-    #[error("checkpoint {path}: {source}")]
+    #[error("checkpoint {path}")]
     Io {
         /// The file.
         path: PathBuf,
@@ -76,7 +76,7 @@ pub enum CheckpointError {
         actual: u32,
     },
     /// The header is not valid JSON for this schema.
-    #[error("checkpoint {path} has an unreadable header: {source}")]
+    #[error("checkpoint {path} has an unreadable header")]
     Header {
         /// The file.
         path: PathBuf,

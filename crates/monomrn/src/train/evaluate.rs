@@ -1,4 +1,4 @@
-//! Evaluation with MonoScene's protocol (ssc-data-spec §1d, `ssc_core::metrics`): every voxel with a label
+//! Evaluation with MonoScene's protocol (docs/data-formats.md §1d, `ssc_core::metrics`): every voxel with a label
 //! other than 255 counts, counts accumulate over the split; the coarse `y0` and the final `yN` are scored side
 //! by side, with the masks' statistics ([`crate::mask_stats`]).
 
@@ -114,7 +114,7 @@ pub fn evaluate_with(
     })
 }
 
-/// Class names of the config's dataset (ssc-data-spec §1g).
+/// Class names of the config's dataset (docs/data-formats.md §1g).
 pub fn class_names(config: &crate::config::MonoMrnConfig) -> Vec<String> {
     let names: &[&str] = match config.dataset.kind {
         crate::config::DatasetKind::Nyu => &ssc_core::labels::NYU_CLASS_NAMES,

@@ -1,5 +1,5 @@
-//! What the training loop reports, through the caller's [`TrainEvents`] (the library never prints;
-//! STYLE.md §9). The CLI implements it with a progress bar.
+//! What the training loop reports, through the caller's [`TrainEvents`] (the library never prints).
+//! The CLI implements it with a progress bar.
 
 use std::path::Path;
 

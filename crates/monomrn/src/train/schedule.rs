@@ -1,5 +1,5 @@
 //! Polynomial learning-rate decay (MonoMRN Sec. 5: "lr 0.1 with polynomial decay, power 0.9"), which Burn 0.22
-//! does not ship (DESIGN.md §2).
+//! does not ship (docs/design.md §2).
 
 use burn::lr_scheduler::{LrScheduler, LrSchedulerRecord};
 use burn::optim::LearningRate;

@@ -134,7 +134,7 @@ fn record_error(path: &Path, what: &'static str, e: impl std::fmt::Display) -> T
 fn build_optimizer(config: &MonoMrnConfig) -> ModuleOptimizer {
     let t = &config.train;
     match t.optimizer {
-        // PyTorch's SGD: dampening 0 (Burn's default is 0.1, DESIGN.md §2), L2 weight decay on the gradient.
+        // PyTorch's SGD: dampening 0 (Burn's default is 0.1, docs/design.md §2), L2 weight decay on the gradient.
         OptimizerKind::Sgd => SgdConfig::new()
             .with_momentum(Some(
                 MomentumConfig::new()

@@ -7,7 +7,7 @@
 use crate::grid::VoxelGrid;
 use crate::labels::IGNORE_LABEL;
 
-/// Integer `//3*2` dimming of MonoScene's visualisation for voxels outside the camera's view (spec §1g).
+/// Integer `//3*2` dimming of MonoScene's visualisation for voxels outside the camera's view (docs/data-formats.md §1g).
 pub fn dim_rgb(rgb: [u8; 3]) -> [u8; 3] {
     rgb.map(|c| c / 3 * 2)
 }

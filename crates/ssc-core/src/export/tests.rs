@@ -400,7 +400,7 @@ fn viewer_screenshot_is_not_blank() {
 
 /// The real NYU scene of `fixtures/nyu/` (SSCNet's NYU0001, MIT) through the whole export: its 1:4 target as
 /// both ground truth and prediction (so the difference panel must be all "correct"), its own pose and
-/// MonoScene's intrinsics. The FOV mask must count 91,093 ± 5 of 129,600 voxels in view (spec §1a, vox2pix,
+/// MonoScene's intrinsics. The FOV mask must count 91,093 ± 5 of 129,600 voxels in view (docs/data-formats.md §1a, vox2pix,
 /// which allows a few ±1 px flips between float orders), and the input image is the scene's depth map.
 #[test]
 fn real_nyu_scene_exports() {

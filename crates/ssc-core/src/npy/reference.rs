@@ -1,4 +1,4 @@
-//! Test-only access to the reference vectors in `fixtures/reference/*.json` (ssc-data-spec §2).
+//! Test-only access to the reference vectors in `fixtures/reference/*.json` (docs/data-formats.md §2).
 //!
 //! Arrays there are `{"shape": [...], "dtype": "...", "data": [flat, C order]}`; float32 data is printed with
 //! 9 significant digits and must be parsed as f32 ([`f32s`]), not through f64.

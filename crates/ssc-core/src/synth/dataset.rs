@@ -46,7 +46,7 @@ const JPEG_QUALITY: u8 = 92;
 #[non_exhaustive]
 pub enum SynthError {
     /// A folder or file could not be written.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Io {
         /// The path.
         path: PathBuf,
@@ -55,7 +55,7 @@ pub enum SynthError {
         source: std::io::Error,
     },
     /// An image could not be encoded.
-    #[error("{}: {source}", path.display())]
+    #[error("{}", path.display())]
     Image {
         /// The file.
         path: PathBuf,

@@ -13,7 +13,7 @@ mod small;
 
 pub use small::{clutter, plant};
 
-/// Raw NYU ids (SSCNet `p5d36class`, `ssc-data-spec.md` §1a) used by the indoor generator, with the 12-class id
+/// Raw NYU ids (SSCNet `p5d36class`, `docs/data-formats.md` §1a) used by the indoor generator, with the 12-class id
 /// that `NYU_37_TO_12` sends each one to.
 pub mod raw {
     /// ceiling → 1 ceiling.

@@ -1,7 +1,7 @@
 //! Indoor scenes in NYUv2 conventions: a furnished room inside SSCNet's 4.8 × 2.88 × 4.8 m grid, seen by a
 //! camera at human height with NYU's intrinsics.
 //!
-//! World frame z-up with the floor at z = 0 (`ssc-data-spec.md` §1a); the label grid starts 0.05 m below the
+//! World frame z-up with the floor at z = 0 (`docs/data-formats.md` §1a); the label grid starts 0.05 m below the
 //! floor (SSCNet's `height_belowfloor`). The room is an axis-aligned box `[0, Lx] × [0, Ly] × [0, H]` with 0.1 m
 //! walls; voxels inside are empty (0) unless furnished, voxels beyond the walls and ceiling are unknown (255).
 //! Furniture stands on the floor, against walls or free, at any yaw, without intersecting (footprints are

@@ -20,7 +20,7 @@ use super::voxelize::{Paint, WorldGrid};
 use actors::{mat, two_wheeler, vehicle};
 use roadside::roadside;
 
-/// Raw SemanticKITTI ids (`learning_map_inv`, `ssc-data-spec.md` §1b) of the 19 classes.
+/// Raw SemanticKITTI ids (`learning_map_inv`, `docs/data-formats.md` §1b) of the 19 classes.
 pub mod raw {
     /// car (1).
     pub const CAR: u16 = 10;

@@ -3,7 +3,7 @@
 //!
 //! Rays go through pixel *centres* at integer coordinates, `dir_cam = ((u - cx)/fx, (v - cy)/fy, 1)`, the exact
 //! inverse of the projection `u = fx·x/z + cx` used by vox2pix and by the depth back-projection of
-//! `ssc-data-spec.md` §1f. The direction is left with `z = 1` in the camera frame, so the hit parameter *is* the
+//! `docs/data-formats.md` §1f. The direction is left with `z = 1` in the camera frame, so the hit parameter *is* the
 //! camera depth written to the depth map.
 
 use glam::{Mat3, Vec3};

@@ -1,6 +1,6 @@
 //! The benchmark scenes of `monomrn bench sparse` and the criterion bench, built from a seed.
 //!
-//! They mirror `shared/tools/spconv-reference/bench_spconv.py` (the spconv reference run), so
+//! They are built as the scenes of the spconv reference timings that the crate README compares against, so
 //! the figures compare like with like: NYU-sized 60x36x60 grids (axis 1 is height) and
 //! SemanticKITTI-sized 256x256x32 grids (axis 2 is height), random or surface-like occupancy.
 
@@ -11,9 +11,9 @@ use rand_chacha::ChaCha8Rng;
 use crate::active_set::ActiveSet;
 use crate::error::SparseError;
 
-/// NYUv2 SSC grid `[X, Z(height), Y]` at 0.08 m (ssc-data-spec).
+/// NYUv2 SSC grid `[X, Z(height), Y]` at 0.08 m (docs/data-formats.md §1a).
 pub const INDOOR_GRID: [usize; 3] = [60, 36, 60];
-/// SemanticKITTI SSC grid `[x, y, z(up)]` at 0.2 m (ssc-data-spec).
+/// SemanticKITTI SSC grid `[x, y, z(up)]` at 0.2 m (docs/data-formats.md §1b).
 pub const OUTDOOR_GRID: [usize; 3] = [256, 256, 32];
 
 /// One benchmark scene.
