@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Checks the export's viewer.html in a real browser: writes the hand-made room scene of
-# crates/ssc-core/src/export/tests.rs, opens its viewer.html in headless Chromium (WebGL through SwiftShader),
+# crates/ssc-export/src/tests.rs, opens its viewer.html in headless Chromium (WebGL through SwiftShader),
 # and fails unless
 #   1. the page reports that it drew faces (<body data-rendered="N"> with N > 0, read from --dump-dom), and
 #   2. the screenshot's 3D canvas is not blank (the ignored Rust test viewer_screenshot_is_not_blank: pixel
@@ -21,8 +21,8 @@ fi
 out="$PWD/target/check-viewer"
 rm -rf "$out"
 mkdir -p "$out"
-MONOMRN_EXPORT_DIR="$out" cargo test --release -q -p ssc-core --lib \
-  export::tests::room_scene_writes_all_four_files -- --exact >/dev/null
+MONOMRN_EXPORT_DIR="$out" cargo test --release -q -p ssc-export --lib \
+  tests::room_scene_writes_all_four_files -- --exact >/dev/null
 
 # The flags that work on these machines (no network: background networking off), plus SwiftShader for WebGL.
 flags=(--headless --no-sandbox --disable-gpu --disable-quic --no-first-run --disable-background-networking
@@ -42,6 +42,6 @@ timeout 120 chromium "${flags[@]}" --dump-dom "$url#grid=2" >"$out/dom-gt.html" 
 
 timeout 120 chromium "${flags[@]}" --screenshot="$out/viewer.png" "$url" 2>"$out/chromium-shot.log"
 MONOMRN_VIEWER_SCREENSHOT="$out/viewer.png" MONOMRN_VIEWER_DOM="$out/dom.html" \
-  MONOMRN_VIEWER_DOM_GT="$out/dom-gt.html" cargo test --release -q -p ssc-core --lib \
-  export::tests::viewer_screenshot_is_not_blank -- --exact --ignored
+  MONOMRN_VIEWER_DOM_GT="$out/dom-gt.html" cargo test --release -q -p ssc-export --lib \
+  tests::viewer_screenshot_is_not_blank -- --exact --ignored
 echo "check-viewer: OK ($out/viewer.png)"

@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use assert_cmd::Command;
 use predicates::prelude::*;
-use ssc_core::corrupt::read_rgb;
+use ssc_synth::corrupt::read_rgb;
 
 fn fixture(name: &str) -> PathBuf {
     PathBuf::from(concat!(

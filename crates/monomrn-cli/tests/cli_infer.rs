@@ -11,7 +11,7 @@ use monomrn::config::MonoMrnConfig;
 use monomrn::infer::inference_checkpoint;
 use monomrn::model::MonoMrn;
 use ssc_core::depth::DepthMap;
-use ssc_core::synth::dataset::nyu_sample;
+use ssc_synth::dataset::nyu_sample;
 
 /// Image scale of the test scene: 160x120, NYU intrinsics x 0.25.
 const SCALE: f64 = 0.25;
@@ -502,7 +502,7 @@ fn infer_kitti_writes_a_submission_label() {
         .unwrap()
         .write(&d.join("kitti.ckpt"))
         .unwrap();
-    let s = ssc_core::synth::dataset::kitti_sample(3, 0, 1.0);
+    let s = ssc_synth::dataset::kitti_sample(3, 0, 1.0);
     assert_eq!(s.view.rgb.dimensions(), (1241, 376));
     s.view.rgb.save(d.join("000000.png")).unwrap();
     s.calib.write(&d.join("calib.txt")).unwrap();

@@ -139,6 +139,16 @@ pub const VARIANTS: &[Variant] = &[
         overrides: &["train.scal_outputs=final"],
     },
     Variant {
+        id: "mrn-own-head",
+        summary: "y_1..y_N through an MSSC head of the MRN's own instead of the coarse stage's",
+        overrides: &["mrn.head=own"],
+    },
+    Variant {
+        id: "coarse-gradient-stopped",
+        summary: "h0, the image features and the depth enter the MRN detached (the coarse stage learns from y0 alone)",
+        overrides: &["mrn.coarse_gradient=stopped"],
+    },
+    Variant {
         id: "init-prior-corrected",
         summary: "m0 thresholds the softmax of y0 with the CE class weights divided out",
         overrides: &["mask.init_probability=prior-corrected"],
@@ -211,6 +221,11 @@ pub const TABLES: &[AblationTable] = &[
             ("Updater input with gradient", "mask-input-attached"),
             ("D(A) \\ A keeps h_{t-1}", "grow-keep"),
             ("Eq. 3 front weight as printed", "dap-as-printed"),
+            ("The MRN's own MSSC head", "mrn-own-head"),
+            (
+                "MRN losses stop at the coarse stage",
+                "coarse-gradient-stopped",
+            ),
             ("Full model", FULL),
         ],
     },
@@ -443,7 +458,8 @@ pub fn run_variant(
 
     let latest = run_dir.join(LATEST_CHECKPOINT);
     let checkpoint = Checkpoint::read(&latest).map_err(|e| train_error(e.into()))?;
-    let model = load_model(&config, &checkpoint, &latest, &options.device).map_err(train_error)?;
+    let model = load_model(&config, &checkpoint, &latest, &options.device)
+        .map_err(|e| train_error(e.into()))?;
     let mut dataset = SscDataset::open(&options.data_root, &config, options.split)
         .map_err(|e| train_error(e.into()))?;
     if let Some(n) = options.max_eval_samples {

@@ -182,12 +182,12 @@ pub struct EncoderConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum DepthSource {
-    /// A depth map given with the image (e.g. AdaBins predictions, as in the paper).
+    /// The depth map read with each sample: AdaBins predictions for the paper's NYU, the exact depth that
+    /// synthetic scenes ship (`oracle`, an earlier name, reads the same maps).
+    #[serde(alias = "oracle")]
     File,
     /// A depth head on the encoder, trained with depth supervision when ground truth exists.
     Head,
-    /// The ground-truth depth (an upper bound; synthetic scenes have it exactly).
-    Oracle,
 }
 
 /// `[depth]`.
@@ -215,23 +215,12 @@ pub enum ProjectionKind {
     DistanceAttention,
 }
 
-/// How several depth pixels landing in one voxel are combined by the surface projection.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum SurfaceReduce {
-    /// Mean over the pixels (a scatter-add divided by the count; differentiable on every backend).
-    Mean,
-}
-
 /// `[projection]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ProjectionConfig {
     /// Projection feeding the MRN (the coarse stage always uses the surface projection, paper Sec. 3.2).
     pub mrn: ProjectionKind,
-    /// Pixel combination of the surface projection.
-    #[serde(default = "surface_mean")]
-    pub surface_reduce: SurfaceReduce,
     /// Distance attention weight of the voxels in front of the observed surface (Eq. 3's third case).
     #[serde(default = "dap_within_delta")]
     pub dap_front: DapFront,
@@ -352,9 +341,9 @@ pub enum CoarseGradient {
 /// The MSSC head of the MRN's predictions `y_1..y_N`.
 ///
 /// Sec. 3.1 writes the model as two stages `F1(θ1)` (image to `h0`, `m0`) and `F2(θ2)` (`h0`, `m0`, `x0` to
-/// `Ŷ`), which reads as `F2` owning the head that produces `Ŷ`. One head shared with `y0` has to serve the coarse
-/// features and the GRU's states at once; measured on synthetic NYU it costs the coarse prediction (and so m0)
-/// more than the MRN gains (README, "Choices where the paper is silent").
+/// `Ŷ`), which could read as `F2` owning the head that produces `Ŷ`. A shared head keeps `h_t` in `h0`'s space,
+/// so the first step starts from `y0`; an own head has to learn that readout from scratch and, in the 4-epoch
+/// screens of the README ("Choices where the paper is silent"), refined less.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MrnHead {
@@ -521,9 +510,6 @@ fn eight() -> usize {
 fn one() -> usize {
     1
 }
-fn surface_mean() -> SurfaceReduce {
-    SurfaceReduce::Mean
-}
 fn coarse_gradient_flows() -> CoarseGradient {
     CoarseGradient::Flows
 }
@@ -537,7 +523,30 @@ fn final_heaviest() -> SequenceWeighting {
     SequenceWeighting::FinalHeaviest
 }
 
+/// `configs/synth-tiny.toml`, embedded so that a binary without the repository still has a model to build.
+pub const SYNTH_TINY_TOML: &str = include_str!("../../../configs/synth-tiny.toml");
+
 impl MonoMrnConfig {
+    /// The shipped `synth-tiny` preset: every component of the paper, small enough to train on 2 CPU cores.
+    ///
+    /// # Panics
+    /// Never: a test parses and validates the embedded preset.
+    pub fn synth_tiny() -> Self {
+        Self::from_toml_str(SYNTH_TINY_TOML).expect("the embedded synth-tiny preset parses")
+    }
+
+    /// The same architecture at a size where a forward pass takes milliseconds, for tests: 80x60 images
+    /// without pooling, a 15x9x15 model grid of 0.32 m voxels, so that the 2x upsampled evaluation grid is the
+    /// NYU target pooled by 2 (30x18x30).
+    pub fn shrunk_for_tests(mut self) -> Self {
+        self.dataset.image_size = [80, 60];
+        self.grid.dims = [15, 9, 15];
+        self.grid.voxel_size_m = 0.32;
+        self.grid.eval_upsample = 2;
+        self.encoder.input_downsample = 1;
+        self
+    }
+
     /// Reads, parses and validates a TOML config.
     ///
     /// # Errors
@@ -646,11 +655,6 @@ impl MonoMrnConfig {
             .try_into()
             .map_err(|e: toml::de::Error| fail(e.message().trim().to_string()))
     }
-
-    /// True when the mask updater runs at all (it produces the masks the mask loss supervises).
-    pub fn mask_updater_runs(&self) -> bool {
-        self.mrn.iterations > 0 && (self.mask.update || !self.mask.init)
-    }
 }
 
 #[cfg(test)]
@@ -659,6 +663,18 @@ mod tests {
 
     fn configs_dir() -> PathBuf {
         PathBuf::from(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs"))
+    }
+
+    /// The embedded preset is the file, and its shrunk form validates.
+    #[test]
+    fn embedded_synth_tiny_is_the_preset() {
+        let file = MonoMrnConfig::load(&configs_dir().join("synth-tiny.toml")).unwrap();
+        assert_eq!(MonoMrnConfig::synth_tiny(), file);
+        MonoMrnConfig::synth_tiny().validate().unwrap();
+        MonoMrnConfig::synth_tiny()
+            .shrunk_for_tests()
+            .validate()
+            .unwrap();
     }
 
     /// Every shipped preset parses and validates.

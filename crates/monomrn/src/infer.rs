@@ -31,7 +31,7 @@ use ssc_core::camera::{Arithmetic, ImageSize, Intrinsics};
 use ssc_core::depth::{DepthError, DepthMap};
 use ssc_core::grid::VoxelGrid;
 
-use crate::config::{ConfigError, DatasetKind, DepthSource, MonoMrnConfig};
+use crate::config::{DatasetKind, DepthSource, MonoMrnConfig};
 use crate::data::normalize_chw;
 use crate::loss::GridOccupancy;
 use crate::mask_stats::{MaskReport, MaskStats, host_masks};
@@ -41,10 +41,7 @@ use crate::model::{BatchError, GeometryError, MonoMrn, SceneBatch, SceneGeometry
 mod fit;
 pub use fit::{ImageFit, apply_fit_depth, apply_fit_rgb, fit_image, median_depth_m};
 
-use crate::train::{
-    BEST_CHECKPOINT, Checkpoint, CheckpointError, CheckpointHeader, LATEST_CHECKPOINT, TrainError,
-    argmax_labels, load_model,
-};
+use crate::train::{Checkpoint, CheckpointError, CheckpointHeader, argmax_labels};
 
 /// How much larger than the model's input an image may be and still be cropped top-left without resizing
 /// (KITTI-style): 5% covers every SemanticKITTI camera (at most 1241/1220 = 1.7% wider, 376/370 = 1.6% taller).
@@ -57,33 +54,6 @@ pub enum InferError {
     /// The checkpoint file could not be read or verified.
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
-    /// A run directory without checkpoints.
-    #[error("{path} holds no {BEST_CHECKPOINT} or {LATEST_CHECKPOINT}")]
-    NoCheckpoint {
-        /// The run directory.
-        path: PathBuf,
-    },
-    /// The checkpoint's config does not parse.
-    #[error("checkpoint {path} holds an unreadable config")]
-    ConfigParse {
-        /// The checkpoint.
-        path: PathBuf,
-        /// The TOML error.
-        #[source]
-        source: Box<toml::de::Error>,
-    },
-    /// The checkpoint's config does not validate.
-    #[error("checkpoint {path} holds an invalid config")]
-    ConfigInvalid {
-        /// The checkpoint.
-        path: PathBuf,
-        /// The field error.
-        #[source]
-        source: ConfigError,
-    },
-    /// The weights do not fit the config.
-    #[error(transparent)]
-    Load(#[from] TrainError),
     /// The intrinsics are not usable numbers.
     #[error("intrinsics {intrinsics:?} for {}: {reason}", image.display())]
     BadIntrinsics {
@@ -308,61 +278,6 @@ pub fn read_depth(
     })
 }
 
-/// Picks the checkpoint of a run directory (`best.ckpt`, else `latest.ckpt`), or returns a file path as is.
-///
-/// # Errors
-/// [`InferError::NoCheckpoint`] for a directory without either file.
-pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf, InferError> {
-    if !path.is_dir() {
-        return Ok(path.to_path_buf());
-    }
-    [BEST_CHECKPOINT, LATEST_CHECKPOINT]
-        .iter()
-        .map(|name| path.join(name))
-        .find(|p| p.is_file())
-        .ok_or_else(|| InferError::NoCheckpoint {
-            path: path.to_path_buf(),
-        })
-}
-
-/// Parses, verifies and loads a checkpoint held in memory (`name` labels errors; the demo's embedded bytes).
-///
-/// # Errors
-/// Checkpoint, config or record errors naming `name`.
-pub fn load_checkpoint_bytes(
-    name: &Path,
-    bytes: &[u8],
-    device: &Device,
-) -> Result<MonoMrn, InferError> {
-    let ckpt = Checkpoint::from_bytes(name, bytes)?;
-    let config = MonoMrnConfig::from_toml_str(&ckpt.header.config_toml).map_err(|source| {
-        InferError::ConfigParse {
-            path: name.to_path_buf(),
-            source,
-        }
-    })?;
-    config
-        .validate()
-        .map_err(|source| InferError::ConfigInvalid {
-            path: name.to_path_buf(),
-            source,
-        })?;
-    Ok(load_model(&config, &ckpt, name, device)?)
-}
-
-/// Reads a checkpoint file (or a run directory's, [`resolve_checkpoint`]) and loads its model.
-///
-/// # Errors
-/// As [`load_checkpoint_bytes`], plus I/O errors naming the file.
-pub fn load_checkpoint(path: &Path, device: &Device) -> Result<(MonoMrn, PathBuf), InferError> {
-    let file = resolve_checkpoint(path)?;
-    let bytes = std::fs::read(&file).map_err(|source| CheckpointError::Io {
-        path: file.clone(),
-        source,
-    })?;
-    Ok((load_checkpoint_bytes(&file, &bytes, device)?, file))
-}
-
 /// An inference-only checkpoint of `model` (its weights and config, an empty optimizer record, `finished`): what
 /// shipping a model needs. `train --resume` cannot continue from it.
 ///
@@ -377,15 +292,8 @@ pub fn inference_checkpoint(model: &MonoMrn) -> Result<Checkpoint, InferError> {
     })?;
     let header = CheckpointHeader {
         config_toml: model.config().to_toml_string(),
-        step: 0,
-        epoch: 0,
-        batch_in_epoch: 0,
-        total_steps: 0,
-        epoch_loss_sum: 0.0,
-        epoch_loss_count: 0,
-        best: None,
-        elapsed_s: 0.0,
         finished: true,
+        ..CheckpointHeader::default()
     };
     Ok(Checkpoint {
         header,
@@ -596,8 +504,7 @@ mod tests {
     /// The NYU default placement's eval grid is the 60x36x60 target at 0.08 m for the tiny config's 30x18x30.
     #[test]
     fn default_placement_eval_grid() {
-        let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
-        let c = MonoMrnConfig::load(Path::new(p)).unwrap();
+        let c = MonoMrnConfig::synth_tiny();
         let pl = default_placement(&c).unwrap();
         assert_eq!(pl.eval_grid.dims, [60, 36, 60]);
         assert!((pl.eval_grid.voxel_size_m - 0.08).abs() < 1e-7);

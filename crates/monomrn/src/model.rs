@@ -3,7 +3,8 @@
 //! Components, one file each (paper section in brackets): [`encoder`] (ResNet + light FPN decoder, [3.2]),
 //! [`depth`] (depth head and its loss), [`projection`] (surface / sight / distance attention, [3.2], [3.3.2]),
 //! [`aic`] (AIC module and 3D channel attention, appendix A), [`coarse`] (the coarse 3D network and MSSC head),
-//! [`ms_gru`] (dense and masked-sparse GRU, [3.3.1]), [`mask_updater`] ([3.3.3]), [`network`] (the whole model);
+//! [`ms_gru`] (dense and masked-sparse GRU, [3.3.1]), [`mask_updater`] ([3.3.3]), [`mrn`] (the Masked Recurrent
+//! Network that runs them, [3.3]), [`network`] (the whole model);
 //! [`io`] holds the batch and output types, [`geometry`] builds a sample's geometry with ssc-core's vox2pix.
 
 pub mod aic;
@@ -13,6 +14,7 @@ pub mod encoder;
 pub mod geometry;
 pub mod io;
 pub mod mask_updater;
+pub mod mrn;
 pub mod ms_gru;
 pub mod network;
 pub mod projection;

@@ -16,6 +16,7 @@ mod trainer;
 
 pub use checkpoint::{
     CHECKPOINT_MAGIC, CHECKPOINT_VERSION, Checkpoint, CheckpointError, CheckpointHeader,
+    load_checkpoint, load_checkpoint_bytes, load_model, resolve_checkpoint,
 };
 pub use evaluate::{InitialMask, argmax_labels, class_names, evaluate, evaluate_with};
 pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, TrainEvents};
@@ -23,7 +24,7 @@ pub use plot::write_plot;
 pub use schedule::PolyLr;
 pub use trainer::{
     BEST_CHECKPOINT, BURN_VERSION, LATEST_CHECKPOINT, METRICS_LOG, PLOT_FILE, RUN_CONFIG, RUN_INFO,
-    RunInfo, TrainOptions, TrainSummary, load_model, parameter_values, train,
+    RunInfo, TrainOptions, TrainSummary, parameter_values, train,
 };
 
 use std::path::PathBuf;

@@ -1,4 +1,4 @@
-//! End-to-end tests of the training loop on a few tiny synthetic NYU scenes (`ssc_core::synth`, the same
+//! End-to-end tests of the training loop on a few tiny synthetic NYU scenes (`ssc_synth`, the same
 //! writer `monomrn synth` uses): it learns, and resuming reproduces the uninterrupted run bit for bit.
 //!
 //! These live in their own test binary (a process of their own) because Burn's device RNG is global to the
@@ -29,21 +29,14 @@ fn exclusive() -> std::sync::MutexGuard<'static, ()> {
 
 fn write_dataset(root: &Path) {
     for i in 0..SCENES {
-        let sample = ssc_core::synth::dataset::nyu_sample(7, i, IMAGE_SCALE);
-        ssc_core::synth::dataset::write_nyu(root, i, &sample).unwrap();
+        let sample = ssc_synth::dataset::nyu_sample(7, i, IMAGE_SCALE);
+        ssc_synth::dataset::write_nyu(root, i, &sample).unwrap();
     }
 }
 
-/// `configs/synth-tiny.toml` shrunk further: 80x60 images, a 15x9x15 model grid upsampled 2x to a 30x18x30
-/// evaluation grid (the 60x36x60 target pooled by 2).
+/// `configs/synth-tiny.toml` shrunk for tests ([`MonoMrnConfig::shrunk_for_tests`]), with `epochs` epochs.
 fn tiny_config(epochs: usize) -> MonoMrnConfig {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
-    let mut c = MonoMrnConfig::load(Path::new(path)).unwrap();
-    c.dataset.image_size = [80, 60];
-    c.grid.dims = [15, 9, 15];
-    c.grid.voxel_size_m = 0.32;
-    c.grid.eval_upsample = 2;
-    c.encoder.input_downsample = 1;
+    let mut c = MonoMrnConfig::synth_tiny().shrunk_for_tests();
     c.train.epochs = epochs;
     c.train.batch_size = 2;
     c.train.lr = 5e-3;

@@ -5,7 +5,7 @@
 use std::hint::black_box;
 use std::sync::Arc;
 
-use criterion::{Criterion, criterion_group, criterion_main};
+use criterion::{Criterion, criterion_main};
 use ssc_sparse::bench::Case;
 use ssc_sparse::kernels::{conv_backward_input, conv_backward_weight, conv_forward};
 use ssc_sparse::{Rulebook, RulebookKind};
@@ -57,5 +57,10 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+// `criterion_group!` defines a public function that cannot carry a doc comment.
+#[allow(missing_docs)]
+mod group {
+    criterion::criterion_group!(benches, super::bench);
+}
+use group::benches;
 criterion_main!(benches);

@@ -156,11 +156,7 @@ macro_rules! config_impl {
             /// The weight in the kernels' offset-major layout `[K^3, cin, cout]`
             /// (differentiable view of [`Self::weight`]).
             pub fn kernel_weight(&self) -> Tensor<3> {
-                let [cout, cin, k, _, _] = self.weight.dims();
-                self.weight
-                    .val()
-                    .permute([2, 3, 4, 1, 0])
-                    .reshape([k * k * k, cin, cout])
+                offset_major(self.weight.val())
             }
 
             /// `[channels_in, channels_out]`.
@@ -188,6 +184,15 @@ macro_rules! config_impl {
 }
 
 config_impl!(SubmConv3dConfig, SubmConv3d);
+
+/// A Burn `Conv3d` weight `[cout, cin, k, k, k]` in the kernels' offset-major layout `[k^3, cin, cout]`
+/// (differentiable), so that a dense Burn convolution and the sparse kernels can share one weight.
+pub fn offset_major(weight: Tensor<5>) -> Tensor<3> {
+    let [cout, cin, k, _, _] = weight.dims();
+    weight
+        .permute([2, 3, 4, 1, 0])
+        .reshape([k * k * k, cin, cout])
+}
 config_impl!(SparseConv3dConfig, SparseConv3d);
 
 impl SubmConv3d {

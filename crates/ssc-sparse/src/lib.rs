@@ -16,7 +16,7 @@
 //! - [`SubmConv3d`] / [`SparseConv3d`]: Burn modules (`Conv3d` weight layout). On Flex they run
 //!   the hand-written kernels of [`kernels`] with a custom backward ([`ops::fast`]); on any other
 //!   backend the same maths is composed from Burn ops ([`ops::composed`]).
-//! - [`reference`]: the dense, slow oracle every test compares against.
+//! - [`reference`](mod@reference): the dense, slow oracle every test compares against.
 //!
 //! # Example: one MS-GRU-like step
 //! ```
@@ -74,7 +74,7 @@ pub mod sparse_tensor;
 mod testutil;
 
 pub use active_set::{ActiveSet, IndexKind};
-pub use conv3d::{SparseConv3d, SparseConv3dConfig, SubmConv3d, SubmConv3dConfig};
+pub use conv3d::{SparseConv3d, SparseConv3dConfig, SubmConv3d, SubmConv3dConfig, offset_major};
 pub use error::SparseError;
 pub use ops::composed::index_tensor;
 pub use ops::{ConvPath, sparse_conv3d};

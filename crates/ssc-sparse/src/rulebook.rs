@@ -38,7 +38,7 @@ pub enum RulebookKind {
 /// # Errors
 /// [`SparseError::EvenKernel`], [`SparseError::KernelTooLarge`].
 pub fn check_kernel_size(kernel_size: usize) -> Result<(), SparseError> {
-    if kernel_size % 2 == 0 {
+    if kernel_size.is_multiple_of(2) {
         return Err(SparseError::EvenKernel { kernel_size });
     }
     if kernel_size > MAX_KERNEL_SIZE {

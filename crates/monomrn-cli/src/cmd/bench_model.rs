@@ -130,7 +130,7 @@ fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow:
     let mut rows = Vec::new();
     for gru in [GruKind::MaskedSparse, GruKind::Dense] {
         let mut model = sparse_model.clone();
-        model.settings.config.mrn.gru = gru;
+        model.set_gru(gru);
         let start_rss = reset_peak_rss().then(|| status_kib("VmRSS:")).flatten();
         let mut times = Vec::new();
         let mut gru_times = Vec::new();

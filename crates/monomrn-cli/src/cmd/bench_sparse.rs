@@ -183,7 +183,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 channels: c,
                 reps,
                 dense_reps: if outdoor || args.quick { 1 } else { 3 },
-                dense_backward: !args.no_dense_backward && !(args.quick && outdoor),
+                dense_backward: !(args.no_dense_backward || args.quick && outdoor),
                 seed: args.seed,
             };
             let report = pool

@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use ssc_core::corrupt::{
+use ssc_synth::corrupt::{
     CorruptOptions, Corruption, NamedLevels, OutputFormat, Severity, SeveritySpec, corrupt,
     encode_image, read_rgb,
 };

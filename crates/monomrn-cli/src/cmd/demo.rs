@@ -12,10 +12,11 @@ use std::time::Instant;
 
 use anyhow::Context;
 use monomrn::config::DatasetKind;
-use monomrn::infer::{CameraPlacement, load_checkpoint, prepare_input, run_inference};
+use monomrn::infer::{CameraPlacement, prepare_input, run_inference};
+use monomrn::train::load_checkpoint;
 use ssc_core::depth::DepthMap;
 use ssc_core::grid::VoxelGrid;
-use ssc_core::synth::dataset::nyu_sample;
+use ssc_synth::dataset::nyu_sample;
 
 use super::infer::{
     INPUT_PNG, print_files, print_masks, print_report, print_scores, write_outputs,

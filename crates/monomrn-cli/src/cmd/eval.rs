@@ -1,16 +1,13 @@
 //! `monomrn eval`: scores a checkpoint on a dataset split with MonoScene's protocol, coarse (`y0`) and final
 //! (`yN`) outputs side by side.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use anyhow::Context;
 use monomrn::config::MonoMrnConfig;
 use monomrn::data::{Split, SscDataset};
 use monomrn::model::MonoMrn;
-use monomrn::train::{
-    BEST_CHECKPOINT, Checkpoint, InitialMask, LATEST_CHECKPOINT, NoEvents, evaluate_with,
-    load_model,
-};
+use monomrn::train::{InitialMask, NoEvents, evaluate_with, load_checkpoint};
 
 use crate::output::{mask_report_text, write_json};
 
@@ -84,7 +81,8 @@ pub struct OpenedEval {
 impl EvalInput {
     /// Loads the checkpoint and opens the split, so that `eval` and `robustness` read them the same way.
     pub fn open(&self, device: &burn::prelude::Device) -> anyhow::Result<OpenedEval> {
-        let (path, config, model) = open_checkpoint(&self.checkpoint, device)?;
+        let (model, path) = load_checkpoint(&self.checkpoint, device)?;
+        let config = model.config().clone();
         let mut dataset = SscDataset::open(&self.data, &config, split_of(self.split))?;
         if let Some(n) = self.max_samples {
             dataset.truncate(n);
@@ -98,44 +96,6 @@ impl EvalInput {
             batch,
         })
     }
-}
-
-/// The checkpoint a `--checkpoint` argument names.
-fn checkpoint_path(arg: &Path) -> anyhow::Result<PathBuf> {
-    if arg.is_dir() {
-        for name in [BEST_CHECKPOINT, LATEST_CHECKPOINT] {
-            let p = arg.join(name);
-            if p.is_file() {
-                return Ok(p);
-            }
-        }
-        anyhow::bail!(
-            "{} holds no {BEST_CHECKPOINT} or {LATEST_CHECKPOINT}",
-            arg.display()
-        );
-    }
-    Ok(arg.to_path_buf())
-}
-
-/// Reads the checkpoint a `--checkpoint` argument names and builds its model on `device`; returns the
-/// checkpoint file, its config and the model. Shared by `eval` and `robustness`.
-pub(crate) fn open_checkpoint(
-    arg: &Path,
-    device: &burn::prelude::Device,
-) -> anyhow::Result<(PathBuf, MonoMrnConfig, MonoMrn)> {
-    let path = checkpoint_path(arg)?;
-    let ckpt = Checkpoint::read(&path)?;
-    let config = MonoMrnConfig::from_toml_str(&ckpt.header.config_toml).map_err(|e| {
-        anyhow::anyhow!(
-            "checkpoint {}: its config does not parse: {e}",
-            path.display()
-        )
-    })?;
-    config
-        .validate()
-        .with_context(|| format!("checkpoint {}: config", path.display()))?;
-    let model = load_model(&config, &ckpt, &path, device)?;
-    Ok((path, config, model))
 }
 
 /// The library's split for a `--split` flag.

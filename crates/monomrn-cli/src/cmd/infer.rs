@@ -1,6 +1,6 @@
 //! `monomrn infer`: a checkpoint on the user's own image and camera. Input handling (image fitting, depth and
 //! pose files, default camera placement) is [`monomrn::infer`]; this file parses flags, writes the outputs
-//! through one [`ssc_core::export::write_scene`] call and prints timings. [`write_outputs`] and
+//! through one [`ssc_export::write_scene`] call and prints timings. [`write_outputs`] and
 //! [`print_report`] are shared with `monomrn demo`.
 
 use std::path::{Path, PathBuf};
@@ -10,14 +10,15 @@ use anyhow::Context;
 use image::RgbImage;
 use monomrn::config::{DatasetKind, MonoMrnConfig};
 use monomrn::infer::{
-    CameraPlacement, DepthFormat, Prediction, PreparedInput, default_placement, load_checkpoint,
-    prepare_input, read_depth, read_pose, run_inference,
+    CameraPlacement, DepthFormat, Prediction, PreparedInput, default_placement, prepare_input,
+    read_depth, read_pose, run_inference,
 };
 use monomrn::loss::GridOccupancy;
+use monomrn::train::load_checkpoint;
 use ssc_core::camera::Intrinsics;
-use ssc_core::export::{ExportCamera, SceneExport, write_scene};
 use ssc_core::labels::{LabelSet, kitti_learning_map_inv};
 use ssc_core::metrics::{MetricReport, SscMetrics};
+use ssc_export::{ExportCamera, SceneExport, write_scene};
 
 use crate::output::mask_report_text;
 

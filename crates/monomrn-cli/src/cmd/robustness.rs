@@ -3,7 +3,7 @@
 //! MRN") and the final output (`yN`, "with the MRN") side by side, and draws the grouped bar chart of the
 //! paper's robustness figure.
 //!
-//! The corruption ([`ssc_core::corrupt`]) is applied to each decoded RGB image before resizing and
+//! The corruption ([`ssc_synth::corrupt`]) is applied to each decoded RGB image before resizing and
 //! ImageNet normalisation through the dataset's [`ImageTransform`] hook, so every condition is scored by the
 //! same [`evaluate`] loop as `monomrn eval` (the clean condition is exactly `eval`'s result). Each sample's
 //! corruption seed is drawn from a ChaCha8 stream keyed by `(--seed, kind, sample index)`
@@ -19,9 +19,9 @@ use monomrn::data::ImageTransform;
 use monomrn::train::{EvalScores, NoEvents, evaluate};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use ssc_core::corrupt::{CorruptOptions, Corruption, Severity, corrupt};
-use ssc_core::export::font::{GLYPH_H, draw_text, text_width};
 use ssc_core::metrics::MetricReport;
+use ssc_export::font::{GLYPH_H, draw_text, text_width};
+use ssc_synth::corrupt::{CorruptOptions, Corruption, Severity, corrupt};
 
 use super::corrupt::LevelArgs;
 use super::eval::{EvalInput, OpenedEval, SplitArg};

@@ -80,13 +80,13 @@ pub fn scene_labels(
         None => match config.dataset.kind {
             DatasetKind::Nyu => {
                 // Scale 0.1: only the label volume is used, so render a tiny image.
-                let s = ssc_core::synth::dataset::nyu_sample(seed, 0, 0.1);
+                let s = ssc_synth::dataset::nyu_sample(seed, 0, 0.1);
                 ssc_core::nyu::targets(&s.volume)
                     .context("downsampling the synthetic NYU scene")?
                     .0
             }
             DatasetKind::Kitti => {
-                let s = ssc_core::synth::dataset::kitti_sample(seed, 0, 0.1);
+                let s = ssc_synth::dataset::kitti_sample(seed, 0, 0.1);
                 let lut = ssc_core::labels::kitti_remap_lut();
                 ssc_core::labels::kitti_remap(&s.labels, &lut)
             }
@@ -205,7 +205,7 @@ mod tests {
             scene_labels(&config, Some(&repo("fixtures/nyu/NYU0001_0000.bin")), 0).unwrap();
         assert_eq!(labels.len(), 60 * 36 * 60);
         let occ = occupancy_from_labels(&labels, config.grid.dims, 1);
-        let model = MonoMrn::init(&config, &super::device());
+        let model = MonoMrn::init(&config, &crate::cmd::device());
         let stats = model_stats(&model, Some(&occ)).unwrap();
         let sparse = stats.gru.sparse_macs_per_iteration.unwrap();
         assert!(sparse > 0 && sparse < stats.gru.dense_macs_per_iteration / 2);

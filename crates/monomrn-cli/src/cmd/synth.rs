@@ -1,5 +1,5 @@
 //! `monomrn synth`: a dataset of synthetic scenes in the real NYUv2 / SemanticKITTI file formats
-//! ([`ssc_core::synth`]).
+//! ([`ssc_synth`]).
 //!
 //! Scenes are generated in parallel (rayon), each from its own random stream `(seed, index)`, so the files are
 //! the same bytes whatever the thread count. `--stats` reads every written scene back through the dataset
@@ -13,10 +13,10 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use ssc_core::labels::{KITTI_CLASS_NAMES, NYU_CLASS_NAMES};
-use ssc_core::synth::check::{SceneCheck, check_kitti, check_nyu};
-use ssc_core::synth::dataset::{kitti_sample, nyu_sample, write_image, write_kitti, write_nyu};
-use ssc_core::synth::preview::RgbImage;
-use ssc_core::synth::preview::{colorize_depth, contact_sheet};
+use ssc_synth::check::{SceneCheck, check_kitti, check_nyu};
+use ssc_synth::dataset::{kitti_sample, nyu_sample, write_image, write_kitti, write_nyu};
+use ssc_synth::preview::RgbImage;
+use ssc_synth::preview::{colorize_depth, contact_sheet};
 
 use crate::output::write_json;
 

@@ -36,12 +36,7 @@ pub fn tiny_nyu_setup(dir: &Path, scenes: usize, epochs: usize) -> (PathBuf, Pat
         .output()
         .unwrap();
     assert_success(&out);
-    let preset = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
-    let mut c = MonoMrnConfig::load(Path::new(preset)).unwrap();
-    c.dataset.image_size = [80, 60];
-    c.grid.dims = [15, 9, 15];
-    c.grid.voxel_size_m = 0.32;
-    c.encoder.input_downsample = 1;
+    let mut c = MonoMrnConfig::synth_tiny().shrunk_for_tests();
     c.train.epochs = epochs;
     c.train.lr = 5e-3;
     c.validate().unwrap();

@@ -14,13 +14,7 @@ fn nearest_resize_samples_centres() {
 }
 
 fn tiny_nyu_config() -> MonoMrnConfig {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
-    let mut c = MonoMrnConfig::load(Path::new(path)).unwrap();
-    c.dataset.image_size = [80, 60];
-    c.grid.dims = [15, 9, 15];
-    c.grid.voxel_size_m = 0.32;
-    c.encoder.input_downsample = 1;
-    c
+    MonoMrnConfig::synth_tiny().shrunk_for_tests()
 }
 
 /// A synthetic NYU scene at 80x60 loads with its target pooled to the 30x18x30 evaluation grid; the
@@ -29,8 +23,8 @@ fn tiny_nyu_config() -> MonoMrnConfig {
 fn nyu_sample_loads_and_flips_the_lookup() {
     let dir = tempfile::tempdir().unwrap();
     for i in 0..5 {
-        let s = ssc_core::synth::dataset::nyu_sample(3, i, 0.125);
-        ssc_core::synth::dataset::write_nyu(dir.path(), i, &s).unwrap();
+        let s = ssc_synth::dataset::nyu_sample(3, i, 0.125);
+        ssc_synth::dataset::write_nyu(dir.path(), i, &s).unwrap();
     }
     let config = tiny_nyu_config();
     let ds = SscDataset::open(dir.path(), &config, Split::Train).unwrap();
@@ -74,8 +68,8 @@ fn nyu_sample_loads_and_flips_the_lookup() {
 #[test]
 fn kitti_sample_loads() {
     let dir = tempfile::tempdir().unwrap();
-    let s = ssc_core::synth::dataset::kitti_sample(3, 0, 0.25);
-    ssc_core::synth::dataset::write_kitti(dir.path(), 0, &s).unwrap();
+    let s = ssc_synth::dataset::kitti_sample(3, 0, 0.25);
+    ssc_synth::dataset::write_kitti(dir.path(), 0, &s).unwrap();
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/kitti.toml");
     let mut config = MonoMrnConfig::load(Path::new(path)).unwrap();
     config.dataset.image_size = [305, 92];

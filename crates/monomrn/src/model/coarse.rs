@@ -89,15 +89,27 @@ pub struct MsscHead {
     pub fc2: Conv3d,
 }
 
-impl MsscHead {
-    /// A head for `hidden` channels and `classes` classes.
-    pub fn new(hidden: usize, classes: usize, device: &Device) -> Self {
-        Self {
+/// An [`MsscHead`] for `hidden` channels and `classes` classes.
+#[derive(Config, Debug)]
+pub struct MsscHeadConfig {
+    /// Channels of the hidden state it reads.
+    pub hidden: usize,
+    /// Semantic classes (empty included).
+    pub classes: usize,
+}
+
+impl MsscHeadConfig {
+    /// A randomly initialised head.
+    pub fn init(&self, device: &Device) -> MsscHead {
+        let (hidden, classes) = (self.hidden, self.classes);
+        MsscHead {
             fc1: Conv3dConfig::new([hidden, hidden], [1, 1, 1]).init(device),
             fc2: Conv3dConfig::new([hidden, classes], [1, 1, 1]).init(device),
         }
     }
+}
 
+impl MsscHead {
     /// # Shapes
     /// `h`: `[b, hidden, X, Y, Z]` -> logits `[b, classes, X, Y, Z]`.
     pub fn forward(&self, h: Tensor<5>) -> Tensor<5> {
@@ -107,7 +119,7 @@ impl MsscHead {
 
 /// The coarse 3D network up to `h0` (the head is separate, see the module docs).
 #[derive(Module, Debug)]
-pub struct CoarseNet {
+pub struct CoarseMssc {
     /// Full-resolution stem, projected channels -> c1.
     pub stem: ConvBnRelu3d,
     /// First stride-2 stage, c1 -> c2.
@@ -128,16 +140,30 @@ pub struct CoarseNet {
     pub to_hidden: Conv3d,
 }
 
-impl CoarseNet {
-    /// Builds the network for `c_in` projected channels and `hidden` MRN hidden channels.
-    pub fn new(config: &CoarseConfig, c_in: usize, hidden: usize, device: &Device) -> Self {
+/// A [`CoarseMssc`]: the `[coarse]` section, the channels of the surface projection it reads and of the hidden
+/// state `h0` it hands to the MRN.
+#[derive(Debug, Clone)]
+pub struct CoarseMsscConfig {
+    /// `[coarse]`.
+    pub net: CoarseConfig,
+    /// Channels of the projected image features.
+    pub input_channels: usize,
+    /// Channels of `h0` (the MRN's hidden state).
+    pub hidden_channels: usize,
+}
+
+impl CoarseMsscConfig {
+    /// A randomly initialised network.
+    pub fn init(&self, device: &Device) -> CoarseMssc {
+        let config = &self.net;
+        let (c_in, hidden) = (self.input_channels, self.hidden_channels);
         let [c1, c2, c3] = config.channels;
         let block = |c: usize| {
             (0..config.aic_modules_per_block)
                 .map(|_| AicModuleConfig::new(c, config.aic_kernels.clone()).init(device))
                 .collect::<Vec<_>>()
         };
-        Self {
+        CoarseMssc {
             stem: ConvBnRelu3d::new(c_in, c1, 1, device),
             down1: ConvBnRelu3d::new(c1, c2, 2, device),
             block1: block(c2),
@@ -151,7 +177,9 @@ impl CoarseNet {
             to_hidden: Conv3dConfig::new([c1, hidden], [1, 1, 1]).init(device),
         }
     }
+}
 
+impl CoarseMssc {
     /// # Shapes
     /// `x`: `[b, c_in, X, Y, Z]` (the surface projection) -> `h0`: `[b, hidden, X, Y, Z]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
@@ -187,10 +215,15 @@ mod tests {
             aic_kernels: vec![3, 5],
             attention_reduction: 2,
         };
-        let net = CoarseNet::new(&cfg, 3, 5, &device);
+        let net = CoarseMsscConfig {
+            net: cfg,
+            input_channels: 3,
+            hidden_channels: 5,
+        }
+        .init(&device);
         let h0 = net.forward(Tensor::<5>::zeros([2, 3, 7, 5, 6], &device));
         assert_eq!(h0.dims(), [2, 5, 7, 5, 6]);
-        let y = MsscHead::new(5, 12, &device).forward(h0);
+        let y = MsscHeadConfig::new(5, 12).init(&device).forward(h0);
         assert_eq!(y.dims(), [2, 12, 7, 5, 6]);
     }
 }

@@ -32,21 +32,36 @@ pub struct MaskUpdater {
     pub conv2: Conv3d,
 }
 
-impl MaskUpdater {
-    /// An updater reading `classes` logits, with `hidden` channels and dropout probability `dropout`.
-    pub fn new(classes: usize, hidden: usize, dropout: f64, device: &Device) -> Self {
+/// A [`MaskUpdater`] reading `classes` logits, with `hidden` channels.
+#[derive(Config, Debug)]
+pub struct MaskUpdaterConfig {
+    /// Channels of the logits it reads.
+    pub classes: usize,
+    /// Channels of its first conv.
+    pub hidden: usize,
+    /// Dropout probability after the pooling (paper: 0.1).
+    #[config(default = 0.1)]
+    pub dropout: f64,
+}
+
+impl MaskUpdaterConfig {
+    /// A randomly initialised updater.
+    pub fn init(&self, device: &Device) -> MaskUpdater {
+        let (classes, hidden) = (self.classes, self.hidden);
         let conv = |a, b| {
             Conv3dConfig::new([a, b], [3, 3, 3])
                 .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
                 .init(device)
         };
-        Self {
+        MaskUpdater {
             conv1: conv(classes, hidden),
-            dropout: DropoutConfig::new(dropout).init(),
+            dropout: DropoutConfig::new(self.dropout).init(),
             conv2: conv(hidden, MASK_CLASSES),
         }
     }
+}
 
+impl MaskUpdater {
     /// Two-class logits at the grid resolution.
     ///
     /// # Shapes
@@ -269,7 +284,7 @@ mod tests {
     #[test]
     fn updater_shapes() {
         let device = Device::flex();
-        let u = MaskUpdater::new(4, 3, 0.1, &device);
+        let u = MaskUpdaterConfig::new(4, 3).init(&device);
         assert_eq!(
             u.forward(Tensor::<5>::zeros([1, 4, 5, 3, 2], &device))
                 .dims(),

@@ -19,7 +19,9 @@ use burn::nn::conv::{Conv3d, Conv3dConfig};
 use burn::prelude::*;
 use burn::tensor::IndexingUpdateOp;
 use burn::tensor::activation::{sigmoid, tanh};
-use ssc_sparse::{Rulebook, SparseTensor, active_set_from_mask, index_tensor, sparse_conv3d};
+use ssc_sparse::{
+    Rulebook, SparseTensor, active_set_from_mask, index_tensor, offset_major, sparse_conv3d,
+};
 
 use crate::config::{ConvKind, GrowRule, GruKind};
 
@@ -62,28 +64,32 @@ pub struct StepOptions {
     pub grow: GrowRule,
 }
 
-/// `[cout, cin, k, k, k]` -> ssc-sparse's offset-major `[k^3, cin, cout]`.
-fn offset_major(weight: Tensor<5>) -> Tensor<3> {
-    let [cout, cin, k, _, _] = weight.dims();
-    weight
-        .permute([2, 3, 4, 1, 0])
-        .reshape([k * k * k, cin, cout])
+/// An [`MsGru`] cell with `hidden` state channels and `input` input channels.
+#[derive(Config, Debug)]
+pub struct MsGruConfig {
+    /// Channels of the hidden state h.
+    pub hidden: usize,
+    /// Channels of the input x.
+    pub input: usize,
 }
 
-impl MsGru {
-    /// A cell with `hidden` state channels and `input` input channels.
-    pub fn new(hidden: usize, input: usize, device: &Device) -> Self {
+impl MsGruConfig {
+    /// A randomly initialised cell.
+    pub fn init(&self, device: &Device) -> MsGru {
+        let (hidden, input) = (self.hidden, self.input);
         let conv = |cout| {
             Conv3dConfig::new([hidden + input, cout], [GRU_KERNEL; 3])
                 .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
                 .init(device)
         };
-        Self {
+        MsGru {
             gates: conv(2 * hidden),
             candidate: conv(hidden),
         }
     }
+}
 
+impl MsGru {
     /// Hidden channels.
     pub fn hidden(&self) -> usize {
         self.candidate.weight.dims()[0]
@@ -274,7 +280,7 @@ mod tests {
     fn sparse_equals_dense_with_full_mask() {
         let device = Device::flex();
         device.seed(3);
-        let gru = MsGru::new(4, 3, &device);
+        let gru = MsGruConfig::new(4, 3).init(&device);
         let (x, h) = inputs(&device);
         let mask = Tensor::<5, Bool>::from_data(
             TensorData::new(vec![true; 2 * 60], [2, 1, 4, 5, 3]),
@@ -307,10 +313,10 @@ mod tests {
     fn sparse_updates_only_a_and_its_dilation() {
         let device = Device::flex();
         device.seed(5);
-        let gru = MsGru::new(4, 3, &device);
+        let gru = MsGruConfig::new(4, 3).init(&device);
         let (x, h) = inputs(&device);
         let mut m = vec![false; 2 * 60];
-        m[(1 * 5 + 2) * 3 + 1] = true; // sample 0, voxel [1, 2, 1]
+        m[(5 + 2) * 3 + 1] = true; // sample 0, voxel [1, 2, 1]: (1 * 5 + 2) * 3 + 1
         let mask = Tensor::<5, Bool>::from_data(TensorData::new(m, [2, 1, 4, 5, 3]), &device);
         let changed = |o: StepOptions| {
             let (got, stats) = gru.forward(x.clone(), h.clone(), mask.clone(), o);
@@ -351,7 +357,7 @@ mod tests {
     #[test]
     fn sparse_step_is_differentiable() {
         let device = Device::flex().autodiff();
-        let gru = MsGru::new(2, 2, &device);
+        let gru = MsGruConfig::new(2, 2).init(&device);
         let x = Tensor::<5>::random([1, 2, 3, 3, 3], Distribution::Normal(0.0, 1.0), &device);
         let h = Tensor::<5>::zeros([1, 2, 3, 3, 3], &device);
         let mask = x.clone().narrow(1, 0, 1).greater_elem(0.0);
@@ -372,7 +378,7 @@ mod tests {
     #[test]
     fn paper_size_counts() {
         let device = Device::flex();
-        let gru = MsGru::new(64, 192, &device);
+        let gru = MsGruConfig::new(64, 192).init(&device);
         assert_eq!(gru.num_params(), 1_327_104 + 192);
         assert_eq!(gru.dense_macs(60 * 36 * 60), 171_992_678_400);
     }

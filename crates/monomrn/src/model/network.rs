@@ -3,20 +3,17 @@
 
 use burn::prelude::*;
 
-use super::aic::{BottleneckAic, BottleneckAicConfig};
-use super::coarse::{CoarseNet, MsscHead};
+use super::coarse::{CoarseMssc, CoarseMsscConfig, MsscHead, MsscHeadConfig};
 use super::depth::DepthHead;
 use super::encoder::ImageEncoder;
 use super::io::{MonoMrnOutput, SceneBatch};
-use super::mask_updater::{MaskUpdater, argmax_mask, initial_mask, prior_corrected, update_mask};
-use super::ms_gru::{GruStepStats, MsGru, StepOptions};
-use super::projection::{distance_attention_weights, sight_projection, surface_projection};
+use super::mask_updater::initial_mask;
+use super::mrn::{CoarseState, Mrn, MrnSettings};
+use super::ms_gru::GruStepStats;
+use super::projection::surface_projection;
 use super::resample::upsample_trilinear;
 use super::weights::{LoadReport, WeightsError, load_torchvision_resnet};
-use crate::config::{
-    CoarseGradient, DepthSource, InitProbability, MonoMrnConfig, MrnHead, ProjectionKind,
-    WeightSharing,
-};
+use crate::config::{DepthSource, GruKind, MonoMrnConfig};
 
 /// Errors of checking a batch against the model.
 #[derive(Debug, thiserror::Error)]
@@ -55,17 +52,11 @@ pub struct MonoMrn {
     /// Depth head (`depth.source = "head"`).
     pub depth_head: Option<DepthHead>,
     /// Coarse 3D network up to h0.
-    pub coarse: CoarseNet,
+    pub coarse: CoarseMssc,
     /// MSSC head of y0 (and of every y_t with `mrn.head = "shared"`).
     pub head: MsscHead,
-    /// The MRN's own MSSC head (`mrn.head = "own"`).
-    pub mrn_head: Option<MsscHead>,
-    /// Bottleneck AIC turning the MRN projection into x (absent with 0 iterations).
-    pub input_aic: Option<BottleneckAic>,
-    /// GRU cells: one when tied, one per iteration when untied.
-    pub grus: Vec<MsGru>,
-    /// Mask updater (when it runs, see [`MonoMrnConfig::mask_updater_runs`]).
-    pub mask_updater: Option<MaskUpdater>,
+    /// The Masked Recurrent Network (absent with 0 iterations: the coarse baseline).
+    pub mrn: Option<Mrn>,
     /// Settings.
     #[module(skip)]
     pub settings: ModelSettings,
@@ -76,44 +67,29 @@ impl MonoMrn {
     pub fn init(config: &MonoMrnConfig, device: &Device) -> Self {
         let f = config.encoder.feature_channels;
         let hidden = config.mrn.hidden_channels;
-        let classes = config.dataset.num_classes;
-        let iterations = config.mrn.iterations;
-        let n_grus = match (iterations, config.mrn.weights) {
-            (0, _) => 0,
-            (_, WeightSharing::Tied) => 1,
-            (n, WeightSharing::Untied) => n,
-        };
         Self {
             encoder: ImageEncoder::new(&config.encoder, device),
             depth_head: (config.depth.source == DepthSource::Head)
                 .then(|| DepthHead::new(f, config.depth.max_depth_m, device)),
-            coarse: CoarseNet::new(&config.coarse, f, hidden, device),
-            head: MsscHead::new(hidden, classes, device),
-            mrn_head: (iterations > 0 && config.mrn.head == MrnHead::Own)
-                .then(|| MsscHead::new(hidden, classes, device)),
-            input_aic: (iterations > 0).then(|| {
-                BottleneckAicConfig::new(
-                    f,
-                    config.mrn.input_bottleneck_channels,
-                    config.mrn.input_channels,
-                    config.coarse.aic_kernels.clone(),
-                )
-                .init(device)
-            }),
-            grus: (0..n_grus)
-                .map(|_| MsGru::new(hidden, config.mrn.input_channels, device))
-                .collect(),
-            mask_updater: config.mask_updater_runs().then(|| {
-                MaskUpdater::new(
-                    classes,
-                    config.mask.hidden_channels,
-                    config.mask.dropout,
-                    device,
-                )
-            }),
+            coarse: CoarseMsscConfig {
+                net: config.coarse.clone(),
+                input_channels: f,
+                hidden_channels: hidden,
+            }
+            .init(device),
+            head: MsscHeadConfig::new(hidden, config.dataset.num_classes).init(device),
+            mrn: MrnSettings::from_config(config).map(|m| m.init(device)),
             settings: ModelSettings {
                 config: config.clone(),
             },
+        }
+    }
+
+    /// Switches the GRU between dense and masked-sparse on the same weights (the benchmarks compare the two).
+    pub fn set_gru(&mut self, gru: GruKind) {
+        self.settings.config.mrn.gru = gru;
+        if let Some(mrn) = &mut self.mrn {
+            mrn.settings.mrn.gru = gru;
         }
     }
 
@@ -235,87 +211,26 @@ impl MonoMrn {
         let h0 = self.coarse.forward(x_surface.clone());
         let y0 = self.head.forward(h0.clone());
 
-        let mut logits = vec![y0.clone()];
-        let mut mask_logits = Vec::new();
-        let mut gru_stats = Vec::new();
-        let mut masks = Vec::new();
-        let k = c.mask.top_k.resolve(geometry[0].num_voxels());
-
-        if let Some(input_aic) = &self.input_aic {
-            let stop = c.mrn.coarse_gradient == CoarseGradient::Stopped;
-            let (features, depth_m, x_surface) = if stop {
-                (
-                    features.detach(),
-                    depth_m.clone().detach(),
-                    x_surface.detach(),
-                )
-            } else {
-                (features, depth_m.clone(), x_surface)
-            };
-            let projected = match c.projection.mrn {
-                ProjectionKind::Surface => x_surface,
-                ProjectionKind::Sight => sight_projection(features, stride, geometry),
-                ProjectionKind::DistanceAttention => {
-                    let w = distance_attention_weights(
-                        depth_m.clone(),
-                        geometry,
-                        c.depth.rms_error_m,
-                        c.projection.dap_front,
-                    );
-                    sight_projection(features, stride, geometry) * w
-                }
-            };
-            // x is computed once and fed to every iteration (docs/design.md §4).
-            let x = input_aic.forward(projected);
-
-            let updater_input = |y: Tensor<5>| if c.mask.detach_input { y.detach() } else { y };
-            let mut mask = if let Some(m0) = given_mask {
-                let [b, _, _, _, _] = y0.dims();
-                let [gx, gy, gz] = c.grid.dims;
-                assert_eq!(m0.dims(), [b, 1, gx, gy, gz], "initial mask shape");
-                m0
-            } else if c.mask.init {
-                let y0 = y0.clone().detach();
-                let y0 = match c.mask.init_probability {
-                    InitProbability::AsTrained => y0,
-                    InitProbability::PriorCorrected => prior_corrected(y0, &c.ce_class_weights()),
+        // Masked Recurrent Network (Sec. 3.3): y1..yN.
+        let (logits, mask_logits, masks, gru_stats) = match &self.mrn {
+            Some(mrn) => {
+                let coarse = CoarseState {
+                    features,
+                    stride,
+                    depth_m: depth_m.clone(),
+                    x_surface,
+                    h0,
+                    y0: y0.clone(),
                 };
-                initial_mask(y0, c.mask.threshold)
-            } else {
-                let ml = self.updater().forward(updater_input(y0));
-                let m = argmax_mask(ml.clone().detach());
-                mask_logits.push(ml);
-                m
-            };
-            masks.push(mask.clone());
-            let options = StepOptions {
-                gru: c.mrn.gru,
-                conv: c.mrn.conv,
-                grow: c.mrn.grow,
-            };
-            let mrn_head = self.mrn_head.as_ref().unwrap_or(&self.head);
-            let mut h = if stop { h0.detach() } else { h0 };
-            for t in 0..c.mrn.iterations {
-                let gru = &self.grus[t.min(self.grus.len() - 1)];
-                let started = std::time::Instant::now();
-                let (h_t, mut stats) = gru.forward(x.clone(), h, mask.clone(), options);
-                stats.elapsed = started.elapsed();
-                gru_stats.push(stats);
-                h = h_t;
-                let y_t = mrn_head.forward(h.clone());
-                if let Some(updater) = &self.mask_updater {
-                    let ml = updater.forward(updater_input(y_t.clone()));
-                    if c.mask.update {
-                        mask = update_mask(mask, ml.clone(), k).0;
-                    }
-                    mask_logits.push(ml);
-                }
-                masks.push(mask.clone());
-                logits.push(y_t);
+                let out = mrn.forward(coarse, geometry, &self.head, given_mask);
+                let logits = std::iter::once(y0).chain(out.logits).collect();
+                (logits, out.mask_logits, out.masks, out.gru_stats)
             }
-        } else {
-            masks.push(initial_mask(y0.detach(), c.mask.threshold));
-        }
+            None => {
+                let m0 = initial_mask(y0.clone().detach(), c.mask.threshold);
+                (vec![y0], Vec::new(), vec![m0], Vec::new())
+            }
+        };
 
         let f = c.grid.eval_upsample;
         let logits = if f > 1 {
@@ -337,12 +252,6 @@ impl MonoMrn {
             gru_stats,
         )
     }
-
-    fn updater(&self) -> &MaskUpdater {
-        self.mask_updater
-            .as_ref()
-            .expect("the mask updater exists whenever mask.init = false")
-    }
 }
 
 #[cfg(test)]
@@ -350,12 +259,11 @@ mod tests {
     use burn::tensor::Distribution;
 
     use super::*;
-    use crate::config::{ConvKind, GruKind};
+    use crate::config::{ConvKind, GruKind, ProjectionKind, WeightSharing};
     use crate::model::geometry::standard_geometry;
 
     fn tiny() -> MonoMrnConfig {
-        let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
-        MonoMrnConfig::load(std::path::Path::new(p)).unwrap()
+        MonoMrnConfig::synth_tiny()
     }
 
     /// A batch of `b` random images with a wall 3 m away (plus noise) as depth.
@@ -487,7 +395,10 @@ mod tests {
                 .grad_abs_sum(&grads)
                 .unwrap_or(0.0);
             let updater = model
-                .updater()
+                .mrn
+                .as_ref()
+                .and_then(|m| m.mask_updater.as_ref())
+                .expect("the full model has an updater")
                 .conv2
                 .weight
                 .val()
@@ -507,7 +418,8 @@ mod tests {
     fn every_ablation_runs() {
         let device = Device::flex();
         let base = tiny();
-        let variants: Vec<(&str, Box<dyn Fn(&mut MonoMrnConfig)>, usize, usize)> = vec![
+        type Edit = Box<dyn Fn(&mut MonoMrnConfig)>;
+        let variants: Vec<(&str, Edit, usize, usize)> = vec![
             (
                 "surface",
                 Box::new(|c| c.projection.mrn = ProjectionKind::Surface),
@@ -565,7 +477,7 @@ mod tests {
             assert_eq!(out.logits.len(), n_logits, "{name}");
             assert_eq!(out.mask_logits.len(), n_mask_logits, "{name}");
             if name == "untied3" {
-                assert_eq!(model.grus.len(), 3);
+                assert_eq!(model.mrn.as_ref().map(|m| m.grus.len()), Some(3));
             }
         }
     }

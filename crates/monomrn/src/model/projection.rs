@@ -153,6 +153,32 @@ pub fn surface_projection(
     Tensor::stack::<3>(per_sample, 0).reshape([b, c, dims[0], dims[1], dims[2]])
 }
 
+/// The Distance Attention Projection (Sec. 3.3.2, Eq. 6): the sight projection, each voxel's feature weighted
+/// by its distance to the observed surface ([`distance_attention_weights`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DistanceAttentionProjection {
+    /// δ: the RMS error of the depth source (m), how far in front of the surface a voxel is still uncertain.
+    pub delta_m: f32,
+    /// Which voxels in front of the surface weigh 0.5.
+    pub front: DapFront,
+}
+
+impl DistanceAttentionProjection {
+    /// # Shapes
+    /// `features`: `[batch, C, h, w]` (output stride `stride`), `depth_m`: `[batch, H, W]` at the geometry's
+    /// image size -> `[batch, C, X, Y, Z]`.
+    pub fn forward(
+        &self,
+        features: Tensor<4>,
+        stride: usize,
+        depth_m: Tensor<3>,
+        geometry: &[SceneGeometry],
+    ) -> Tensor<5> {
+        let w = distance_attention_weights(depth_m, geometry, self.delta_m, self.front);
+        sight_projection(features, stride, geometry) * w
+    }
+}
+
 /// Weight given to voxels whose pixel has no depth (`d' = 0`): the "uncertain, in front of the surface" value
 /// 0.5, so that missing depth neither erases the sight feature nor trusts it fully (the paper is silent).
 pub const MISSING_DEPTH_WEIGHT: f32 = 0.5;
@@ -342,7 +368,7 @@ mod tests {
         assert!(g.voxel_in_fov.iter().all(|&f| f));
         let depth = Tensor::<3>::from_data(TensorData::new(vec![2.0f32], [1, 1, 1]), &device);
         let weights = |front| {
-            distance_attention_weights(depth.clone(), &[g.clone()], 0.8, front)
+            distance_attention_weights(depth.clone(), std::slice::from_ref(&g), 0.8, front)
                 .to_data()
                 .try_to_vec::<f32>()
                 .unwrap()
@@ -359,15 +385,25 @@ mod tests {
         for (a, b) in w.iter().zip(want) {
             assert!((a - b).abs() < 1e-6, "{w:?}");
         }
-        let w = distance_attention_weights(depth.clone(), &[g.clone()], 0.1, DapFront::AsPrinted)
-            .to_data()
-            .try_to_vec::<f32>()
-            .unwrap();
+        let w = distance_attention_weights(
+            depth.clone(),
+            std::slice::from_ref(&g),
+            0.1,
+            DapFront::AsPrinted,
+        )
+        .to_data()
+        .try_to_vec::<f32>()
+        .unwrap();
         assert_eq!(&w[..3], &[0.5, 0.5, 0.5], "{w:?}");
-        let w = distance_attention_weights(depth.clone(), &[g.clone()], 0.1, DapFront::WithinDelta)
-            .to_data()
-            .try_to_vec::<f32>()
-            .unwrap();
+        let w = distance_attention_weights(
+            depth.clone(),
+            std::slice::from_ref(&g),
+            0.1,
+            DapFront::WithinDelta,
+        )
+        .to_data()
+        .try_to_vec::<f32>()
+        .unwrap();
         assert_eq!(&w[..3], &[0.0, 0.0, 0.0], "{w:?}");
         let missing = Tensor::<3>::zeros([1, 1, 1], &device);
         let w = distance_attention_weights(missing, &[g], 0.8, DapFront::WithinDelta)

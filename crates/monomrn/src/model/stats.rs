@@ -19,7 +19,7 @@ use ssc_sparse::{ActiveSet, Rulebook};
 use super::aic::{AicModule, BottleneckAic};
 use super::coarse::MsscHead;
 use super::encoder::{ImageEncoder, ResidualBlock};
-use super::ms_gru::GRU_KERNEL;
+use super::ms_gru::{GRU_KERNEL, MsGru};
 use super::network::MonoMrn;
 use crate::config::ConvKind;
 
@@ -284,38 +284,37 @@ pub fn model_stats(
         macs: coarse_macs,
     });
     let head_macs = |h: &MsscHead| conv3d(&h.fc1, n) + conv3d(&h.fc2, n);
-    let head_runs = if model.mrn_head.is_some() {
-        1
-    } else {
-        1 + iters
-    };
+    let mrn = model.mrn.as_ref();
+    let own_head = mrn.and_then(|m| m.head.as_ref());
+    let head_runs = if own_head.is_some() { 1 } else { 1 + iters };
     modules.push(ModuleStats {
         name: "head".into(),
         params: trainable_params(&model.head),
         macs: head_macs(&model.head) * head_runs,
     });
-    if let Some(h) = &model.mrn_head {
+    if let Some(h) = own_head {
         modules.push(ModuleStats {
             name: "mrn_head".into(),
             params: trainable_params(h),
             macs: head_macs(h) * iters,
         });
     }
-    if let Some(b) = &model.input_aic {
+    if let Some(b) = mrn.map(|m| &m.input) {
         modules.push(ModuleStats {
             name: "input_aic".into(),
             params: trainable_params(b),
             macs: bottleneck_macs(b, n),
         });
     }
-    let gru_params: usize = model.grus.iter().map(trainable_params).sum();
-    let dense_per_iter = model.grus.first().map_or(0, |g| g.dense_macs(n));
+    let grus: &[MsGru] = mrn.map_or(&[], |m| &m.grus);
+    let gru_params: usize = grus.iter().map(trainable_params).sum();
+    let dense_per_iter = grus.first().map_or(0, |g| g.dense_macs(n));
     modules.push(ModuleStats {
         name: "grus".into(),
         params: gru_params,
         macs: dense_per_iter * iters,
     });
-    if let Some(u) = &model.mask_updater {
+    if let Some(u) = mrn.and_then(|m| m.mask_updater.as_ref()) {
         let runs = iters + u64::from(!c.mask.init);
         let once = conv3d(&u.conv1, n) + conv3d(&u.conv2, vol(d2));
         modules.push(ModuleStats {
@@ -324,7 +323,7 @@ pub fn model_stats(
             macs: once * runs,
         });
     }
-    let sparse = match (occupancy, model.grus.is_empty()) {
+    let sparse = match (occupancy, grus.is_empty()) {
         (Some(occ), false) => Some(gru_sparse_macs(model, occ)?),
         _ => None,
     };

@@ -13,16 +13,39 @@
 //! The model and optimizer records are Burn's own burnpack bytes ([`burn::module::Module::into_record`],
 //! [`burn::optim::ModuleOptimizer::into_bytes`]); the record keeps each parameter's id, so the optimizer state
 //! (keyed by parameter id) attaches to the reloaded model.
+//!
+//! # Versions
+//! - 2: the MRN's modules live in the model's `mrn` (`mrn.input`, `mrn.grus`, `mrn.mask_updater`).
+//! - 1: they sat at the top of the model (`input_aic`, `grus`, `mask_updater`), and the config had a
+//!   `projection.surface_reduce` that nothing read. [`Checkpoint::from_bytes`] upgrades version 1 in memory:
+//!   [`V1_MODEL_KEYS`] renames the record's tensors (their ids, and so the optimizer state, are kept) and the
+//!   dead key is dropped from the config.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
+use burn::module::Module;
+use burn::prelude::Device;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
 use serde::{Deserialize, Serialize};
+
+use super::{BEST_CHECKPOINT, LATEST_CHECKPOINT};
+use crate::config::{ConfigError, MonoMrnConfig};
+use crate::model::MonoMrn;
 
 /// First bytes of every checkpoint.
 pub const CHECKPOINT_MAGIC: [u8; 16] = *b"MONOMRN-CKPT\0\0\0\0";
-/// Version of the layout above.
-pub const CHECKPOINT_VERSION: u32 = 1;
+/// Version this build writes (see the module docs).
+pub const CHECKPOINT_VERSION: u32 = 2;
+/// The oldest version this build reads (upgraded on reading).
+pub const OLDEST_READABLE_VERSION: u32 = 1;
+/// Version 1's model record keys and their version-2 names, as prefixes.
+pub const V1_MODEL_KEYS: [(&str, &str); 3] = [
+    ("input_aic.", "mrn.input."),
+    ("grus.", "mrn.grus."),
+    ("mask_updater.", "mrn.mask_updater."),
+];
 /// Bytes before the header: magic, version, three lengths, checksum.
 const PREAMBLE_BYTES: usize = 16 + 4 + 3 * 8 + 4;
 
@@ -46,7 +69,9 @@ pub enum CheckpointError {
         path: PathBuf,
     },
     /// Written by another format version.
-    #[error("checkpoint {path} has format version {actual}, this build reads version {expected}")]
+    #[error(
+        "checkpoint {path} has format version {actual}, this build reads versions {OLDEST_READABLE_VERSION} to {expected}"
+    )]
     Version {
         /// The file.
         path: PathBuf,
@@ -94,10 +119,35 @@ pub enum CheckpointError {
         /// Burn's message.
         message: String,
     },
+    /// A run directory without checkpoints.
+    #[error("{path} holds no {BEST_CHECKPOINT} or {LATEST_CHECKPOINT}")]
+    NoCheckpoint {
+        /// The run directory.
+        path: PathBuf,
+    },
+    /// The checkpoint's config does not parse.
+    #[error("checkpoint {path} holds an unreadable config")]
+    ConfigParse {
+        /// The checkpoint.
+        path: PathBuf,
+        /// The TOML error.
+        #[source]
+        source: Box<toml::de::Error>,
+    },
+    /// The checkpoint's config does not validate.
+    #[error("checkpoint {path} holds an invalid config")]
+    ConfigInvalid {
+        /// The checkpoint.
+        path: PathBuf,
+        /// The field error.
+        #[source]
+        source: ConfigError,
+    },
 }
 
-/// Where training stands; everything needed to continue exactly.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// Where training stands; everything needed to continue exactly. The default is the position of a model that
+/// never trained.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct CheckpointHeader {
     /// The resolved config (TOML), seed and epochs included.
     pub config_toml: String,
@@ -179,7 +229,7 @@ impl Checkpoint {
             u64::from_le_bytes(b)
         };
         let version = u32_at(16);
-        if version != CHECKPOINT_VERSION {
+        if !(OLDEST_READABLE_VERSION..=CHECKPOINT_VERSION).contains(&version) {
             return Err(CheckpointError::Version {
                 path: path_buf(),
                 expected: CHECKPOINT_VERSION,
@@ -214,11 +264,52 @@ impl Checkpoint {
                 path: path_buf(),
                 source,
             })?;
-        Ok(Self {
+        let checkpoint = Self {
             header,
             model: body[h..h + m].to_vec(),
             optimizer: body[h + m..].to_vec(),
-        })
+        };
+        match version {
+            1 => checkpoint.upgraded_from_v1(path),
+            _ => Ok(checkpoint),
+        }
+    }
+
+    /// Version 1 in version 2's layout (see the module docs).
+    fn upgraded_from_v1(mut self, path: &Path) -> Result<Self, CheckpointError> {
+        let record_error = |message: String| CheckpointError::Record {
+            path: path.to_path_buf(),
+            what: "model",
+            message,
+        };
+        let tensors = burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(self.model))
+            .and_then(|r| r.into_tensors())
+            .map_err(|e| record_error(e.to_string()))?;
+        let renamed = tensors
+            .into_iter()
+            .map(|t| {
+                let (name, dtype, shape, id, bytes) = t.into_parts()?;
+                let name = V1_MODEL_KEYS
+                    .iter()
+                    .find_map(|(old, new)| {
+                        name.strip_prefix(old).map(|rest| format!("{new}{rest}"))
+                    })
+                    .unwrap_or(name);
+                Ok(burn_pack::Tensor::new(name, dtype, shape, id, bytes))
+            })
+            .collect::<Result<Vec<_>, burn_pack::Error>>()
+            .map_err(|e| record_error(e.to_string()))?;
+        self.model = burn_pack::Writer::new(renamed)
+            .into_bytes()
+            .map_err(|e| record_error(e.to_string()))?
+            .to_vec();
+        let mut config: toml::Table = toml::from_str(&self.header.config_toml)
+            .map_err(|e| record_error(format!("its config: {}", e.message())))?;
+        if let Some(projection) = config.get_mut("projection").and_then(|p| p.as_table_mut()) {
+            projection.remove("surface_reduce");
+        }
+        self.header.config_toml = toml::to_string(&config).expect("a TOML table serialises");
+        Ok(self)
     }
 
     /// Reads and verifies a checkpoint file.
@@ -259,6 +350,89 @@ impl Checkpoint {
         }
         result.map_err(io)
     }
+}
+
+/// The checkpoint a `--checkpoint` argument names: the file itself, or a run directory's `best.ckpt`, else its
+/// `latest.ckpt`.
+///
+/// # Errors
+/// [`CheckpointError::NoCheckpoint`] for a directory without either file.
+pub fn resolve_checkpoint(path: &Path) -> Result<PathBuf, CheckpointError> {
+    if !path.is_dir() {
+        return Ok(path.to_path_buf());
+    }
+    [BEST_CHECKPOINT, LATEST_CHECKPOINT]
+        .iter()
+        .map(|name| path.join(name))
+        .find(|p| p.is_file())
+        .ok_or_else(|| CheckpointError::NoCheckpoint {
+            path: path.to_path_buf(),
+        })
+}
+
+/// Builds the model of `config` on `device` and loads a checkpoint's weights into it.
+///
+/// # Errors
+/// [`CheckpointError::Record`] if the weights do not fit the config.
+pub fn load_model(
+    config: &MonoMrnConfig,
+    checkpoint: &Checkpoint,
+    path: &Path,
+    device: &Device,
+) -> Result<MonoMrn, CheckpointError> {
+    let record_error = |e: burn::store::RecordError| CheckpointError::Record {
+        path: path.to_path_buf(),
+        what: "model",
+        message: e.to_string(),
+    };
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(checkpoint.model.clone()))
+        .map_err(record_error)?;
+    MonoMrn::init(config, device)
+        .try_load_record(record)
+        .map_err(record_error)
+}
+
+/// Parses, verifies and loads a checkpoint held in memory (`name` labels errors): its config, checked, and the
+/// model built from it with the checkpoint's weights.
+///
+/// # Errors
+/// Checkpoint, config or record errors naming `name`.
+pub fn load_checkpoint_bytes(
+    name: &Path,
+    bytes: &[u8],
+    device: &Device,
+) -> Result<MonoMrn, CheckpointError> {
+    let ckpt = Checkpoint::from_bytes(name, bytes)?;
+    let config = MonoMrnConfig::from_toml_str(&ckpt.header.config_toml).map_err(|source| {
+        CheckpointError::ConfigParse {
+            path: name.to_path_buf(),
+            source,
+        }
+    })?;
+    config
+        .validate()
+        .map_err(|source| CheckpointError::ConfigInvalid {
+            path: name.to_path_buf(),
+            source,
+        })?;
+    load_model(&config, &ckpt, name, device)
+}
+
+/// The one loader of `eval`, `infer`, `demo` and `robustness`: reads the checkpoint a `--checkpoint` argument
+/// names ([`resolve_checkpoint`]) and loads its model; returns the model and the file it came from.
+///
+/// # Errors
+/// As [`load_checkpoint_bytes`], plus I/O errors naming the file.
+pub fn load_checkpoint(
+    path: &Path,
+    device: &Device,
+) -> Result<(MonoMrn, PathBuf), CheckpointError> {
+    let file = resolve_checkpoint(path)?;
+    let bytes = std::fs::read(&file).map_err(|source| CheckpointError::Io {
+        path: file.clone(),
+        source,
+    })?;
+    Ok((load_checkpoint_bytes(&file, &bytes, device)?, file))
 }
 
 #[cfg(test)]
@@ -317,11 +491,76 @@ mod tests {
         let err =
             Checkpoint::from_bytes(p, b"PK\x03\x04 not a checkpoint at all.....").unwrap_err();
         assert!(matches!(err, CheckpointError::BadMagic { .. }), "{err}");
-        let mut v2 = bytes;
-        v2[16] = 2;
-        assert!(matches!(
-            Checkpoint::from_bytes(p, &v2),
-            Err(CheckpointError::Version { actual: 2, .. })
+        for version in [0, CHECKPOINT_VERSION + 1] {
+            let mut other = bytes.clone();
+            other[16..20].copy_from_slice(&version.to_le_bytes());
+            let err = Checkpoint::from_bytes(p, &other).unwrap_err();
+            assert!(
+                matches!(err, CheckpointError::Version { actual, .. } if actual == version),
+                "{err}"
+            );
+        }
+    }
+
+    /// The shipped demo checkpoint is version 1: it reads through the key map, every renamed tensor lands on
+    /// the version-2 model (Burn refuses missing and unused tensors), the dead config key is gone, and the ids
+    /// that the optimizer state is keyed by survive the renaming.
+    #[test]
+    fn version_1_checkpoints_load_through_the_key_map() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../assets/demo.ckpt"
         ));
+        let bytes = std::fs::read(path).unwrap();
+        assert_eq!(
+            bytes[16..20],
+            1u32.to_le_bytes(),
+            "the demo checkpoint predates version 2"
+        );
+        let ckpt = Checkpoint::from_bytes(path, &bytes).unwrap();
+        let names_and_ids = |record: &[u8]| {
+            let mut v: Vec<(String, Option<u64>)> =
+                burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(record.to_vec()))
+                    .unwrap()
+                    .into_tensors()
+                    .unwrap()
+                    .into_iter()
+                    .map(|t| (t.name.clone(), t.param_id))
+                    .collect();
+            v.sort();
+            v
+        };
+        let new = names_and_ids(&ckpt.model);
+        assert!(
+            new.iter().any(|(n, _)| n.starts_with("mrn.input.")),
+            "{new:?}"
+        );
+        assert!(new.iter().any(|(n, _)| n.starts_with("mrn.grus.0.")));
+        assert!(new.iter().any(|(n, _)| n.starts_with("mrn.mask_updater.")));
+        assert!(
+            !new.iter()
+                .any(|(n, _)| V1_MODEL_KEYS.iter().any(|(old, _)| n.starts_with(old))),
+            "{new:?}"
+        );
+        // The raw version-1 record: the same ids under the old names.
+        let raw = {
+            let mut raw_ckpt = bytes.clone();
+            raw_ckpt[16..20].copy_from_slice(&CHECKPOINT_VERSION.to_le_bytes());
+            Checkpoint::from_bytes(path, &raw_ckpt).unwrap()
+        };
+        let old = names_and_ids(&raw.model);
+        assert_eq!(old.len(), new.len());
+        let ids = |v: &[(String, Option<u64>)]| {
+            let mut ids: Vec<Option<u64>> = v.iter().map(|(_, id)| *id).collect();
+            ids.sort();
+            ids
+        };
+        assert_eq!(ids(&old), ids(&new));
+        assert!(!ckpt.header.config_toml.contains("surface_reduce"));
+        let config = crate::config::MonoMrnConfig::from_toml_str(&ckpt.header.config_toml).unwrap();
+        config.validate().unwrap();
+        let model = load_model(&config, &ckpt, path, &Device::flex());
+        assert!(model.is_ok(), "{:?}", model.err().map(|e| e.to_string()));
+        assert!(model.unwrap().mrn.is_some());
     }
 }

@@ -10,12 +10,11 @@ use burn::optim::{
     AdamWConfig, GradientsParams, ModuleOptimizer, SgdConfig, decay::WeightDecayConfig,
 };
 use burn::prelude::*;
-use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use serde_json::json;
 
 use super::TrainError;
-use super::checkpoint::{Checkpoint, CheckpointHeader};
+use super::checkpoint::{Checkpoint, CheckpointHeader, load_model};
 use super::evaluate::evaluate;
 use super::events::{EpochReport, EvalScores, StepReport, StopReason, TrainEvents};
 use super::plot::{ValPoint, write_plot};
@@ -88,23 +87,6 @@ pub struct TrainSummary {
     pub best: Option<(f64, u64)>,
     /// Wall time of the run so far, every invocation together (validation and checkpoints included).
     pub elapsed_s: f64,
-}
-
-/// Builds the model of `config` on `device` and loads a checkpoint's weights into it.
-///
-/// # Errors
-/// [`super::CheckpointError::Record`] if the weights do not fit the config.
-pub fn load_model(
-    config: &MonoMrnConfig,
-    checkpoint: &Checkpoint,
-    path: &Path,
-    device: &Device,
-) -> Result<MonoMrn, TrainError> {
-    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(checkpoint.model.clone()))
-        .map_err(|e| record_error(path, "model", e))?;
-    MonoMrn::init(config, device)
-        .try_load_record(record)
-        .map_err(|e| record_error(path, "model", e))
 }
 
 /// Every float parameter of `model`, flattened in module order: what two runs are compared by (the record

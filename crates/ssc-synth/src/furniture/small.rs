@@ -5,7 +5,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{BRIGHTS, Group, bright, dark_metal, pick_color, raw, uni};
-use crate::synth::material::{Material, Pattern};
+use crate::material::{Material, Pattern};
 
 /// Small objects (books, boxes, cups, vases, fruit, lamps, plants) on a surface at local height `z_m`, within
 /// the rectangle `centre ± half`; at most `count`, never overlapping (one per slot along x).

@@ -5,10 +5,10 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::raw;
-use crate::synth::furniture::{Group, pick_color, uni};
-use crate::synth::geometry::Shape;
-use crate::synth::material::{Material, Pattern};
-use crate::synth::scene::SceneBuilder;
+use crate::furniture::{Group, pick_color, uni};
+use crate::geometry::Shape;
+use crate::material::{Material, Pattern};
+use crate::scene::SceneBuilder;
 
 pub(super) fn mat(
     rng: &mut ChaCha8Rng,

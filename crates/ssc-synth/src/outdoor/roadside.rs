@@ -7,10 +7,10 @@ use rand_chacha::ChaCha8Rng;
 
 use super::actors::{mat, person, tree, two_wheeler, vehicle};
 use super::{GROUND_BOTTOM_M, KERB_M, STREET_X_M, Strip, raw};
-use crate::synth::furniture::{Group, uni};
-use crate::synth::geometry::Shape;
-use crate::synth::material::{Material, Pattern};
-use crate::synth::scene::SceneBuilder;
+use crate::furniture::{Group, uni};
+use crate::geometry::Shape;
+use crate::material::{Material, Pattern};
+use crate::scene::SceneBuilder;
 
 /// Everything on one side of the road, from the road edge `edge_y` outward (`side` = +1 left, -1 right).
 pub(super) fn roadside(

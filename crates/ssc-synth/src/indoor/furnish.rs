@@ -5,8 +5,8 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::room::{Footprint, Room};
-use crate::synth::furniture::{self as f, Group, raw, uni};
-use crate::synth::scene::SceneBuilder;
+use crate::furniture::{self as f, Group, raw, uni};
+use crate::scene::SceneBuilder;
 
 /// The room type decides the furniture list.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -7,8 +7,11 @@ use super::SceneExport;
 use super::font::{GLYPH_H, draw_text, text_width};
 use super::mesh::{VoxelMesh, build_mesh};
 use super::render::{View, draw_segments, frustum_segments, orbit_view, render_mesh};
-use crate::camera::transform_point;
-use crate::labels::IGNORE_LABEL;
+use ssc_core::camera::transform_point;
+use ssc_core::labels::IGNORE_LABEL;
+
+/// A view's title, camera and the labelled meshes it shows.
+type TitledView<'a> = (&'a str, View, &'a [(&'a str, VoxelMesh)]);
 
 /// Width of one panel, pixels.
 const PANEL_W: u32 = 320;
@@ -95,7 +98,7 @@ pub fn render_figure(scene: &SceneExport, in_view: Option<&[bool]>) -> RgbImage 
         None => build_panels(scene, scene.prediction, scene.ground_truth, in_view),
     };
 
-    let mut views: Vec<(&str, View, &[(&str, VoxelMesh)])> = Vec::new();
+    let mut views: Vec<TitledView> = Vec::new();
     if let Some(cam) = &scene.camera {
         let (w, h) = (cam.image_size.width as f64, cam.image_size.height as f64);
         let scale = f64::from(PANEL_W) / w;

@@ -47,8 +47,8 @@ pub fn encode_ply(mesh: &VoxelMesh, comments: &[&str]) -> Vec<u8> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::export::mesh::build_mesh;
-    use crate::grid::VoxelGrid;
+    use crate::mesh::build_mesh;
+    use ssc_core::grid::VoxelGrid;
 
     /// What a minimal PLY reader recovers from a file.
     #[derive(Debug)]

@@ -1,10 +1,11 @@
 //! Analytic scene primitives (yawed boxes, vertical cylinders, yawed ellipsoids) with ray intersection and the
 //! conservative point test used to voxelize them.
 //!
-//! Every scene of [`crate::synth`] is a list of [`Primitive`]s in a z-up world frame (NYU: the room frame of the
-//! `.bin` pose; KITTI: the velodyne frame). The renderer intersects rays with them, and the voxelizer marks a
-//! voxel when its centre lies inside the primitive grown by half a voxel (see [`Shape::contains_grown`]), so that
-//! the voxel holding any surface point is always occupied: back-projected depth lands on occupied voxels.
+//! Every synthetic scene is a list of [`Primitive`](crate::scene::Primitive)s in a z-up world frame (NYU: the
+//! room frame of the `.bin` pose; KITTI: the velodyne frame). The renderer intersects rays with them, and the
+//! voxelizer marks a voxel when its centre lies inside the primitive grown by half a voxel (see
+//! [`Shape::contains_grown`]), so that the voxel holding any surface point is always occupied: back-projected
+//! depth lands on occupied voxels.
 
 use glam::{Vec2, Vec3};
 

@@ -145,8 +145,8 @@ pub fn encode_glb(mesh: &VoxelMesh, name: &str) -> Vec<u8> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::export::mesh::build_mesh;
-    use crate::grid::VoxelGrid;
+    use crate::mesh::build_mesh;
+    use ssc_core::grid::VoxelGrid;
 
     fn u32_at(b: &[u8], at: usize) -> u32 {
         u32::from_le_bytes(b[at..at + 4].try_into().unwrap())

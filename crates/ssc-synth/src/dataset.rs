@@ -1,5 +1,5 @@
 //! One synthetic scene as dataset files: generation, voxelization, rendering, and the NYU / SemanticKITTI
-//! writers of [`crate::nyu`], [`crate::kitti`] and [`crate::depth`].
+//! writers of [`ssc_core::nyu`], [`ssc_core::kitti`] and [`ssc_core::depth`].
 //!
 //! # Layout and split rule
 //! * NYU: `NYUtrain/` and `NYUtest/` hold `NYU%04d_0000.bin` (labels), `.png` (depth, SSCNet encoding) and
@@ -24,9 +24,9 @@ use super::lidar::{LidarMasks, lidar_masks, observe_from_camera};
 use super::render::{PinholeCamera, RenderedView, render};
 use super::voxelize::voxelize;
 use super::{indoor, outdoor};
-use crate::depth::{DepthError, DepthMap};
-use crate::kitti::{Calib, KittiError, write_bits, write_label};
-use crate::nyu::{NyuError, NyuSplit, NyuVolume, write_bin};
+use ssc_core::depth::{DepthError, DepthMap};
+use ssc_core::kitti::{Calib, KittiError, write_bits, write_label};
+use ssc_core::nyu::{NyuError, NyuSplit, NyuVolume, write_bin};
 
 /// Depths beyond this are written as missing in NYU depth maps (m; Kinect range, rooms are smaller).
 pub const NYU_MAX_DEPTH_M: f32 = 10.0;
@@ -84,7 +84,7 @@ pub fn scene_rng(seed: u64, index: u64) -> ChaCha8Rng {
 /// An NYU-style scene in memory: the label volume (with pose), the render and the camera used.
 #[derive(Clone, Debug)]
 pub struct NyuSample {
-    /// Labels `(240, 144, 240)` [X][Z][Y], origin and camera-to-world pose.
+    /// Labels `(240, 144, 240)` `[X][Z][Y]`, origin and camera-to-world pose.
     pub volume: NyuVolume,
     /// Image and depth.
     pub view: RenderedView,
@@ -165,7 +165,7 @@ fn depth_map(view: &RenderedView) -> Result<DepthMap, DepthError> {
     )
 }
 
-/// Encodes and writes an image atomically (JPEG at [`JPEG_QUALITY`] for `.jpg`, PNG otherwise).
+/// Encodes and writes an image atomically (JPEG at quality `JPEG_QUALITY` (92) for `.jpg`, PNG otherwise).
 pub fn write_image(path: &Path, img: &RgbImage) -> Result<(), SynthError> {
     let mut bytes = Vec::new();
     let err = |source| SynthError::Image {
@@ -183,7 +183,7 @@ pub fn write_image(path: &Path, img: &RgbImage) -> Result<(), SynthError> {
         )
         .map_err(err)?;
     }
-    crate::npy::write_atomic(path, &bytes).map_err(io_err(path))
+    ssc_core::npy::write_atomic(path, &bytes).map_err(io_err(path))
 }
 
 /// Writes NYU scene `index` under `root` (its split folder is created if needed); returns the `.bin` path.

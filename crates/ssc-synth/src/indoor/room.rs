@@ -5,7 +5,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{ATTEMPTS, CLEARANCE_M};
-use crate::synth::furniture::uni;
+use crate::furniture::uni;
 
 /// An oriented rectangle on the floor.
 #[derive(Clone, Copy, Debug)]

@@ -13,7 +13,7 @@ use base64::Engine;
 use serde_json::json;
 
 use super::ExportCamera;
-use crate::grid::VoxelGrid;
+use ssc_core::grid::VoxelGrid;
 
 /// The page template; `__MONOMRN_SCENE_JSON__` and `__MONOMRN_TITLE__` are replaced.
 const TEMPLATE: &str = include_str!("viewer.html");

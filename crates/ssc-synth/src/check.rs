@@ -4,13 +4,13 @@
 use std::path::Path;
 
 use super::dataset::SynthError;
-use crate::camera::{Intrinsics, inverse_4x4, transform_point};
-use crate::depth::DepthMap;
-use crate::kitti::{Calib, read_target};
-use crate::labels::IGNORE_LABEL;
-use crate::nyu::{NYU_INTRINSICS, read_bin, targets};
+use ssc_core::camera::{Intrinsics, inverse_4x4, transform_point};
+use ssc_core::depth::DepthMap;
+use ssc_core::kitti::{Calib, read_target};
+use ssc_core::labels::IGNORE_LABEL;
+use ssc_core::nyu::{NYU_INTRINSICS, read_bin, targets};
 
-/// NYU target: 60 × 36 × 60 voxels of 0.08 m, [X][Z][Y].
+/// NYU target: 60 × 36 × 60 voxels of 0.08 m, `[X][Z][Y]`.
 const NYU_TARGET_DIMS: [usize; 3] = [60, 36, 60];
 const NYU_TARGET_VOXEL_M: f64 = 0.08;
 /// KITTI grid: 256 × 256 × 32 voxels of 0.2 m from (0, -25.6, -2), [x][y][z].
@@ -136,7 +136,7 @@ fn check_frame(f: &Frame) -> Option<SceneCheck> {
     Some(out)
 }
 
-/// Checks a written NYU scene (`.bin` and depth `.png` beside it) through [`crate::nyu`]: targets at 1:4,
+/// Checks a written NYU scene (`.bin` and depth `.png` beside it) through [`ssc_core::nyu`]: targets at 1:4,
 /// intrinsics [`NYU_INTRINSICS`] scaled to the depth map's width.
 ///
 /// # Errors
@@ -162,7 +162,7 @@ pub fn check_nyu(bin_path: &Path) -> Result<SceneCheck, SynthError> {
 }
 
 /// Checks a written KITTI frame (`voxels/NNNNNN.label` and the sequence's `calib.txt`, `image_2_depth/`) through
-/// [`crate::kitti`].
+/// [`ssc_core::kitti`].
 ///
 /// # Errors
 /// Any reader error, naming the file.
@@ -211,7 +211,8 @@ mod tests {
             total.add(&c);
         }
         assert!(total.occluded_share() > 0.1, "{total:?}");
-        let listed = crate::nyu::list_scenes(dir.path(), crate::nyu::NyuSplit::Train).unwrap();
+        let listed =
+            ssc_core::nyu::list_scenes(dir.path(), ssc_core::nyu::NyuSplit::Train).unwrap();
         assert_eq!(listed.len(), 3);
         for class in [1, 2, 3] {
             assert!(

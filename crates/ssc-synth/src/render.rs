@@ -46,7 +46,7 @@ impl PinholeCamera {
     }
 
     /// The same camera for an image scaled by `scale`: every intrinsic entry multiplied, the convention of
-    /// [`crate::camera::Intrinsics::scaled`], so readers that scale K the same way see a consistent camera.
+    /// [`ssc_core::camera::Intrinsics::scaled`], so readers that scale K the same way see a consistent camera.
     pub fn scaled(&self, scale: f32) -> PinholeCamera {
         let width = ((self.width as f32 * scale).round() as u32).max(1);
         let height = ((self.height as f32 * scale).round() as u32).max(1);
@@ -161,9 +161,9 @@ fn shade_ray(scene: &Scene, origin: Vec3, d: Vec3) -> (Vec3, f32) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synth::geometry::Shape;
-    use crate::synth::material::{Material, Pattern};
-    use crate::synth::scene::{Lighting, Primitive};
+    use crate::geometry::Shape;
+    use crate::material::{Material, Pattern};
+    use crate::scene::{Lighting, Primitive};
 
     fn wall_scene() -> Scene {
         let wall = Primitive {

@@ -4,8 +4,8 @@
 //! (0 = empty, 255 = ignore, or hidden). Each face has its own 4 vertices (flat colour and normal per face)
 //! and 2 triangles, counter-clockwise seen from outside, as glTF and PLY viewers expect.
 
-use crate::grid::VoxelGrid;
-use crate::labels::IGNORE_LABEL;
+use ssc_core::grid::VoxelGrid;
+use ssc_core::labels::IGNORE_LABEL;
 
 /// Integer `//3*2` dimming of MonoScene's visualisation for voxels outside the camera's view (docs/data-formats.md §1g).
 pub fn dim_rgb(rgb: [u8; 3]) -> [u8; 3] {
@@ -162,7 +162,7 @@ fn push_face(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::grid::AxisOrder;
+    use ssc_core::grid::AxisOrder;
 
     fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
         [

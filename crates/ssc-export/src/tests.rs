@@ -1,14 +1,14 @@
 //! End-to-end tests of [`super::write_scene`] on a hand-made room with a table.
 //!
-//! `MONOMRN_EXPORT_DIR=DIR cargo test --release -p ssc-core export::tests::room_scene_writes_all_four_files`
+//! `MONOMRN_EXPORT_DIR=DIR cargo test --release -p ssc-export --lib tests::room_scene_writes_all_four_files`
 //! keeps the files in `DIR` (used by `scripts/check-viewer.sh`); by default they go to a temporary folder.
 
 use super::*;
-use crate::export::gltf::tests::validate_glb;
-use crate::export::ply::tests::parse_ply;
-use crate::export::render::{View, look_at, render_mesh};
-use crate::grid::AxisOrder;
-use crate::labels::LabelSet;
+use crate::gltf::tests::validate_glb;
+use crate::ply::tests::parse_ply;
+use crate::render::{View, look_at, render_mesh};
+use ssc_core::grid::AxisOrder;
+use ssc_core::labels::LabelSet;
 
 /// NYU-style room on a [X, Z(height), Y] grid of 24×14×24 voxels at 0.1 m: floor (2) at height 0, walls (3)
 /// at the far Y side and the low X side, a window (4) in the far wall, a table (8: top at height 7, four
@@ -182,10 +182,10 @@ fn room_scene_writes_all_four_files() {
         );
     }
     for p in &ply.positions {
-        for a in 0..3 {
+        for (a, &v) in p.iter().enumerate() {
             let lo = grid.origin_m[a];
             let hi = lo + grid.scene_size_m()[a];
-            assert!(p[a] >= lo - 1e-5 && p[a] <= hi + 1e-5);
+            assert!(v >= lo - 1e-5 && v <= hi + 1e-5);
         }
     }
 
@@ -404,8 +404,8 @@ fn viewer_screenshot_is_not_blank() {
 /// which allows a few ±1 px flips between float orders), and the input image is the scene's depth map.
 #[test]
 fn real_nyu_scene_exports() {
-    use crate::depth::DepthMap;
-    use crate::nyu::{NYU_IMAGE_HEIGHT, NYU_IMAGE_WIDTH, NYU_INTRINSICS, read_bin, targets};
+    use ssc_core::depth::DepthMap;
+    use ssc_core::nyu::{NYU_IMAGE_HEIGHT, NYU_IMAGE_WIDTH, NYU_INTRINSICS, read_bin, targets};
     let dir_fixtures =
         std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/nyu"));
     let vol = read_bin(&dir_fixtures.join("NYU0001_0000.bin")).unwrap();

@@ -8,7 +8,7 @@ use image::{Rgb, RgbImage};
 use rayon::prelude::*;
 
 use super::mesh::VoxelMesh;
-use crate::camera::{Intrinsics, inverse_4x4, transform_point};
+use ssc_core::camera::{Intrinsics, inverse_4x4, transform_point};
 
 /// Triangles closer than this to the camera plane are clipped (metres).
 const NEAR_M: f64 = 0.02;
@@ -310,9 +310,9 @@ fn normalize(a: [f64; 3]) -> [f64; 3] {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::camera::IDENTITY_4X4;
-    use crate::export::mesh::build_mesh;
-    use crate::grid::VoxelGrid;
+    use crate::mesh::build_mesh;
+    use ssc_core::camera::IDENTITY_4X4;
+    use ssc_core::grid::VoxelGrid;
 
     /// A 1 m cube centred 3 m ahead of a 64×64 camera with f = 32: its front face spans x, y ∈ [−0.5, 0.5] at
     /// z = 2.5, i.e. u ∈ 32 ± 0.5·32/2.5 = [25.6, 38.4]. Pixels 26..=37 are covered, 25 and 38 are not.

@@ -1,6 +1,10 @@
 //! Looking at label grids without mayavi: a coloured voxel mesh as PLY and glTF, a rendered figure (PNG) and
 //! a self-contained WebGL viewer (HTML), all from one call, [`write_scene`], which `monomrn infer` and
-//! `monomrn demo` use.
+//! `monomrn demo` use; [`font`] also labels the CLI's robustness contact sheets.
+//!
+//! Drawing is output only: nothing in `ssc-core` or the `monomrn` library needs it, and it carries its own
+//! rasteriser, font, mesh encoders and an HTML template (plus `base64`), so it is a crate of its own on top of
+//! `ssc-core` that only the command line depends on.
 //!
 //! What is drawn follows MonoScene's visualisation (docs/data-formats.md §1g): classes `1..C` with the dataset palette, never
 //! 0 (empty) or 255 (ignore); voxels outside the camera's view (vox2pix FOV mask) dimmed to RGB·2/3 (integer
@@ -14,6 +18,7 @@
 //! * `render.png`: input image, camera view and a three-quarter view of ground truth | prediction |
 //!   difference, camera frustum, legend ([`figure`]);
 //! * `viewer.html`: the interactive viewer with every grid given ([`viewer`]).
+#![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod figure;
 pub mod font;
@@ -28,9 +33,9 @@ use std::path::{Path, PathBuf};
 
 use image::RgbImage;
 
-use crate::camera::{Arithmetic, ImageSize, Intrinsics, inverse_4x4, vox2pix_storage_order};
-use crate::grid::VoxelGrid;
-use crate::labels::IGNORE_LABEL;
+use ssc_core::camera::{Arithmetic, ImageSize, Intrinsics, inverse_4x4, vox2pix_storage_order};
+use ssc_core::grid::VoxelGrid;
+use ssc_core::labels::IGNORE_LABEL;
 
 pub use figure::{DIFF_CLASS_NAMES, DIFF_PALETTE_RGB, difference_labels, render_figure};
 
@@ -46,7 +51,7 @@ pub struct ExportCamera {
 }
 
 /// Everything [`write_scene`] draws. Label arrays are C order over `grid.dims` (storage order,
-/// [`crate::grid`]).
+/// [`ssc_core::grid`]).
 #[derive(Debug, Clone, Copy)]
 pub struct SceneExport<'a> {
     /// Shown in the figure and the viewer's title.
@@ -55,7 +60,7 @@ pub struct SceneExport<'a> {
     pub grid: VoxelGrid,
     /// Class names, index = label (class 0 = empty).
     pub class_names: &'a [&'a str],
-    /// Colour per class, index = label (e.g. [`crate::labels::LabelSet::palette_rgb`]).
+    /// Colour per class, index = label (e.g. [`ssc_core::labels::LabelSet::palette_rgb`]).
     pub palette_rgb: &'a [[u8; 3]],
     /// The final prediction.
     pub prediction: &'a [u8],
