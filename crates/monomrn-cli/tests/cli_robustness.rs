@@ -161,6 +161,8 @@ fn robustness_reports_match_eval_and_draw_a_chart() {
     assert_eq!(r2["conditions"][2], conds[2]);
 }
 
+/// Bad arguments are refused by clap (exit 2) before the checkpoint is read; a bad input file is one line
+/// (exit 1). Neither writes the JSON.
 #[test]
 fn bad_inputs_fail_with_one_line() {
     let dir = tempfile::tempdir().unwrap();
@@ -197,8 +199,12 @@ fn bad_inputs_fail_with_one_line() {
             .output()
             .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{what}: {stderr}");
-        assert_eq!(stderr.trim_end().lines().count(), 1, "{what}: {stderr}");
+        let bad_argument = what != "missing checkpoint";
+        let code = if bad_argument { 2 } else { 1 };
+        assert_eq!(out.status.code(), Some(code), "{what}: {stderr}");
+        if !bad_argument {
+            assert_eq!(stderr.trim_end().lines().count(), 1, "{what}: {stderr}");
+        }
         assert!(
             stderr.starts_with("error: ") && stderr.contains(needle),
             "{what}: {stderr}"

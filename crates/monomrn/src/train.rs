@@ -1,7 +1,8 @@
 //! Training loop, checkpoints, evaluation (MonoMRN arXiv:2507.17661 Sec. 3.4 and Sec. 5).
 //!
-//! [`train`] runs the hand-written loop (MonoMRN's sequential outputs make Burn's `Learner` awkward; docs/design.md
-//! §2): SGD with momentum (dampening 0, PyTorch's) or AdamW, polynomial LR decay per step, validation after
+//! [`train`] runs the hand-written loop of a [`Trainer`] ([`Trainer::start`] or [`Trainer::resume`], then
+//! [`Trainer::run_epoch`] until done, then [`Trainer::finish`]; MonoMRN's sequential outputs make Burn's
+//! `Learner` awkward, docs/design.md §2): SGD with momentum (dampening 0, PyTorch's) or AdamW, polynomial LR decay per step, validation after
 //! every epoch with the coarse and final outputs scored side by side, `metrics.jsonl`, a PNG plot, and atomic
 //! checkpoints (`latest.ckpt` every few steps and at every epoch end, `best.ckpt` on the best final mIoU).
 //! `--resume` continues exactly: same LR schedule position, optimizer state, sample order and augmentation
@@ -23,8 +24,8 @@ pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, Trai
 pub use plot::write_plot;
 pub use schedule::PolyLr;
 pub use trainer::{
-    BEST_CHECKPOINT, BURN_VERSION, LATEST_CHECKPOINT, METRICS_LOG, PLOT_FILE, RUN_CONFIG, RUN_INFO,
-    RunInfo, TrainOptions, TrainSummary, parameter_values, train,
+    BEST_CHECKPOINT, BURN_VERSION, EpochEnd, LATEST_CHECKPOINT, METRICS_LOG, PLOT_FILE, RUN_CONFIG,
+    RUN_INFO, RunInfo, TimeBudget, TrainOptions, TrainSummary, Trainer, parameter_values, train,
 };
 
 use std::path::PathBuf;

@@ -47,7 +47,7 @@ pub struct Args {
     pub input: EvalInput,
     /// Comma-separated corruptions (brightness, fog, motion-blur, dark); default by dataset, see below.
     #[arg(long, value_delimiter = ',', value_name = "KIND,...")]
-    pub kinds: Vec<String>,
+    pub kinds: Vec<Corruption>,
     /// Seed of all corruption randomness.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -112,8 +112,7 @@ fn corruption_transform(kind: Corruption, severity: Severity, seed: u64) -> Imag
 /// Runs `monomrn robustness`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let mut kinds = Vec::new();
-    for name in &args.kinds {
-        let kind: Corruption = name.trim().parse().context("--kinds")?;
+    for &kind in &args.kinds {
         if !kinds.contains(&kind) {
             kinds.push(kind);
         }

@@ -308,18 +308,32 @@ mod tests {
         assert!(dir.path().join("preview.png").is_file());
     }
 
-    /// Bad flags are one-line errors.
+    /// Bad flags are refused by clap (exit 2) before anything runs.
     #[test]
     fn rejects_bad_scale_and_zero_scenes() {
-        let dir = tempfile::tempdir().unwrap();
-        let mut a = args(Kind::Nyu, dir.path(), 1);
-        a.scale = 0.0;
-        assert!(run(a).unwrap_err().to_string().contains("--scale"));
-        assert!(
-            run(args(Kind::Nyu, dir.path(), 0))
-                .unwrap_err()
-                .to_string()
-                .contains("--scenes")
-        );
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            args: Args,
+        }
+        let parse = |extra: &[&str]| {
+            let base = ["synth", "--kind", "nyu", "--out", "x"];
+            <Cli as clap::Parser>::try_parse_from(base.iter().chain(extra)).map(|c| c.args.scale)
+        };
+        for (flags, says) in [
+            (&["--scale", "0"][..], "--scale"),
+            (&["--scale", "4.5"], "--scale"),
+            (&["--scale", "big"], "--scale"),
+            (&["--scenes", "0"], "--scenes"),
+        ] {
+            let err = parse(flags).unwrap_err();
+            assert_eq!(
+                err.kind(),
+                clap::error::ErrorKind::ValueValidation,
+                "{flags:?}"
+            );
+            assert!(err.to_string().contains(says), "{flags:?}: {err}");
+        }
+        assert_eq!(parse(&["--scale", "4"]).unwrap(), 4.0);
     }
 }

@@ -36,6 +36,15 @@ impl MonoMrnConfig {
     /// # Errors
     /// [`ConfigError::OutOfRange`], [`ConfigError::WrongLength`] or [`ConfigError::Conflict`].
     pub fn validate(&self) -> Result<(), ConfigError> {
+        self.check_dataset_and_grid()?;
+        self.check_encoder()?;
+        self.check_depth()?;
+        self.check_coarse()?;
+        self.check_mrn_and_mask()?;
+        self.check_train()
+    }
+
+    fn check_dataset_and_grid(&self) -> Result<(), ConfigError> {
         let d = &self.dataset;
         in_range(
             "dataset.num_classes",
@@ -65,8 +74,12 @@ impl MonoMrnConfig {
             f as f64,
             f.is_power_of_two(),
             "a power of two (1, 2, 4, ...)",
-        )?;
+        )
+    }
 
+    /// The encoder, and whether the image survives its stride.
+    fn check_encoder(&self) -> Result<(), ConfigError> {
+        let d = &self.dataset;
         let e = &self.encoder;
         positive("encoder.base_width", e.base_width)?;
         positive("encoder.feature_channels", e.feature_channels)?;
@@ -90,7 +103,10 @@ impl MonoMrnConfig {
                 reason: "the downsampled image must be at least 32 pixels (the encoder's stride) per side",
             });
         }
+        Ok(())
+    }
 
+    fn check_depth(&self) -> Result<(), ConfigError> {
         let r = self.depth.rms_error_m;
         in_range(
             "depth.rms_error_m",
@@ -104,8 +120,10 @@ impl MonoMrnConfig {
             f32_value(m),
             m > 0.0,
             "a positive length in metres",
-        )?;
+        )
+    }
 
+    fn check_coarse(&self) -> Result<(), ConfigError> {
         let c = &self.coarse;
         for (i, field) in [
             "coarse.channels[0]",
@@ -133,8 +151,12 @@ impl MonoMrnConfig {
                 "odd kernel sizes",
             )?;
         }
-        positive("coarse.attention_reduction", c.attention_reduction)?;
+        positive("coarse.attention_reduction", c.attention_reduction)
+    }
 
+    /// The MRN and its mask, and the one combination of mask switches that leaves the mask loss nothing to
+    /// supervise.
+    fn check_mrn_and_mask(&self) -> Result<(), ConfigError> {
         let g = &self.mrn;
         positive("mrn.hidden_channels", g.hidden_channels)?;
         positive("mrn.input_channels", g.input_channels)?;
@@ -171,7 +193,10 @@ impl MonoMrnConfig {
                          or mask.init = false",
             });
         }
+        Ok(())
+    }
 
+    fn check_train(&self) -> Result<(), ConfigError> {
         let tr = &self.train;
         in_range("train.lr", tr.lr, tr.lr > 0.0, "a positive learning rate")?;
         in_range(
@@ -206,8 +231,7 @@ impl MonoMrnConfig {
             tr.gamma_mask > 0.0 && tr.gamma_mask <= 1.0,
             "in (0, 1]",
         )?;
-        positive("train.frustum_size", tr.frustum_size)?;
-        Ok(())
+        positive("train.frustum_size", tr.frustum_size)
     }
 }
 

@@ -27,10 +27,23 @@ pub struct ConvBnRelu3d {
     pub bn: BatchNorm,
 }
 
-impl ConvBnRelu3d {
-    /// `c_in -> c_out`, kernel 3, padding 1.
-    pub fn new(c_in: usize, c_out: usize, stride: usize, device: &Device) -> Self {
-        Self {
+/// A [`ConvBnRelu3d`]: `c_in -> c_out`, kernel 3, padding 1.
+#[derive(Config, Debug)]
+pub struct ConvBnRelu3dConfig {
+    /// Input channels.
+    pub c_in: usize,
+    /// Output channels.
+    pub c_out: usize,
+    /// Stride on every axis.
+    #[config(default = 1)]
+    pub stride: usize,
+}
+
+impl ConvBnRelu3dConfig {
+    /// A randomly initialised layer.
+    pub fn init(&self, device: &Device) -> ConvBnRelu3d {
+        let (c_in, c_out, stride) = (self.c_in, self.c_out, self.stride);
+        ConvBnRelu3d {
             conv: Conv3dConfig::new([c_in, c_out], [3, 3, 3])
                 .with_stride([stride; 3])
                 .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
@@ -39,7 +52,9 @@ impl ConvBnRelu3d {
             bn: BatchNormConfig::new(c_out).init(device),
         }
     }
+}
 
+impl ConvBnRelu3d {
     /// # Shapes
     /// `[b, c_in, X, Y, Z]` -> `[b, c_out, ceil(X / s), ceil(Y / s), ceil(Z / s)]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
@@ -164,13 +179,13 @@ impl CoarseMsscConfig {
                 .collect::<Vec<_>>()
         };
         CoarseMssc {
-            stem: ConvBnRelu3d::new(c_in, c1, 1, device),
-            down1: ConvBnRelu3d::new(c1, c2, 2, device),
+            stem: ConvBnRelu3dConfig::new(c_in, c1).init(device),
+            down1: ConvBnRelu3dConfig::new(c1, c2).with_stride(2).init(device),
             block1: block(c2),
             attention: ChannelAttention3dConfig::new(c2)
                 .with_reduction(config.attention_reduction)
                 .init(device),
-            down2: ConvBnRelu3d::new(c2, c3, 2, device),
+            down2: ConvBnRelu3dConfig::new(c2, c3).with_stride(2).init(device),
             block2: block(c3),
             up1: UpBnRelu3d::new(c3, c2, device),
             up2: UpBnRelu3d::new(c2, c1, device),

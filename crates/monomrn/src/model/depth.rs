@@ -30,10 +30,20 @@ pub struct DepthHead {
     pub max_depth_m: f32,
 }
 
-impl DepthHead {
-    /// A head on `channels` features.
-    pub fn new(channels: usize, max_depth_m: f32, device: &Device) -> Self {
-        Self {
+/// A [`DepthHead`] on `channels` features predicting up to `max_depth_m` metres.
+#[derive(Config, Debug)]
+pub struct DepthHeadConfig {
+    /// Channels of the decoder features it reads.
+    pub channels: usize,
+    /// Largest predictable depth, metres.
+    pub max_depth_m: f32,
+}
+
+impl DepthHeadConfig {
+    /// A randomly initialised head.
+    pub fn init(&self, device: &Device) -> DepthHead {
+        let (channels, max_depth_m) = (self.channels, self.max_depth_m);
+        DepthHead {
             conv1: Conv2dConfig::new([channels, channels], [3, 3])
                 .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
                 .init(device),
@@ -41,7 +51,9 @@ impl DepthHead {
             max_depth_m,
         }
     }
+}
 
+impl DepthHead {
     /// # Shapes
     /// `features`: `[b, F, h, w]`, `image_hw` = `[H, W]` -> depth `[b, H, W]` in metres.
     pub fn forward(&self, features: Tensor<4>, image_hw: [usize; 2]) -> Tensor<3> {
@@ -96,7 +108,7 @@ mod tests {
     #[test]
     fn head_range_and_shape() {
         let d = Device::flex();
-        let h = DepthHead::new(4, 10.0, &d);
+        let h = DepthHeadConfig::new(4, 10.0).init(&d);
         let y = h.forward(Tensor::<4>::ones([2, 4, 3, 5], &d), [12, 20]);
         assert_eq!(y.dims(), [2, 12, 20]);
         let v = y.to_data().try_to_vec::<f32>().unwrap();

@@ -144,9 +144,19 @@ pub fn stage_channels(config: &EncoderConfig) -> [usize; 4] {
     [1, 2, 4, 8].map(|m| config.base_width * m * e)
 }
 
-impl ResNet {
-    /// A randomly initialised ResNet of `config`'s shape.
-    pub fn new(config: &EncoderConfig, device: &Device) -> Self {
+impl EncoderConfig {
+    /// A randomly initialised encoder of this shape: the backbone and the decoder.
+    pub fn init(&self, device: &Device) -> ImageEncoder {
+        ImageEncoder {
+            backbone: self.init_backbone(device),
+            decoder: FpnDecoder::new(stage_channels(self), self.feature_channels, device),
+            input_downsample: self.input_downsample,
+        }
+    }
+
+    /// The backbone alone: a randomly initialised ResNet of this shape (what torchvision weights load into).
+    pub fn init_backbone(&self, device: &Device) -> ResNet {
+        let config = self;
         let base = config.base_width;
         let mut c_in = base;
         let out = stage_channels(config);
@@ -168,7 +178,7 @@ impl ResNet {
                 .collect()
         };
         let (layer1, layer2, layer3, layer4) = (stage(0), stage(1), stage(2), stage(3));
-        Self {
+        ResNet {
             conv1: conv2d(3, base, 7, 2, device),
             bn1: bn(base, device),
             maxpool: MaxPool2dConfig::new([3, 3])
@@ -181,7 +191,9 @@ impl ResNet {
             layer4,
         }
     }
+}
 
+impl ResNet {
     /// The four stage outputs (strides 4, 8, 16, 32).
     ///
     /// # Shapes
@@ -259,15 +271,6 @@ pub struct ImageEncoder {
 }
 
 impl ImageEncoder {
-    /// Builds a randomly initialised encoder of `config`'s shape.
-    pub fn new(config: &EncoderConfig, device: &Device) -> Self {
-        Self {
-            backbone: ResNet::new(config, device),
-            decoder: FpnDecoder::new(stage_channels(config), config.feature_channels, device),
-            input_downsample: config.input_downsample,
-        }
-    }
-
     /// Pixels of the input image per feature cell.
     pub fn output_stride(&self) -> usize {
         self.input_downsample * DECODER_STRIDE
@@ -308,7 +311,7 @@ mod tests {
     #[test]
     fn encoder_output_shape() {
         let device = Device::flex();
-        let e = ImageEncoder::new(&config(BlockKind::Basic, [1, 1, 1, 1], 4), &device);
+        let e = config(BlockKind::Basic, [1, 1, 1, 1], 4).init(&device);
         let y = e.forward(Tensor::<4>::zeros([2, 3, 64, 96], &device));
         assert_eq!(y.dims(), [2, 8, 16, 24]);
         assert_eq!(e.output_stride(), 4);
@@ -320,7 +323,7 @@ mod tests {
     #[test]
     fn resnet50_parameter_count_matches_torchvision() {
         let device = Device::flex();
-        let r = ResNet::new(&config(BlockKind::Bottleneck, [3, 4, 6, 3], 64), &device);
+        let r = config(BlockKind::Bottleneck, [3, 4, 6, 3], 64).init_backbone(&device);
         assert_eq!(crate::model::stats::trainable_params(&r), 23_508_032);
         assert_eq!(r.num_params(), 23_508_032 + 2 * 26_560);
     }

@@ -4,7 +4,7 @@
 use burn::prelude::*;
 
 use super::coarse::{CoarseMssc, CoarseMsscConfig, MsscHead, MsscHeadConfig};
-use super::depth::DepthHead;
+use super::depth::{DepthHead, DepthHeadConfig};
 use super::encoder::ImageEncoder;
 use super::io::{MonoMrnOutput, SceneBatch};
 use super::mask_updater::initial_mask;
@@ -68,9 +68,9 @@ impl MonoMrn {
         let f = config.encoder.feature_channels;
         let hidden = config.mrn.hidden_channels;
         Self {
-            encoder: ImageEncoder::new(&config.encoder, device),
+            encoder: config.encoder.init(device),
             depth_head: (config.depth.source == DepthSource::Head)
-                .then(|| DepthHead::new(f, config.depth.max_depth_m, device)),
+                .then(|| DepthHeadConfig::new(f, config.depth.max_depth_m).init(device)),
             coarse: CoarseMsscConfig {
                 net: config.coarse.clone(),
                 input_channels: f,

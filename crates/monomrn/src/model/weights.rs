@@ -188,7 +188,7 @@ mod tests {
             input_downsample: 1,
             pretrained: None,
         };
-        ResNet::new(&c, device)
+        c.init_backbone(device)
     }
 
     /// `x[0, c, i, j] = sin(0.05 (c H W + i W + j))`, as in gen.py.

@@ -20,7 +20,7 @@ use super::events::{EpochReport, EvalScores, StepReport, StopReason, TrainEvents
 use super::plot::{ValPoint, write_plot};
 use super::schedule::PolyLr;
 use crate::config::{MonoMrnConfig, OptimizerKind};
-use crate::data::{DataError, Prefetcher, Split, SscDataset, epoch_order};
+use crate::data::{DataError, HostBatch, Prefetcher, Split, SscDataset, epoch_order};
 use crate::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
 use crate::mask_stats::MaskStats;
 use crate::model::MonoMrn;
@@ -225,6 +225,544 @@ struct Position {
     header: CheckpointHeader,
 }
 
+/// When a run must stop early: `--max-minutes` of wall time, keeping in reserve one more step and one
+/// validation (so that the stop itself fits), or a number of steps of this invocation.
+#[derive(Debug, Clone)]
+pub struct TimeBudget {
+    started: Instant,
+    budget_s: Option<f64>,
+    stop_after_steps: Option<u64>,
+    step_time_s: Option<f64>,
+    val_time_s: Option<f64>,
+    steps: u64,
+}
+
+impl TimeBudget {
+    /// A budget starting now.
+    pub fn new(max_minutes: Option<f64>, stop_after_steps: Option<u64>) -> Self {
+        Self {
+            started: Instant::now(),
+            budget_s: max_minutes.map(|m| m * 60.0),
+            stop_after_steps,
+            step_time_s: None,
+            val_time_s: None,
+            steps: 0,
+        }
+    }
+
+    /// Seconds since the start.
+    pub fn elapsed_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    /// Whether another step (and the validation that may follow it) would overrun. Until a validation has
+    /// been timed, it is guessed as half a step per validation batch (`val_batches`: samples / batch size).
+    pub fn exhausted(&self, val_batches: f64) -> bool {
+        let step = self.step_time_s.unwrap_or(0.0);
+        let reserve = step + self.val_time_s.unwrap_or(step * val_batches / 2.0);
+        let over_time = self
+            .budget_s
+            .is_some_and(|b| self.elapsed_s() + reserve > b);
+        over_time || self.stop_after_steps.is_some_and(|n| self.steps >= n)
+    }
+
+    /// Counts a step that took `dt` seconds (a moving average keeps the reserve current).
+    pub fn record_step(&mut self, dt: f64) {
+        self.steps += 1;
+        self.step_time_s = Some(self.step_time_s.map_or(dt, |s| 0.8 * s + 0.2 * dt));
+    }
+
+    /// Remembers how long a validation took.
+    pub fn record_validation(&mut self, dt: Option<f64>) {
+        self.val_time_s = dt.or(self.val_time_s);
+    }
+
+    /// Steps of this invocation.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+}
+
+/// How an epoch ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EpochEnd {
+    /// Every batch ran; the epoch was validated and checkpointed.
+    Complete,
+    /// The [`TimeBudget`] ran out first.
+    OutOfTime,
+}
+
+/// A training run: the model, its optimizer and position, the data, the metrics log and the budget.
+/// [`train`] is `start` or `resume`, then [`Trainer::run_epoch`] until the run is done, then
+/// [`Trainer::finish`].
+pub struct Trainer<'a> {
+    config: &'a MonoMrnConfig,
+    options: &'a TrainOptions,
+    train_set: Arc<SscDataset>,
+    val_set: Option<Arc<SscDataset>>,
+    batch_size: usize,
+    batches_per_epoch: u64,
+    device: Device,
+    /// Always present; taken out only while the optimizer consumes it, so that it can update the weights in
+    /// place.
+    model: Option<MonoMrn>,
+    optim: ModuleOptimizer,
+    pos: Position,
+    log: MetricsLog,
+    schedule: PolyLr,
+    loss_config: SequenceLossConfig,
+    budget: TimeBudget,
+    last_val: Option<EvalScores>,
+}
+
+/// What a run reads before its model exists: the data and the shape of the schedule.
+struct RunData {
+    train_set: Arc<SscDataset>,
+    val_set: Option<Arc<SscDataset>>,
+    batch_size: usize,
+    batches_per_epoch: u64,
+    total_steps: u64,
+}
+
+impl RunData {
+    fn open(config: &MonoMrnConfig, options: &TrainOptions) -> Result<Self, TrainError> {
+        let mut train_set = SscDataset::open(&options.data_root, config, Split::Train)?;
+        if let Some(n) = options.max_train_samples {
+            train_set.truncate(n);
+        }
+        let val_set = match SscDataset::open(&options.data_root, config, Split::Val) {
+            Ok(_) if options.max_val_samples == Some(0) => None,
+            Ok(mut v) => {
+                if let Some(n) = options.max_val_samples {
+                    v.truncate(n);
+                }
+                Some(Arc::new(v))
+            }
+            Err(DataError::Empty { .. } | DataError::Layout { .. }) => None,
+            Err(e) => return Err(e.into()),
+        };
+        let batch_size = config.train.batch_size.max(1);
+        let batches_per_epoch = train_set.len().div_ceil(batch_size) as u64;
+        Ok(Self {
+            train_set: Arc::new(train_set),
+            val_set,
+            batch_size,
+            batches_per_epoch,
+            total_steps: batches_per_epoch * config.train.epochs as u64,
+        })
+    }
+}
+
+impl<'a> Trainer<'a> {
+    /// A fresh run in `options.run_dir`, which must not hold one yet. The directory is created only once the
+    /// data, the config and the pretrained weights have been read, so a bad input leaves nothing behind.
+    ///
+    /// # Errors
+    /// [`TrainError::RunExists`], dataset, weights and I/O errors naming the file.
+    pub fn start(config: &'a MonoMrnConfig, options: &'a TrainOptions) -> Result<Self, TrainError> {
+        let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
+        let data = RunData::open(config, options)?;
+        let latest_path = options.run_dir.join(LATEST_CHECKPOINT);
+        if latest_path.exists() {
+            return Err(TrainError::RunExists { path: latest_path });
+        }
+        let device = options.device.clone().autodiff();
+        device.seed(config.train.seed);
+        let mut model = MonoMrn::init(config, &device);
+        // A fresh run starts from the ImageNet encoder when the config names one (a resumed run has its
+        // weights in the checkpoint).
+        if let Some(report) = model.load_pretrained_encoder()? {
+            tracing::info!(?report, "loaded the pretrained encoder");
+        }
+        let run_dir = &options.run_dir;
+        std::fs::create_dir_all(run_dir).map_err(io_error(run_dir))?;
+        let config_toml = config.to_toml_string();
+        write_run_files(run_dir, config, &config_toml, options)?;
+        let header = CheckpointHeader {
+            config_toml,
+            total_steps: data.total_steps,
+            ..CheckpointHeader::default()
+        };
+        let log = MetricsLog::open(run_dir.join(METRICS_LOG), None)?;
+        Ok(Self::assemble(
+            config,
+            options,
+            data,
+            device,
+            model,
+            build_optimizer(config),
+            Position { header },
+            log,
+            budget,
+        ))
+    }
+
+    /// Continues the run in `options.run_dir` from its `latest.ckpt`, with the same config and dataset.
+    ///
+    /// # Errors
+    /// [`TrainError::NothingToResume`], [`TrainError::ConfigChanged`], checkpoint and I/O errors.
+    pub fn resume(
+        config: &'a MonoMrnConfig,
+        options: &'a TrainOptions,
+    ) -> Result<Self, TrainError> {
+        let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
+        let data = RunData::open(config, options)?;
+        let run_dir = &options.run_dir;
+        let latest_path = run_dir.join(LATEST_CHECKPOINT);
+        if !latest_path.is_file() {
+            return Err(TrainError::NothingToResume { path: latest_path });
+        }
+        let ckpt = Checkpoint::read(&latest_path)?;
+        // Compared as configs, not as text: a checkpoint of an earlier version serialises fields that have
+        // since gained defaults differently.
+        let same_config =
+            MonoMrnConfig::from_toml_str(&ckpt.header.config_toml).is_ok_and(|c| c == *config);
+        if !same_config {
+            return Err(TrainError::ConfigChanged {
+                run_dir: run_dir.clone(),
+                field: "config.toml",
+            });
+        }
+        if ckpt.header.total_steps != data.total_steps {
+            return Err(TrainError::ConfigChanged {
+                run_dir: run_dir.clone(),
+                field: "dataset size",
+            });
+        }
+        let device = options.device.clone().autodiff();
+        let model = load_model(config, &ckpt, &latest_path, &device)?;
+        let optim = build_optimizer(config)
+            .from_bytes(Bytes::from_bytes_vec(ckpt.optimizer.clone()))
+            .map_err(|e| record_error(&latest_path, "optimizer", e))?;
+        let log = MetricsLog::open(run_dir.join(METRICS_LOG), Some(ckpt.header.step))?;
+        let pos = Position {
+            header: ckpt.header,
+        };
+        Ok(Self::assemble(
+            config, options, data, device, model, optim, pos, log, budget,
+        ))
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn assemble(
+        config: &'a MonoMrnConfig,
+        options: &'a TrainOptions,
+        data: RunData,
+        device: Device,
+        model: MonoMrn,
+        optim: ModuleOptimizer,
+        pos: Position,
+        log: MetricsLog,
+        budget: TimeBudget,
+    ) -> Self {
+        Self {
+            config,
+            options,
+            train_set: data.train_set,
+            val_set: data.val_set,
+            batch_size: data.batch_size,
+            batches_per_epoch: data.batches_per_epoch,
+            schedule: PolyLr::new(config.train.lr, config.train.poly_power, data.total_steps),
+            loss_config: SequenceLossConfig::from_config(config),
+            device,
+            model: Some(model),
+            optim,
+            pos,
+            log,
+            budget,
+            last_val: None,
+        }
+    }
+
+    /// The model being trained.
+    pub fn model(&self) -> &MonoMrn {
+        self.model
+            .as_ref()
+            .expect("the model is back after every step")
+    }
+
+    /// Whether every epoch has run.
+    pub fn done(&self) -> bool {
+        self.pos.header.epoch >= self.config.train.epochs as u64
+    }
+
+    /// The optimizer steps completed, every invocation together.
+    pub fn step_count(&self) -> u64 {
+        self.pos.header.step
+    }
+
+    /// Runs the rest of the current epoch (a resumed run continues mid-epoch), then validates, logs and
+    /// checkpoints it; or stops before a step when the budget is exhausted.
+    ///
+    /// # Errors
+    /// Data, loss, checkpoint and I/O errors; [`TrainError::NonFiniteLoss`].
+    pub fn run_epoch(&mut self, events: &mut dyn TrainEvents) -> Result<EpochEnd, TrainError> {
+        let config = self.config;
+        let seed = config.train.seed;
+        let epoch = self.pos.header.epoch;
+        let order = epoch_order(self.train_set.len(), seed, epoch, true);
+        let batches: Vec<Vec<usize>> = order
+            .chunks(self.batch_size)
+            .skip(self.pos.header.batch_in_epoch as usize)
+            .map(|c| c.to_vec())
+            .collect();
+        let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
+        let mut loader = Prefetcher::new(
+            self.train_set.clone(),
+            batches,
+            Some((seed, epoch)),
+            eval_dims,
+        );
+        let val_batches =
+            self.val_set.as_ref().map_or(0, |v| v.len()) as f64 / self.batch_size as f64;
+        let mut t_batch = Instant::now();
+        while self.pos.header.batch_in_epoch < self.batches_per_epoch {
+            if self.budget.exhausted(val_batches) {
+                return Ok(EpochEnd::OutOfTime);
+            }
+            let Some(host) = loader.next() else { break };
+            self.step(&host?, events)?;
+            let dt = t_batch.elapsed().as_secs_f64();
+            t_batch = Instant::now();
+            self.budget.record_step(dt);
+        }
+        drop(loader);
+        let (val, is_best) = self.validate(events)?;
+        self.report_epoch(val.clone(), is_best, true, events)?;
+        self.last_val = val.or(self.last_val.take());
+        let h = &mut self.pos.header;
+        h.epoch += 1;
+        h.batch_in_epoch = 0;
+        h.epoch_loss_sum = 0.0;
+        h.epoch_loss_count = 0;
+        h.finished = h.epoch >= config.train.epochs as u64;
+        self.checkpoint(is_best, events)?;
+        Ok(EpochEnd::Complete)
+    }
+
+    /// One optimizer step on a batch; logs it, and writes `latest.ckpt` every
+    /// `options.checkpoint_every_steps` steps.
+    ///
+    /// # Errors
+    /// [`TrainError::Batch`], loss and I/O errors, [`TrainError::NonFiniteLoss`].
+    pub fn step(
+        &mut self,
+        host: &HostBatch,
+        events: &mut dyn TrainEvents,
+    ) -> Result<(), TrainError> {
+        let t_step = Instant::now();
+        let config = self.config;
+        let classes = config.dataset.num_classes;
+        let device = &self.device;
+        let input = host.to_scene_batch(device);
+        self.model()
+            .check_batch(&input)
+            .map_err(|source| TrainError::Batch {
+                first_sample: host.names[0].clone(),
+                source,
+            })?;
+        device.seed(step_seed(config.train.seed, self.pos.header.step));
+        let (output, gru) = self.model().forward_with_stats(&input);
+        let target = SscTarget::from_labels(&host.labels, host.label_dims, classes, device)?;
+        let occupancy =
+            GridOccupancy::from_labels(&host.labels, host.label_dims, config.grid.eval_upsample)?;
+        let mut mask_stats = MaskStats::new();
+        mask_stats.add_batch(&output.masks, &gru, Some(&occupancy));
+        let loss_config = &self.loss_config;
+        let mask_target = (loss_config.mask_loss && !output.mask_logits.is_empty())
+            .then(|| MaskTarget::from_occupancy(&occupancy, device));
+        let frustum_target = match loss_config.frustum_size {
+            Some(size) => host.frustum_target(size, classes, device).transpose()?,
+            None => None,
+        };
+        let losses = monomrn_loss(
+            &output,
+            &target,
+            mask_target.as_ref(),
+            frustum_target.as_ref(),
+            loss_config,
+        )?;
+        let depth = match (&input.depth_m, output.depth_predicted) {
+            (Some(gt), true) => Some(crate::model::depth::depth_loss(
+                output.depth_m.clone(),
+                gt.clone(),
+            )),
+            _ => None,
+        };
+        let total = match &depth {
+            Some(d) => losses.total.clone() + d.clone(),
+            None => losses.total.clone(),
+        };
+        let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+        let loss_value = scalar(&total);
+        if !loss_value.is_finite() {
+            return Err(TrainError::NonFiniteLoss {
+                step: self.pos.header.step + 1,
+                value: loss_value,
+            });
+        }
+        let lr = self.schedule.lr_at(self.pos.header.step);
+        let grads = GradientsParams::from_grads(total.backward(), self.model());
+        let model = self
+            .model
+            .take()
+            .expect("the model is back after every step");
+        self.model = Some(self.optim.step(lr, model, grads));
+
+        let h = &mut self.pos.header;
+        h.step += 1;
+        h.batch_in_epoch += 1;
+        h.epoch_loss_sum += loss_value;
+        h.epoch_loss_count += 1;
+        let report = StepReport {
+            epoch: h.epoch,
+            step: h.step,
+            batch_in_epoch: h.batch_in_epoch - 1,
+            batches_per_epoch: self.batches_per_epoch,
+            total_steps: h.total_steps,
+            lr,
+            loss: loss_value,
+            loss_mssc: scalar(&losses.mssc),
+            loss_mask: losses.mask.as_ref().map(scalar),
+            loss_scal: losses.scal.as_ref().map(scalar),
+            loss_frustum: losses.frustum.as_ref().map(scalar),
+            loss_depth: depth.as_ref().map(scalar),
+            samples_per_s: host.len() as f64 / t_step.elapsed().as_secs_f64().max(1e-9),
+            mask: mask_stats.report(),
+        };
+        let mut line = serde_json::to_value(&report).unwrap_or_default();
+        line["type"] = json!("step");
+        self.log.append(line)?;
+        events.on_step(&report);
+        let every = self.options.checkpoint_every_steps;
+        let h = &self.pos.header;
+        if every > 0 && h.step % every == 0 && h.batch_in_epoch < self.batches_per_epoch {
+            self.save(LATEST_CHECKPOINT, events)?;
+        }
+        Ok(())
+    }
+
+    /// Ends the run: a run stopped by its budget is scored as it stands and checkpointed (it may never reach
+    /// another epoch end), then the summary.
+    ///
+    /// # Errors
+    /// Evaluation, checkpoint and I/O errors.
+    pub fn finish(
+        mut self,
+        stop: StopReason,
+        events: &mut dyn TrainEvents,
+    ) -> Result<TrainSummary, TrainError> {
+        if stop == StopReason::TimeBudget && self.budget.steps() > 0 {
+            let (val, is_best) = self.validate(events)?;
+            if val.is_some() {
+                self.report_epoch(val.clone(), is_best, false, events)?;
+                self.last_val = val;
+            }
+            self.checkpoint(is_best, events)?;
+        }
+        events.on_stop(stop, self.pos.header.step);
+        Ok(TrainSummary {
+            stop,
+            step: self.pos.header.step,
+            total_steps: self.pos.header.total_steps,
+            last_val: self.last_val,
+            best: self.pos.header.best,
+            elapsed_s: self.pos.header.elapsed_s + self.budget.elapsed_s(),
+        })
+    }
+
+    /// Validation of the current model; updates the best score. Returns the scores and whether they are the
+    /// best so far.
+    fn validate(
+        &mut self,
+        events: &mut dyn TrainEvents,
+    ) -> Result<(Option<EvalScores>, bool), TrainError> {
+        let Some(val_set) = &self.val_set else {
+            return Ok((None, false));
+        };
+        let t = Instant::now();
+        let valid = self.model().valid();
+        let scores = evaluate(
+            &valid,
+            val_set.clone(),
+            self.batch_size,
+            &self.options.device,
+            events,
+        )?;
+        self.budget
+            .record_validation(Some(t.elapsed().as_secs_f64()));
+        let miou = scores.r#final.ssc.miou;
+        let is_best = self.pos.header.best.is_none_or(|(b, _)| miou > b);
+        if is_best {
+            self.pos.header.best = Some((miou, self.pos.header.step));
+        }
+        Ok((Some(scores), is_best))
+    }
+
+    /// `best.ckpt` when the scores are the best so far, then `latest.ckpt`, then the plot.
+    fn checkpoint(
+        &mut self,
+        is_best: bool,
+        events: &mut dyn TrainEvents,
+    ) -> Result<(), TrainError> {
+        if is_best {
+            self.save(BEST_CHECKPOINT, events)?;
+        }
+        self.save(LATEST_CHECKPOINT, events)?;
+        plot(&self.options.run_dir, &self.log)
+    }
+
+    /// Logs an epoch line (`complete`: the epoch ended; otherwise a run stopped mid-epoch was scored) and
+    /// reports it, so the metrics log and the events see the same numbers.
+    fn report_epoch(
+        &mut self,
+        val: Option<EvalScores>,
+        is_best: bool,
+        complete: bool,
+        events: &mut dyn TrainEvents,
+    ) -> Result<(), TrainError> {
+        let h = &self.pos.header;
+        let report = EpochReport {
+            epoch: h.epoch,
+            step: h.step,
+            train_loss: h.epoch_loss_sum / h.epoch_loss_count.max(1) as f64,
+            val,
+            is_best,
+        };
+        let mut line = serde_json::to_value(&report).unwrap_or_default();
+        line["type"] = json!("epoch");
+        line["complete"] = json!(complete);
+        self.log.append(line)?;
+        events.on_epoch(&report);
+        Ok(())
+    }
+
+    /// Writes the model, the optimizer and the position to `run_dir/name`, atomically.
+    fn save(&self, name: &str, events: &mut dyn TrainEvents) -> Result<(), TrainError> {
+        let path = self.options.run_dir.join(name);
+        let mut header = self.pos.header.clone();
+        header.elapsed_s += self.budget.elapsed_s();
+        let model_bytes = self
+            .model()
+            .clone()
+            .into_record()
+            .into_bytes()
+            .map_err(|e| record_error(&path, "model", e))?;
+        let optim_bytes = self
+            .optim
+            .into_bytes()
+            .map_err(|e| record_error(&path, "optimizer", e))?;
+        Checkpoint {
+            header,
+            model: model_bytes.to_vec(),
+            optimizer: optim_bytes.to_vec(),
+        }
+        .write(&path)?;
+        events.on_checkpoint(&path);
+        Ok(())
+    }
+}
+
 /// Trains a model as configured, in `options.run_dir` (see the module docs of [`crate::train`]).
 ///
 /// # Errors
@@ -236,354 +774,24 @@ pub fn train(
     options: &TrainOptions,
     events: &mut dyn TrainEvents,
 ) -> Result<TrainSummary, TrainError> {
-    let start = Instant::now();
-    let run_dir = &options.run_dir;
-    let latest_path = run_dir.join(LATEST_CHECKPOINT);
-    let best_path = run_dir.join(BEST_CHECKPOINT);
-    let config_toml = config.to_toml_string();
-    let seed = config.train.seed;
-    let classes = config.dataset.num_classes;
-    let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
-
-    let mut train_set = SscDataset::open(&options.data_root, config, Split::Train)?;
-    if let Some(n) = options.max_train_samples {
-        train_set.truncate(n);
-    }
-    let train_set = Arc::new(train_set);
-    let val_set = match SscDataset::open(&options.data_root, config, Split::Val) {
-        Ok(_) if options.max_val_samples == Some(0) => None,
-        Ok(mut v) => {
-            if let Some(n) = options.max_val_samples {
-                v.truncate(n);
-            }
-            Some(Arc::new(v))
-        }
-        Err(DataError::Empty { .. } | DataError::Layout { .. }) => None,
-        Err(e) => return Err(e.into()),
-    };
-    let batch_size = config.train.batch_size.max(1);
-    let batches_per_epoch = train_set.len().div_ceil(batch_size) as u64;
-    let total_steps = batches_per_epoch * config.train.epochs as u64;
-
-    let device = options.device.clone().autodiff();
-    let valid_device = options.device.clone();
-    let (mut model, mut optim, mut pos) = if options.resume {
-        if !latest_path.is_file() {
-            return Err(TrainError::NothingToResume { path: latest_path });
-        }
-        let ckpt = Checkpoint::read(&latest_path)?;
-        if ckpt.header.config_toml != config_toml {
-            return Err(TrainError::ConfigChanged {
-                run_dir: run_dir.clone(),
-                field: "config.toml",
-            });
-        }
-        if ckpt.header.total_steps != total_steps {
-            return Err(TrainError::ConfigChanged {
-                run_dir: run_dir.clone(),
-                field: "dataset size",
-            });
-        }
-        let model = load_model(config, &ckpt, &latest_path, &device)?;
-        let optim = build_optimizer(config)
-            .from_bytes(Bytes::from_bytes_vec(ckpt.optimizer.clone()))
-            .map_err(|e| record_error(&latest_path, "optimizer", e))?;
-        (
-            model,
-            optim,
-            Position {
-                header: ckpt.header,
-            },
-        )
+    let mut trainer = if options.resume {
+        Trainer::resume(config, options)?
     } else {
-        if latest_path.exists() {
-            return Err(TrainError::RunExists { path: latest_path });
-        }
-        device.seed(seed);
-        let mut model = MonoMrn::init(config, &device);
-        // A fresh run starts from the ImageNet encoder when the config names one (a resumed run has its
-        // weights in the checkpoint).
-        if let Some(report) = model.load_pretrained_encoder()? {
-            tracing::info!(?report, "loaded the pretrained encoder");
-        }
-        // Created only now, so that a bad dataset, config or weights file leaves no empty run directory behind.
-        std::fs::create_dir_all(run_dir).map_err(io_error(run_dir))?;
-        write_run_files(run_dir, config, &config_toml, options)?;
-        let header = CheckpointHeader {
-            config_toml: config_toml.clone(),
-            step: 0,
-            epoch: 0,
-            batch_in_epoch: 0,
-            total_steps,
-            epoch_loss_sum: 0.0,
-            epoch_loss_count: 0,
-            best: None,
-            elapsed_s: 0.0,
-            finished: false,
-        };
-        (model, build_optimizer(config), Position { header })
+        Trainer::start(config, options)?
     };
-    let mut log = MetricsLog::open(
-        run_dir.join(METRICS_LOG),
-        options.resume.then_some(pos.header.step),
-    )?;
-    let schedule = PolyLr::new(config.train.lr, config.train.poly_power, total_steps);
-    let loss_config = SequenceLossConfig::from_config(config);
-    let budget_s = options.max_minutes.map(|m| m * 60.0);
-    let mut step_time_s: Option<f64> = None;
-    let mut val_time_s: Option<f64> = None;
-    let mut steps_this_run = 0u64;
-    let mut last_val = None;
+    events.on_start(
+        trainer.step_count(),
+        trainer.pos.header.total_steps,
+        trainer.batches_per_epoch,
+    );
     let mut stop = StopReason::Finished;
-    events.on_start(pos.header.step, total_steps, batches_per_epoch);
-
-    'epochs: while pos.header.epoch < config.train.epochs as u64 {
-        let epoch = pos.header.epoch;
-        let order = epoch_order(train_set.len(), seed, epoch, true);
-        let batches: Vec<Vec<usize>> = order
-            .chunks(batch_size)
-            .skip(pos.header.batch_in_epoch as usize)
-            .map(|c| c.to_vec())
-            .collect();
-        let mut loader =
-            Prefetcher::new(train_set.clone(), batches, Some((seed, epoch)), eval_dims);
-        let mut t_batch = Instant::now();
-        while pos.header.batch_in_epoch < batches_per_epoch {
-            let elapsed = start.elapsed().as_secs_f64();
-            let reserve = step_time_s.unwrap_or(0.0)
-                + val_time_s.unwrap_or_else(|| {
-                    let n_val = val_set.as_ref().map_or(0, |v| v.len()) as f64;
-                    step_time_s.unwrap_or(0.0) * n_val / batch_size as f64 / 2.0
-                });
-            let over_budget = budget_s.is_some_and(|b| elapsed + reserve > b);
-            let stop_requested = options
-                .stop_after_steps
-                .is_some_and(|n| steps_this_run >= n);
-            if over_budget || stop_requested {
-                stop = StopReason::TimeBudget;
-                break 'epochs;
-            }
-            let Some(host) = loader.next() else { break };
-            let host = host?;
-            let input = host.to_scene_batch(&device);
-            model
-                .check_batch(&input)
-                .map_err(|source| TrainError::Batch {
-                    first_sample: host.names[0].clone(),
-                    source,
-                })?;
-            device.seed(step_seed(seed, pos.header.step));
-            let (output, gru) = model.forward_with_stats(&input);
-            let target = SscTarget::from_labels(&host.labels, host.label_dims, classes, &device)?;
-            let occupancy = GridOccupancy::from_labels(
-                &host.labels,
-                host.label_dims,
-                config.grid.eval_upsample,
-            )?;
-            let mut mask_stats = MaskStats::new();
-            mask_stats.add_batch(&output.masks, &gru, Some(&occupancy));
-            let mask_target = (loss_config.mask_loss && !output.mask_logits.is_empty())
-                .then(|| MaskTarget::from_occupancy(&occupancy, &device));
-            let frustum_target = match loss_config.frustum_size {
-                Some(size) => host.frustum_target(size, classes, &device).transpose()?,
-                None => None,
-            };
-            let losses = monomrn_loss(
-                &output,
-                &target,
-                mask_target.as_ref(),
-                frustum_target.as_ref(),
-                &loss_config,
-            )?;
-            let depth = match (&input.depth_m, output.depth_predicted) {
-                (Some(gt), true) => Some(crate::model::depth::depth_loss(
-                    output.depth_m.clone(),
-                    gt.clone(),
-                )),
-                _ => None,
-            };
-            let total = match &depth {
-                Some(d) => losses.total.clone() + d.clone(),
-                None => losses.total.clone(),
-            };
-            let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
-            let loss_value = scalar(&total);
-            if !loss_value.is_finite() {
-                return Err(TrainError::NonFiniteLoss {
-                    step: pos.header.step + 1,
-                    value: loss_value,
-                });
-            }
-            let lr = schedule.lr_at(pos.header.step);
-            let grads = GradientsParams::from_grads(total.backward(), &model);
-            model = optim.step(lr, model, grads);
-
-            pos.header.step += 1;
-            pos.header.batch_in_epoch += 1;
-            pos.header.epoch_loss_sum += loss_value;
-            pos.header.epoch_loss_count += 1;
-            steps_this_run += 1;
-            let dt = t_batch.elapsed().as_secs_f64();
-            t_batch = Instant::now();
-            step_time_s = Some(step_time_s.map_or(dt, |s| 0.8 * s + 0.2 * dt));
-            let report = StepReport {
-                epoch,
-                step: pos.header.step,
-                batch_in_epoch: pos.header.batch_in_epoch - 1,
-                batches_per_epoch,
-                total_steps,
-                lr,
-                loss: loss_value,
-                loss_mssc: scalar(&losses.mssc),
-                loss_mask: losses.mask.as_ref().map(scalar),
-                loss_scal: losses.scal.as_ref().map(scalar),
-                loss_frustum: losses.frustum.as_ref().map(scalar),
-                loss_depth: depth.as_ref().map(scalar),
-                samples_per_s: host.len() as f64 / dt.max(1e-9),
-                mask: mask_stats.report(),
-            };
-            let mut line = serde_json::to_value(&report).unwrap_or_default();
-            line["type"] = json!("step");
-            log.append(line)?;
-            events.on_step(&report);
-            let every = options.checkpoint_every_steps;
-            if every > 0
-                && pos.header.step % every == 0
-                && pos.header.batch_in_epoch < batches_per_epoch
-            {
-                save(&latest_path, &model, &optim, &mut pos, start, events)?;
-            }
+    while !trainer.done() {
+        if trainer.run_epoch(events)? == EpochEnd::OutOfTime {
+            stop = StopReason::TimeBudget;
+            break;
         }
-        drop(loader);
-        // End of the epoch: validate, log, checkpoint.
-        let (val, is_best, dt_val) = validate(
-            &model,
-            val_set.as_ref(),
-            batch_size,
-            &valid_device,
-            &mut pos,
-            events,
-        )?;
-        val_time_s = dt_val.or(val_time_s);
-        report_epoch(&pos, val.clone(), is_best, true, &mut log, events)?;
-        last_val = val.or(last_val);
-        pos.header.epoch += 1;
-        pos.header.batch_in_epoch = 0;
-        pos.header.epoch_loss_sum = 0.0;
-        pos.header.epoch_loss_count = 0;
-        pos.header.finished = pos.header.epoch >= config.train.epochs as u64;
-        if is_best {
-            save(&best_path, &model, &optim, &mut pos, start, events)?;
-        }
-        save(&latest_path, &model, &optim, &mut pos, start, events)?;
-        plot(run_dir, &log)?;
     }
-
-    if stop == StopReason::TimeBudget && steps_this_run > 0 {
-        // Score the model as it stands (the run may never reach another epoch end), then save the position.
-        let (val, is_best, _) = validate(
-            &model,
-            val_set.as_ref(),
-            batch_size,
-            &valid_device,
-            &mut pos,
-            events,
-        )?;
-        if val.is_some() {
-            report_epoch(&pos, val.clone(), is_best, false, &mut log, events)?;
-            last_val = val;
-        }
-        if is_best {
-            save(&best_path, &model, &optim, &mut pos, start, events)?;
-        }
-        save(&latest_path, &model, &optim, &mut pos, start, events)?;
-        plot(run_dir, &log)?;
-    }
-    events.on_stop(stop, pos.header.step);
-    Ok(TrainSummary {
-        stop,
-        step: pos.header.step,
-        total_steps,
-        last_val,
-        best: pos.header.best,
-        elapsed_s: pos.header.elapsed_s + start.elapsed().as_secs_f64(),
-    })
-}
-
-/// Validation of the current model; updates the best score. Returns the scores, whether they are the best so
-/// far, and the time taken.
-/// Logs an epoch line (`complete`: the epoch ended; otherwise a run stopped mid-epoch was scored) and reports
-/// it, so the metrics log and the events see the same numbers.
-fn report_epoch(
-    pos: &Position,
-    val: Option<EvalScores>,
-    is_best: bool,
-    complete: bool,
-    log: &mut MetricsLog,
-    events: &mut dyn TrainEvents,
-) -> Result<(), TrainError> {
-    let report = EpochReport {
-        epoch: pos.header.epoch,
-        step: pos.header.step,
-        train_loss: pos.header.epoch_loss_sum / pos.header.epoch_loss_count.max(1) as f64,
-        val,
-        is_best,
-    };
-    let mut line = serde_json::to_value(&report).unwrap_or_default();
-    line["type"] = json!("epoch");
-    line["complete"] = json!(complete);
-    log.append(line)?;
-    events.on_epoch(&report);
-    Ok(())
-}
-
-fn validate(
-    model: &MonoMrn,
-    val_set: Option<&Arc<SscDataset>>,
-    batch_size: usize,
-    device: &Device,
-    pos: &mut Position,
-    events: &mut dyn TrainEvents,
-) -> Result<(Option<EvalScores>, bool, Option<f64>), TrainError> {
-    let Some(val_set) = val_set else {
-        return Ok((None, false, None));
-    };
-    let t = Instant::now();
-    let scores = evaluate(&model.valid(), val_set.clone(), batch_size, device, events)?;
-    let miou = scores.r#final.ssc.miou;
-    let is_best = pos.header.best.is_none_or(|(b, _)| miou > b);
-    if is_best {
-        pos.header.best = Some((miou, pos.header.step));
-    }
-    Ok((Some(scores), is_best, Some(t.elapsed().as_secs_f64())))
-}
-
-fn save(
-    path: &Path,
-    model: &MonoMrn,
-    optim: &ModuleOptimizer,
-    pos: &mut Position,
-    start: Instant,
-    events: &mut dyn TrainEvents,
-) -> Result<(), TrainError> {
-    let mut header = pos.header.clone();
-    header.elapsed_s += start.elapsed().as_secs_f64();
-    let model_bytes = model
-        .clone()
-        .into_record()
-        .into_bytes()
-        .map_err(|e| record_error(path, "model", e))?;
-    let optim_bytes = optim
-        .into_bytes()
-        .map_err(|e| record_error(path, "optimizer", e))?;
-    Checkpoint {
-        header,
-        model: model_bytes.to_vec(),
-        optimizer: optim_bytes.to_vec(),
-    }
-    .write(path)?;
-    events.on_checkpoint(path);
-    Ok(())
+    trainer.finish(stop, events)
 }
 
 fn plot(run_dir: &Path, log: &MetricsLog) -> Result<(), TrainError> {
