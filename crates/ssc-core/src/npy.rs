@@ -157,8 +157,10 @@ const LABEL_DTYPES: &str = "a bool, integer or float dtype";
 /// Unix permissions of every written file (`rw-r--r--`, what a default umask gives).
 pub const OUTPUT_FILE_MODE: u32 = 0o644;
 
-/// Writes `bytes` to `path` through a temporary file in the same folder and a rename, so that a failure
-/// never leaves a half-written file under the final name.
+/// Writes `bytes` to `path` through a temporary file in the same folder, flushed to disk, and a rename, so that
+/// a failure or a crash never leaves a half-written file under the final name (the temporary file is removed
+/// on failure). Every writer of the workspace goes through it: label grids, dataset files, exports, reports,
+/// checkpoints and the rewritten training log.
 ///
 /// # Errors
 /// The I/O error of creating, writing or renaming the temporary file.
@@ -175,6 +177,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     ));
     let mut tmp = builder.tempfile_in(dir)?;
     tmp.write_all(bytes)?;
+    tmp.as_file().sync_all()?;
     tmp.persist(path).map_err(|e| e.error)?;
     Ok(())
 }

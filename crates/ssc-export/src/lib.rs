@@ -28,7 +28,6 @@ pub mod ply;
 pub mod render;
 pub mod viewer;
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use image::RgbImage;
@@ -300,26 +299,11 @@ pub fn write_scene(dir: &Path, scene: &SceneExport) -> Result<ExportedFiles, Exp
     Ok(files)
 }
 
-/// Writes `bytes` to a hidden temporary file beside `path`, flushes it and renames it over `path`; on failure
-/// the temporary file is removed.
+/// [`ssc_core::npy::write_atomic`], the error naming the file.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.tmp-{}", std::process::id()));
-    let result = (|| {
-        let mut f = std::fs::File::create(&tmp)?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-        std::fs::rename(&tmp, path)
-    })();
-    result.map_err(|source| {
-        let _ = std::fs::remove_file(&tmp);
-        ExportError::Write {
-            path: path.to_owned(),
-            source,
-        }
+    ssc_core::npy::write_atomic(path, bytes).map_err(|source| ExportError::Write {
+        path: path.to_owned(),
+        source,
     })
 }
 

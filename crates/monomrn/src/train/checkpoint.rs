@@ -21,7 +21,6 @@
 //!   [`V1_MODEL_KEYS`] renames the record's tensors (their ids, and so the optimizer state, are kept) and the
 //!   dead key is dropped from the config.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use burn::module::Module;
@@ -334,21 +333,7 @@ impl Checkpoint {
             path: path.to_path_buf(),
             source,
         };
-        let file_name = path
-            .file_name()
-            .and_then(|n| n.to_str())
-            .unwrap_or("checkpoint");
-        let tmp = path.with_file_name(format!(".{file_name}.tmp-{}", std::process::id()));
-        let result = (|| {
-            let mut f = std::fs::File::create(&tmp)?;
-            f.write_all(&self.to_bytes())?;
-            f.sync_all()?;
-            std::fs::rename(&tmp, path)
-        })();
-        if result.is_err() {
-            let _ = std::fs::remove_file(&tmp);
-        }
-        result.map_err(io)
+        ssc_core::npy::write_atomic(path, &self.to_bytes()).map_err(io)
     }
 }
 

@@ -84,10 +84,7 @@ pub fn write_plot(
         &mut std::io::Cursor::new(&mut bytes),
         image::ImageFormat::Png,
     )?;
-    let tmp = path.with_extension("png.tmp");
-    std::fs::write(&tmp, &bytes)
-        .and_then(|()| std::fs::rename(&tmp, path))
-        .map_err(image::ImageError::IoError)
+    ssc_core::npy::write_atomic(path, &bytes).map_err(image::ImageError::IoError)
 }
 
 /// Pixel row of `fraction` (0 bottom, 1 top) in `panel`.

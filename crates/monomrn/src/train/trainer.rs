@@ -179,7 +179,8 @@ impl MetricsLog {
                 kept.push('\n');
             }
         }
-        std::fs::write(&log.path, kept).map_err(io_error(&log.path))?;
+        // Replaced, never truncated in place: a kill here leaves the old log whole.
+        ssc_core::npy::write_atomic(&log.path, kept.as_bytes()).map_err(io_error(&log.path))?;
         Ok(log)
     }
 
@@ -636,7 +637,7 @@ impl<'a> Trainer<'a> {
         events.on_step(&report);
         let every = self.options.checkpoint_every_steps;
         let h = &self.pos.header;
-        if every > 0 && h.step % every == 0 && h.batch_in_epoch < self.batches_per_epoch {
+        if every > 0 && h.step.is_multiple_of(every) && h.batch_in_epoch < self.batches_per_epoch {
             self.save(LATEST_CHECKPOINT, events)?;
         }
         Ok(())
