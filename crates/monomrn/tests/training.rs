@@ -180,6 +180,55 @@ fn resume_continues_exactly() {
     assert!(matches!(err, TrainError::ConfigChanged { .. }), "{err}");
 }
 
+/// A checkpoint written where nothing has synchronised the BatchNorm statistics (no validation set: a kill
+/// after a periodic checkpoint sees the same file) holds the statistics of the step it names, so resuming from
+/// it ends with every tensor, buffers included, and every step loss of the uninterrupted run.
+#[test]
+fn resume_without_validation_keeps_the_batchnorm_statistics() {
+    let _turn = exclusive();
+    let data = tempfile::tempdir().unwrap();
+    write_dataset(data.path());
+    let config = tiny_config(2);
+    let opts = |dir: &Path| TrainOptions {
+        max_val_samples: Some(0),
+        checkpoint_every_steps: 0,
+        ..options(data.path(), dir)
+    };
+    let full = tempfile::tempdir().unwrap();
+    train(&config, &opts(full.path()), &mut NoEvents).unwrap();
+    let split = tempfile::tempdir().unwrap();
+    let first = TrainOptions {
+        stop_after_steps: Some(3),
+        ..opts(split.path())
+    };
+    assert_eq!(train(&config, &first, &mut NoEvents).unwrap().step, 3);
+    let second = TrainOptions {
+        resume: true,
+        ..opts(split.path())
+    };
+    train(&config, &second, &mut NoEvents).unwrap();
+    let tensors = |dir: &Path| {
+        let path = dir.join(LATEST_CHECKPOINT);
+        let ckpt = Checkpoint::read(&path).unwrap();
+        // Parameters and BatchNorm running statistics: the visitor sees both.
+        parameter_values(&load_model(&config, &ckpt, &path, &Device::flex()).unwrap())
+    };
+    assert!(
+        tensors(full.path()) == tensors(split.path()),
+        "tensors differ after resume"
+    );
+    let losses = |dir: &Path| -> Vec<f64> {
+        std::fs::read_to_string(dir.join(METRICS_LOG))
+            .unwrap()
+            .lines()
+            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+            .filter(|v| v["type"] == "step")
+            .map(|v| v["loss"].as_f64().unwrap())
+            .collect()
+    };
+    assert_eq!(losses(full.path()), losses(split.path()));
+}
+
 /// A fresh run loads the ImageNet encoder that `encoder.pretrained` names; a missing weights file is refused
 /// before the run directory exists.
 #[test]

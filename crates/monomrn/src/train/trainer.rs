@@ -740,6 +740,11 @@ impl<'a> Trainer<'a> {
 
     /// Writes the model, the optimizer and the position to `run_dir/name`, atomically.
     fn save(&self, name: &str, events: &mut dyn TrainEvents) -> Result<(), TrainError> {
+        // Burn keeps a BatchNorm statistic's latest update aside until something synchronises it, and a record
+        // reads the synchronised value: without this, a checkpoint between validations would hold the
+        // statistics of the step before the one it names. `valid()` synchronises them (the shared state, so
+        // the model being trained sees the same values it would have read anyway).
+        drop(self.model().valid());
         let path = self.options.run_dir.join(name);
         let mut header = self.pos.header.clone();
         header.elapsed_s += self.budget.elapsed_s();
