@@ -745,6 +745,41 @@ mod tests {
         }
     }
 
+    /// Absurd sizes (the attack campaign's, and a feature map too big for the machine) are refused naming the
+    /// field, before anything is allocated.
+    #[test]
+    fn absurd_sizes_are_refused() {
+        let base = MonoMrnConfig::synth_tiny();
+        for (bad, field) in [
+            ("mrn.hidden_channels=100000000", "mrn.hidden_channels"),
+            ("dataset.num_classes=1000000000", "dataset.num_classes"),
+            (
+                "dataset.image_size=[1000000, 1000000]",
+                "dataset.image_size[0]",
+            ),
+            ("coarse.aic_kernels=[99999]", "coarse.aic_kernels"),
+            ("encoder.layers=[100000, 1, 1, 1]", "encoder.layers[0]"),
+            ("mrn.iterations=1000000000", "mrn.iterations"),
+            ("train.frustum_size=100000000", "train.frustum_size"),
+            ("train.epochs=4611686018427387904", "train.epochs"),
+            ("grid.dims=[1024, 1024, 1024]", "grid.dims"),
+            // Each size allowed, the feature map they make together is not (26 GB).
+            (
+                "grid.dims=[400, 400, 40];mrn.hidden_channels=512",
+                "grid.dims",
+            ),
+        ] {
+            let c = bad
+                .split(';')
+                .fold(base.clone(), |c, o| c.with_override(o).unwrap());
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.starts_with(field), "{bad}: {e}");
+        }
+        for preset in ["nyu.toml", "kitti.toml"] {
+            MonoMrnConfig::load(&configs_dir().join(preset)).unwrap();
+        }
+    }
+
     /// Bad values name their field.
     #[test]
     fn errors_name_the_field() {

@@ -13,6 +13,28 @@ fn positive(field: &'static str, value: usize) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// `value <= max`: the sizes a config may ask for are bounded so that a typo (an extra zero, a pasted number)
+/// is one line naming the field instead of an allocation that takes the machine down.
+fn at_most(
+    field: &'static str,
+    value: usize,
+    max: usize,
+    expected: &'static str,
+) -> Result<(), ConfigError> {
+    if value <= max {
+        Ok(())
+    } else {
+        Err(ConfigError::OutOfRange {
+            field,
+            value: value as f64,
+            expected,
+        })
+    }
+}
+
+/// The most memory one 3D feature map of a batch may take (the network holds a few dozen of them).
+const MAX_FEATURE_MAP_BYTES: usize = 4 << 30;
+
 fn in_range(
     field: &'static str,
     value: f64,
@@ -41,7 +63,36 @@ impl MonoMrnConfig {
         self.check_depth()?;
         self.check_coarse()?;
         self.check_mrn_and_mask()?;
-        self.check_train()
+        self.check_train()?;
+        self.check_feature_map()
+    }
+
+    /// Last, so that a single absurd field is named by its own check first.
+    fn check_feature_map(&self) -> Result<(), ConfigError> {
+        let voxels: usize = self.grid.dims.iter().product();
+        // The widest 3D feature map of a batch.
+        let widest = [
+            self.encoder.feature_channels,
+            self.coarse.channels[0],
+            self.mrn.hidden_channels,
+            self.mrn.input_channels,
+            self.dataset.num_classes,
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(1);
+        let bytes = voxels
+            .saturating_mul(widest)
+            .saturating_mul(self.train.batch_size)
+            .saturating_mul(4);
+        if bytes > MAX_FEATURE_MAP_BYTES {
+            return Err(ConfigError::Conflict {
+                field: "grid.dims",
+                other: "the channel counts and train.batch_size",
+                reason: "one 3D feature map of a batch would take more than 4 GiB",
+            });
+        }
+        Ok(())
     }
 
     fn check_dataset_and_grid(&self) -> Result<(), ConfigError> {
@@ -52,13 +103,37 @@ impl MonoMrnConfig {
             d.num_classes >= 2,
             "at least 2 (empty and one class)",
         )?;
+        at_most(
+            "dataset.num_classes",
+            d.num_classes,
+            255,
+            "at most 255 (labels are bytes and 255 is the ignore label)",
+        )?;
         positive("dataset.image_size[0]", d.image_size[0])?;
         positive("dataset.image_size[1]", d.image_size[1])?;
+        at_most(
+            "dataset.image_size[0]",
+            d.image_size[0],
+            8192,
+            "at most 8192 pixels",
+        )?;
+        at_most(
+            "dataset.image_size[1]",
+            d.image_size[1],
+            8192,
+            "at most 8192 pixels",
+        )?;
         for (i, field) in ["grid.dims[0]", "grid.dims[1]", "grid.dims[2]"]
             .into_iter()
             .enumerate()
         {
             positive(field, self.grid.dims[i])?;
+            at_most(
+                field,
+                self.grid.dims[i],
+                1024,
+                "at most 1024 voxels per axis",
+            )?;
         }
         let v = self.grid.voxel_size_m;
         in_range(
@@ -74,7 +149,16 @@ impl MonoMrnConfig {
             f as f64,
             f.is_power_of_two(),
             "a power of two (1, 2, 4, ...)",
-        )
+        )?;
+        at_most("grid.eval_upsample", f, 8, "at most 8")?;
+        let voxels: usize = self.grid.dims.iter().product();
+        at_most(
+            "grid.dims",
+            voxels * f.pow(3),
+            1 << 26,
+            "at most 2^26 voxels on the evaluation grid (KITTI's has 2^21)",
+        )?;
+        Ok(())
     }
 
     /// The encoder, and whether the image survives its stride.
@@ -94,7 +178,26 @@ impl MonoMrnConfig {
         .enumerate()
         {
             positive(field, e.layers[i])?;
+            at_most(field, e.layers[i], 64, "at most 64 blocks per stage")?;
         }
+        at_most(
+            "encoder.base_width",
+            e.base_width,
+            512,
+            "at most 512 channels",
+        )?;
+        at_most(
+            "encoder.feature_channels",
+            e.feature_channels,
+            1024,
+            "at most 1024 channels",
+        )?;
+        at_most(
+            "encoder.input_downsample",
+            e.input_downsample,
+            64,
+            "at most 64",
+        )?;
         let min_side = d.image_size[0].min(d.image_size[1]);
         if min_side < e.input_downsample * crate::model::encoder::ENCODER_STRIDE {
             return Err(ConfigError::Conflict {
@@ -134,8 +237,15 @@ impl MonoMrnConfig {
         .enumerate()
         {
             positive(field, c.channels[i])?;
+            at_most(field, c.channels[i], 1024, "at most 1024 channels")?;
         }
         positive("coarse.aic_modules_per_block", c.aic_modules_per_block)?;
+        at_most(
+            "coarse.aic_modules_per_block",
+            c.aic_modules_per_block,
+            64,
+            "at most 64",
+        )?;
         if c.aic_kernels.is_empty() {
             return Err(ConfigError::WrongLength {
                 field: "coarse.aic_kernels",
@@ -150,6 +260,7 @@ impl MonoMrnConfig {
                 k % 2 == 1,
                 "odd kernel sizes",
             )?;
+            at_most("coarse.aic_kernels", k, 31, "kernel sizes of at most 31")?;
         }
         positive("coarse.attention_reduction", c.attention_reduction)
     }
@@ -162,6 +273,15 @@ impl MonoMrnConfig {
         positive("mrn.input_channels", g.input_channels)?;
         positive("mrn.input_bottleneck_channels", g.input_bottleneck_channels)?;
         positive("mask.hidden_channels", self.mask.hidden_channels)?;
+        for (field, value) in [
+            ("mrn.hidden_channels", g.hidden_channels),
+            ("mrn.input_channels", g.input_channels),
+            ("mrn.input_bottleneck_channels", g.input_bottleneck_channels),
+            ("mask.hidden_channels", self.mask.hidden_channels),
+        ] {
+            at_most(field, value, 1024, "at most 1024 channels")?;
+        }
+        at_most("mrn.iterations", g.iterations, 64, "at most 64 iterations")?;
 
         let k = &self.mask;
         let t = k.threshold;
@@ -218,7 +338,9 @@ impl MonoMrnConfig {
             "non-negative",
         )?;
         positive("train.epochs", tr.epochs)?;
+        at_most("train.epochs", tr.epochs, 1_000_000, "at most 1,000,000")?;
         positive("train.batch_size", tr.batch_size)?;
+        at_most("train.batch_size", tr.batch_size, 1024, "at most 1024")?;
         in_range(
             "train.gamma_ssc",
             tr.gamma_ssc,
@@ -231,7 +353,13 @@ impl MonoMrnConfig {
             tr.gamma_mask > 0.0 && tr.gamma_mask <= 1.0,
             "in (0, 1]",
         )?;
-        positive("train.frustum_size", tr.frustum_size)
+        positive("train.frustum_size", tr.frustum_size)?;
+        at_most(
+            "train.frustum_size",
+            tr.frustum_size,
+            64,
+            "at most 64 tiles per side",
+        )
     }
 }
 
