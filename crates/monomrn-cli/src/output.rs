@@ -31,6 +31,43 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
     ssc_core::npy::write_atomic(path, bytes).with_context(|| format!("writing {}", path.display()))
 }
 
+/// The path a file has or would have once created: the canonical folder plus the name, so that `a`, `./a`
+/// and a symbolic link to `a` compare equal. `None` when its folder does not exist (then it names no input).
+fn canonical_target(path: &Path) -> Option<std::path::PathBuf> {
+    if let Ok(p) = path.canonicalize() {
+        return Some(p);
+    }
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    Some(dir.canonicalize().ok()?.join(path.file_name()?))
+}
+
+/// Refuses an output (`flag` names it) that is one of the command's inputs, compared by canonical path:
+/// writing it would destroy the input the command reads. Checked before anything is read or written.
+///
+/// # Errors
+/// One line naming the flag, the file and the input it is.
+pub fn refuse_overwriting_inputs(
+    flag: &str,
+    output: Option<&Path>,
+    inputs: &[(&str, &Path)],
+) -> anyhow::Result<()> {
+    let Some(target) = output.and_then(canonical_target) else {
+        return Ok(());
+    };
+    for (what, input) in inputs {
+        if canonical_target(input).is_some_and(|p| p == target) {
+            anyhow::bail!(
+                "{flag} {} is {what}; writing it would destroy it (choose another file)",
+                output.map_or_else(String::new, |p| p.display().to_string())
+            );
+        }
+    }
+    Ok(())
+}
+
 /// Serialises `report` as pretty JSON and writes it atomically to `path`.
 pub fn write_json<T: serde::Serialize>(path: &Path, report: &T) -> anyhow::Result<()> {
     let mut text = serde_json::to_string_pretty(report).context("serialising the JSON report")?;

@@ -76,6 +76,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let kind = args.kind;
     let levels = args.levels.resolve()?;
     let severity = args.severity.resolve(&levels);
+    crate::output::refuse_overwriting_inputs(
+        "the output",
+        Some(&args.output),
+        &[("the input image", &args.input)],
+    )?;
     let format = OutputFormat::from_path(&args.output)?;
     let image = read_rgb(&args.input)?;
     let options = CorruptOptions {

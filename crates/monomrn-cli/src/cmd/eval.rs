@@ -109,6 +109,12 @@ pub(crate) fn split_of(arg: SplitArg) -> Split {
 
 /// Runs `monomrn eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let checkpoint = monomrn::train::resolve_checkpoint(&args.input.checkpoint)?;
+    crate::output::refuse_overwriting_inputs(
+        "--json",
+        args.json.as_deref(),
+        &[("the checkpoint", &checkpoint)],
+    )?;
     let device = super::device();
     let OpenedEval {
         path,

@@ -111,6 +111,12 @@ fn corruption_transform(kind: Corruption, severity: Severity, seed: u64) -> Imag
 
 /// Runs `monomrn robustness`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let checkpoint = monomrn::train::resolve_checkpoint(&args.input.checkpoint)?;
+    crate::output::refuse_overwriting_inputs(
+        "--json",
+        args.json.as_deref(),
+        &[("the checkpoint", &checkpoint)],
+    )?;
     let mut kinds = Vec::new();
     for &kind in &args.kinds {
         if !kinds.contains(&kind) {

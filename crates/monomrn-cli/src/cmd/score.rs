@@ -266,6 +266,11 @@ fn print_table(out: &mut impl Write, report: &MetricReport, files: usize) -> std
 
 /// Runs `monomrn score`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    crate::output::refuse_overwriting_inputs(
+        "--json",
+        args.json.as_deref(),
+        &[("--pred", &args.pred), ("--gt", &args.gt)],
+    )?;
     let labels = args.dataset.label_set();
     let pairs = pair_up(&args.pred, &args.gt)?;
     let metrics = score_all(&pairs, args.dataset, labels.num_classes())?;

@@ -174,6 +174,11 @@ pub fn table(s: &ModelStats) -> String {
 
 /// Runs `monomrn stats`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut inputs = vec![("the config", args.config.as_path())];
+    if let Some(scene) = &args.scene {
+        inputs.push(("the scene", scene));
+    }
+    crate::output::refuse_overwriting_inputs("--json", args.json.as_deref(), &inputs)?;
     let config = MonoMrnConfig::load(&args.config)?;
     let labels = scene_labels(&config, args.scene.as_deref(), args.seed)?;
     let occupancy = occupancy_from_labels(&labels, config.grid.dims, config.grid.eval_upsample);
