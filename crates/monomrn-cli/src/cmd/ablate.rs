@@ -54,7 +54,7 @@ pub struct Args {
     #[arg(long = "set", value_name = "KEY=VALUE")]
     pub overrides: Vec<String>,
     /// Train on the first N training scenes only.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::at_least_one)]
     pub max_train_samples: Option<usize>,
     /// Validate after each epoch on N validation scenes (0: none; variants are scored on their final weights).
     #[arg(long, default_value_t = 0)]
@@ -63,7 +63,7 @@ pub struct Args {
     #[arg(long, value_enum, default_value_t = SplitArg::Test)]
     pub split: SplitArg,
     /// Score on the first N scenes of the split only.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::at_least_one)]
     pub max_eval_samples: Option<usize>,
     /// Also write the results as JSON to FILE (OUT/ablation.json is always written).
     #[arg(long, value_name = "FILE")]

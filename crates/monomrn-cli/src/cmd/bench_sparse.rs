@@ -25,13 +25,13 @@ pub struct Args {
     pub json: Option<PathBuf>,
     /// Threads of the local rayon pool; a comma-separated list runs every case at each count in
     /// this one run, so that thread-scaling ratios come from one run (default: all cores).
-    #[arg(long, value_delimiter = ',', value_name = "N,...", value_parser = at_least_one)]
+    #[arg(long, value_delimiter = ',', value_name = "N,...", value_parser = super::parse::threads)]
     pub threads: Vec<usize>,
     /// Comma-separated cases (default: all four).
     #[arg(long, value_delimiter = ',', value_parser = parse_case, value_name = "CASE,...")]
     pub cases: Vec<Case>,
     /// Comma-separated channel counts, cin = cout (default: 32,64).
-    #[arg(long, value_delimiter = ',', value_name = "C,...", value_parser = at_least_one)]
+    #[arg(long, value_delimiter = ',', value_name = "C,...", value_parser = super::parse::at_least_one)]
     pub channels: Vec<usize>,
     /// Timed repetitions of each sparse measurement (minimum reported).
     #[arg(long, default_value_t = 5, value_name = "N")]
@@ -52,14 +52,6 @@ fn parse_case(s: &str) -> Result<Case, String> {
         let names: Vec<&str> = Case::ALL.iter().map(|c| c.name()).collect();
         format!("unknown case '{s}', expected one of {}", names.join(", "))
     })
-}
-
-/// A count of at least 1 (`--threads`, `--channels`).
-fn at_least_one(s: &str) -> Result<usize, String> {
-    match s.parse::<usize>() {
-        Ok(n) if n >= 1 => Ok(n),
-        _ => Err(format!("expected a whole number of at least 1, got {s}")),
-    }
 }
 
 #[derive(Serialize)]

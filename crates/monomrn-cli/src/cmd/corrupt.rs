@@ -25,7 +25,7 @@ pub struct Args {
     #[arg(long, value_name = "1..5|weak|strong")]
     pub severity: SeveritySpec,
     /// Motion-blur direction in degrees (0 = along +x); default: random in [-45, 45) from --seed.
-    #[arg(long, value_name = "DEG", allow_negative_numbers = true)]
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true, value_parser = super::parse::degrees)]
     pub angle: Option<f64>,
     /// Seed of all randomness (fog fractal, blur angle, darkness noise).
     #[arg(long, default_value_t = 0)]

@@ -57,10 +57,10 @@ pub struct EvalInput {
     #[arg(long, value_enum, default_value_t = SplitArg::Test)]
     pub split: SplitArg,
     /// Samples per forward pass (default: the config's train.batch_size).
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::at_least_one)]
     pub batch_size: Option<usize>,
     /// Score only the first N scenes.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::at_least_one)]
     pub max_samples: Option<usize>,
 }
 

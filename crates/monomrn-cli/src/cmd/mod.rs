@@ -15,6 +15,42 @@ pub mod stats;
 pub mod synth;
 pub mod train;
 
+/// Value parsers shared by the subcommands' flags, so that clap refuses a bad value (exit 2) before anything
+/// is loaded.
+pub mod parse {
+    /// A count of at least 1 (`--threads`, `--channels`, `--max-train-samples`, ...).
+    pub fn at_least_one(s: &str) -> Result<usize, String> {
+        match s.parse::<usize>() {
+            Ok(n) if n >= 1 => Ok(n),
+            _ => Err(format!("expected a whole number of at least 1, got {s}")),
+        }
+    }
+
+    /// A thread count: 1 to 1024 (more would spend seconds creating threads before failing).
+    pub fn threads(s: &str) -> Result<usize, String> {
+        match at_least_one(s) {
+            Ok(n) if n <= 1024 => Ok(n),
+            _ => Err(format!("expected 1 to 1024 threads, got {s}")),
+        }
+    }
+
+    /// A positive, finite number of minutes.
+    pub fn minutes(s: &str) -> Result<f64, String> {
+        match s.parse::<f64>() {
+            Ok(m) if m.is_finite() && m > 0.0 => Ok(m),
+            _ => Err(format!("expected a positive number of minutes, got {s}")),
+        }
+    }
+
+    /// A finite angle in degrees.
+    pub fn degrees(s: &str) -> Result<f64, String> {
+        match s.parse::<f64>() {
+            Ok(a) if a.is_finite() => Ok(a),
+            _ => Err(format!("expected a finite angle in degrees, got {s}")),
+        }
+    }
+}
+
 /// The device every subcommand computes on: Burn's Flex CPU backend (its threads and SIMD on). The one place
 /// where a backend is chosen.
 pub fn device() -> burn::prelude::Device {

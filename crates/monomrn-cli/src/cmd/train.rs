@@ -39,7 +39,7 @@ pub struct Args {
     #[arg(long)]
     pub resume: bool,
     /// Stop cleanly before this many minutes of wall time, keeping time for a last validation and checkpoint.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::minutes)]
     pub max_minutes: Option<f64>,
     /// Override train.epochs of the config.
     #[arg(long)]
@@ -54,7 +54,7 @@ pub struct Args {
     #[arg(long, default_value_t = 20)]
     pub checkpoint_every: u64,
     /// Train on the first N training scenes only.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::at_least_one)]
     pub max_train_samples: Option<usize>,
     /// Validate on the first N validation scenes only (0: no validation).
     #[arg(long)]

@@ -1,0 +1,85 @@
+//! Bad argument values are clap's to refuse: exit 2, a message naming the flag, and nothing read or written
+//! (the files the commands name here do not exist, so a check that ran after loading would report them
+//! instead).
+
+mod common;
+
+use common::monomrn;
+
+#[test]
+fn bad_values_exit_2_naming_the_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let none = dir.path().join("none").display().to_string();
+    let out = dir.path().join("out").display().to_string();
+    let train = |extra: &[&str]| -> Vec<String> {
+        ["train", "--config", &none, "--data", &none, "--out", &out]
+            .iter()
+            .chain(extra)
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (train(&["--max-minutes", "nan"]), "--max-minutes"),
+        (train(&["--max-minutes", "0"]), "--max-minutes"),
+        (train(&["--max-minutes=-1"]), "--max-minutes"),
+        (train(&["--max-train-samples", "0"]), "--max-train-samples"),
+        (
+            [
+                "eval",
+                "--checkpoint",
+                &none,
+                "--data",
+                &none,
+                "--max-samples",
+                "0",
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--max-samples",
+        ),
+        (
+            [
+                "corrupt",
+                "--kind",
+                "motion-blur",
+                "--severity",
+                "1",
+                "--angle",
+                "nan",
+                &none,
+                &out,
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--angle",
+        ),
+        (
+            ["bench", "sparse", "--threads", "100000"]
+                .map(String::from)
+                .to_vec(),
+            "--threads",
+        ),
+        (
+            ["bench", "sparse", "--threads", "0"]
+                .map(String::from)
+                .to_vec(),
+            "--threads",
+        ),
+        (
+            ["synth", "--kind", "nyu", "--scenes", "0", "--out", &out]
+                .map(String::from)
+                .to_vec(),
+            "--scenes",
+        ),
+    ];
+    for (args, flag) in cases {
+        let o = monomrn().args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(
+            stderr.starts_with("error: ") && stderr.contains(flag),
+            "{args:?}: {stderr}"
+        );
+        assert!(!dir.path().join("out").exists(), "{args:?} wrote output");
+    }
+}
