@@ -524,7 +524,9 @@ fn write_json_atomically(path: &Path, value: &impl Serialize) -> Result<(), Abla
         path: path.to_path_buf(),
         source,
     };
-    let text = serde_json::to_string_pretty(value).expect("results serialise to JSON");
+    // A path that is not UTF-8 has no JSON string; it is an error, not a panic.
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
     ssc_core::npy::write_atomic(path, text.as_bytes()).map_err(io)
 }
 

@@ -571,7 +571,20 @@ impl MonoMrnConfig {
         if let (Some(w), Some(dir)) = (&config.encoder.pretrained, path.parent())
             && w.is_relative()
         {
-            config.encoder.pretrained = Some(dir.join(w));
+            let joined = dir.join(w);
+            // The config is stored as TOML (run directories, checkpoints), which holds UTF-8 paths only.
+            if joined.to_str().is_none() {
+                return Err(ConfigError::Parse {
+                    path: path.to_path_buf(),
+                    line: 1,
+                    message: format!(
+                        "encoder.pretrained is relative to the config's folder, whose name is not UTF-8 ({}); \
+                         give an absolute path",
+                        joined.display()
+                    ),
+                });
+            }
+            config.encoder.pretrained = Some(joined);
         }
         Ok(config)
     }
@@ -778,6 +791,23 @@ mod tests {
         for preset in ["nyu.toml", "kitti.toml"] {
             MonoMrnConfig::load(&configs_dir().join(preset)).unwrap();
         }
+    }
+
+    /// A relative `encoder.pretrained` in a folder whose name is not UTF-8 is an error naming the config, not a
+    /// panic when the config is later written as TOML.
+    #[cfg(unix)]
+    #[test]
+    fn relative_weights_in_a_non_utf8_folder_are_refused() {
+        use std::os::unix::ffi::OsStrExt;
+        let dir = tempfile::tempdir().unwrap();
+        let odd = dir.path().join(std::ffi::OsStr::from_bytes(b"cfg-\xff"));
+        std::fs::create_dir(&odd).unwrap();
+        let text = std::fs::read_to_string(configs_dir().join("synth-tiny.toml")).unwrap();
+        let text = text.replace("[encoder]\n", "[encoder]\npretrained = \"resnet.pth\"\n");
+        let path = odd.join("c.toml");
+        std::fs::write(&path, text).unwrap();
+        let e = MonoMrnConfig::load(&path).unwrap_err().to_string();
+        assert!(e.contains("c.toml") && e.contains("not UTF-8"), "{e}");
     }
 
     /// Bad values name their field.

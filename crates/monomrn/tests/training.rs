@@ -229,6 +229,29 @@ fn resume_without_validation_keeps_the_batchnorm_statistics() {
     assert_eq!(losses(full.path()), losses(split.path()));
 }
 
+/// A dataset and a run directory whose names are not UTF-8 train (run.json names the data lossily) instead of
+/// panicking.
+#[cfg(unix)]
+#[test]
+fn non_utf8_paths_train() {
+    use std::os::unix::ffi::OsStrExt;
+    let _turn = exclusive();
+    let root = tempfile::tempdir().unwrap();
+    let data = root.path().join(std::ffi::OsStr::from_bytes(b"data-\xff"));
+    write_dataset(&data);
+    let run = root.path().join(std::ffi::OsStr::from_bytes(b"run-\xfe"));
+    let opts = TrainOptions {
+        stop_after_steps: Some(1),
+        max_val_samples: Some(0),
+        ..options(&data, &run)
+    };
+    let s = train(&tiny_config(1), &opts, &mut NoEvents).unwrap();
+    assert_eq!(s.step, 1);
+    let info: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join(RUN_INFO)).unwrap()).unwrap();
+    assert!(info["data_root"].as_str().unwrap().contains("data-"));
+}
+
 /// A fresh run loads the ImageNet encoder that `encoder.pretrained` names; a missing weights file is refused
 /// before the run directory exists.
 #[test]

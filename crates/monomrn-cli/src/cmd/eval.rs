@@ -177,7 +177,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "samples": scores.samples,
             "mask": scores.mask,
             "initial_mask": if args.oracle_mask { "oracle" } else { "predicted" },
-            "checkpoint": path,
+            "checkpoint": path.display().to_string(),
             "split": format!("{:?}", args.input.split).to_lowercase(),
         });
         write_json(json_path, &report)?;

@@ -178,7 +178,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .collect();
         let report = serde_json::json!({
             "conditions": rows,
-            "checkpoint": path,
+            "checkpoint": path.display().to_string(),
             "split": format!("{:?}", args.input.split).to_lowercase(),
             "samples": samples,
             "seed": args.seed,

@@ -819,7 +819,8 @@ fn write_run_files(
         "git_revision": options.run_info.git_revision,
         "burn_version": BURN_VERSION,
         "monomrn_version": env!("CARGO_PKG_VERSION"),
-        "data_root": options.data_root,
+        // `display`: a path that is not UTF-8 has no JSON string (json! would panic on it).
+        "data_root": options.data_root.display().to_string(),
         "config": RUN_CONFIG,
     });
     let info_path = run_dir.join(RUN_INFO);
