@@ -290,7 +290,11 @@ fn parse<'a>(path: &Path, bytes: &'a [u8], expected: &'static str) -> Result<Raw
     }
     let shape_u64 = file.shape().to_vec();
     let elem_bytes = dtype.num_bytes().unwrap_or(0) as u64;
-    let expected_bytes = shape_u64.iter().product::<u64>() * elem_bytes;
+    // Checked: a header may announce a shape whose size overflows (it then matches no data section).
+    let expected_bytes = shape_u64
+        .iter()
+        .try_fold(elem_bytes, |acc, &d| acc.checked_mul(d))
+        .unwrap_or(u64::MAX);
     let actual = data.len() as u64;
     if actual != expected_bytes {
         return Err(NpyError::DataLength {
@@ -448,6 +452,17 @@ pub fn read_labels(path: &Path) -> Result<LabelArray, NpyError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A shape whose element count overflows 64 bits is a length error, not a wrap-around that empty data
+    /// would match.
+    #[test]
+    fn overflowing_shapes_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("huge.npy");
+        std::fs::write(&path, npy_bytes("|u1", "(4294967296, 4294967296)", &[])).unwrap();
+        let e = read_labels(&path).unwrap_err();
+        assert!(matches!(e, NpyError::DataLength { .. }), "{e}");
+    }
 
     /// A hand-made numpy 1.0 file: magic, version 1.0, u16 header length, header padded to 64 bytes.
     fn npy_bytes(descr: &str, shape: &str, data: &[u8]) -> Vec<u8> {
