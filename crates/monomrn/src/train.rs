@@ -11,6 +11,7 @@
 mod checkpoint;
 mod evaluate;
 mod events;
+mod lock;
 mod plot;
 mod schedule;
 mod trainer;
@@ -21,6 +22,7 @@ pub use checkpoint::{
 };
 pub use evaluate::{InitialMask, argmax_labels, class_names, evaluate, evaluate_with};
 pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, TrainEvents};
+pub use lock::{LOCK_FILE, RunLock};
 pub use plot::write_plot;
 pub use schedule::PolyLr;
 pub use trainer::{
@@ -68,6 +70,16 @@ pub enum TrainError {
     RunExists {
         /// The checkpoint found.
         path: PathBuf,
+    },
+    /// Another process trains into the run directory.
+    #[error(
+        "{dir} is in use by process {pid} (another train or ablate); wait for it to finish or choose another --out"
+    )]
+    Locked {
+        /// The run directory.
+        dir: PathBuf,
+        /// The process holding it.
+        pid: u32,
     },
     /// `--resume` without a checkpoint.
     #[error("nothing to resume: {path} does not exist")]

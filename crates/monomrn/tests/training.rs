@@ -252,6 +252,43 @@ fn non_utf8_paths_train() {
     assert!(info["data_root"].as_str().unwrap().contains("data-"));
 }
 
+/// A run directory another live process holds is refused naming it, and nothing is written into it; once the
+/// holder is gone (killed), its claim is taken over and the run trains.
+#[test]
+fn a_held_run_directory_is_refused() {
+    let _turn = exclusive();
+    let data = tempfile::tempdir().unwrap();
+    write_dataset(data.path());
+    let run = tempfile::tempdir().unwrap();
+    let mut holder = std::process::Command::new("sleep")
+        .arg("30")
+        .spawn()
+        .unwrap();
+    std::fs::write(run.path().join(LOCK_FILE), holder.id().to_string()).unwrap();
+    let opts = TrainOptions {
+        stop_after_steps: Some(1),
+        max_val_samples: Some(0),
+        ..options(data.path(), run.path())
+    };
+    let err = train(&tiny_config(1), &opts, &mut NoEvents).unwrap_err();
+    assert!(
+        matches!(err, TrainError::Locked { pid, .. } if pid == holder.id()),
+        "{err}"
+    );
+    let left: Vec<_> = std::fs::read_dir(run.path()).unwrap().collect();
+    assert_eq!(left.len(), 1, "only the holder's claim: {left:?}");
+    holder.kill().unwrap();
+    holder.wait().unwrap();
+    assert_eq!(
+        train(&tiny_config(1), &opts, &mut NoEvents).unwrap().step,
+        1
+    );
+    assert!(
+        !run.path().join(LOCK_FILE).exists(),
+        "the claim is released"
+    );
+}
+
 /// A fresh run loads the ImageNet encoder that `encoder.pretrained` names; a missing weights file is refused
 /// before the run directory exists.
 #[test]

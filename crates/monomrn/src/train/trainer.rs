@@ -17,6 +17,7 @@ use super::TrainError;
 use super::checkpoint::{Checkpoint, CheckpointHeader, load_model};
 use super::evaluate::evaluate;
 use super::events::{EpochReport, EvalScores, StepReport, StopReason, TrainEvents};
+use super::lock::RunLock;
 use super::plot::{ValPoint, write_plot};
 use super::schedule::PolyLr;
 use crate::config::{MonoMrnConfig, OptimizerKind};
@@ -297,6 +298,8 @@ pub enum EpochEnd {
 /// [`train`] is `start` or `resume`, then [`Trainer::run_epoch`] until the run is done, then
 /// [`Trainer::finish`].
 pub struct Trainer<'a> {
+    /// Held for the trainer's life: no other process writes into the run directory meanwhile.
+    _lock: RunLock,
     config: &'a MonoMrnConfig,
     options: &'a TrainOptions,
     train_set: Arc<SscDataset>,
@@ -377,6 +380,11 @@ impl<'a> Trainer<'a> {
         }
         let run_dir = &options.run_dir;
         std::fs::create_dir_all(run_dir).map_err(io_error(run_dir))?;
+        let lock = RunLock::acquire(run_dir)?;
+        // Checked again under the lock: another start may have won the race for the directory.
+        if latest_path.exists() {
+            return Err(TrainError::RunExists { path: latest_path });
+        }
         let config_toml = config.to_toml_string();
         write_run_files(run_dir, config, &config_toml, options)?;
         let header = CheckpointHeader {
@@ -386,6 +394,7 @@ impl<'a> Trainer<'a> {
         };
         let log = MetricsLog::open(run_dir.join(METRICS_LOG), None)?;
         Ok(Self::assemble(
+            lock,
             config,
             options,
             data,
@@ -413,6 +422,7 @@ impl<'a> Trainer<'a> {
         if !latest_path.is_file() {
             return Err(TrainError::NothingToResume { path: latest_path });
         }
+        let lock = RunLock::acquire(run_dir)?;
         let ckpt = Checkpoint::read(&latest_path)?;
         // Compared as configs, not as text: a checkpoint of an earlier version serialises fields that have
         // since gained defaults differently.
@@ -440,12 +450,13 @@ impl<'a> Trainer<'a> {
             header: ckpt.header,
         };
         Ok(Self::assemble(
-            config, options, data, device, model, optim, pos, log, budget,
+            lock, config, options, data, device, model, optim, pos, log, budget,
         ))
     }
 
     #[allow(clippy::too_many_arguments)]
     fn assemble(
+        lock: RunLock,
         config: &'a MonoMrnConfig,
         options: &'a TrainOptions,
         data: RunData,
@@ -457,6 +468,7 @@ impl<'a> Trainer<'a> {
         budget: TimeBudget,
     ) -> Self {
         Self {
+            _lock: lock,
             config,
             options,
             train_set: data.train_set,
