@@ -66,6 +66,35 @@ impl RunLock {
     }
 }
 
+impl RunLock {
+    /// Removes the temporary files an atomic write leaves behind when its process is killed between
+    /// creating and renaming one (`ssc_core::npy::write_atomic` names them `.tmp*`). Only the holder of the
+    /// directory may: no live writer can own them then.
+    ///
+    /// # Errors
+    /// I/O errors of reading the directory or removing a file, naming it.
+    pub fn remove_stale_temporaries(&self) -> Result<usize, TrainError> {
+        let dir = self.path.parent().unwrap_or(Path::new("."));
+        let io = |path: &Path| {
+            let path = path.to_path_buf();
+            move |source| TrainError::Io { path, source }
+        };
+        let mut removed = 0;
+        for entry in std::fs::read_dir(dir).map_err(io(dir))? {
+            let path = entry.map_err(io(dir))?.path();
+            let stale = path
+                .file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with(".tmp"));
+            if stale && path.is_file() {
+                std::fs::remove_file(&path).map_err(io(&path))?;
+                removed += 1;
+            }
+        }
+        Ok(removed)
+    }
+}
+
 impl Drop for RunLock {
     fn drop(&mut self) {
         let _ = std::fs::remove_file(&self.path);
@@ -120,6 +149,11 @@ mod tests {
         ));
         drop(lock);
         assert!(!dir.path().join(LOCK_FILE).exists());
-        RunLock::acquire(dir.path()).unwrap();
+        let lock = RunLock::acquire(dir.path()).unwrap();
+        // What a write killed before its rename leaves, and a file that is not one.
+        std::fs::write(dir.path().join(".tmpA1b2C3"), b"half a checkpoint").unwrap();
+        std::fs::write(dir.path().join("latest.ckpt"), b"kept").unwrap();
+        assert_eq!(lock.remove_stale_temporaries().unwrap(), 1);
+        assert!(dir.path().join("latest.ckpt").exists());
     }
 }

@@ -423,6 +423,7 @@ impl<'a> Trainer<'a> {
             return Err(TrainError::NothingToResume { path: latest_path });
         }
         let lock = RunLock::acquire(run_dir)?;
+        lock.remove_stale_temporaries()?;
         let ckpt = Checkpoint::read(&latest_path)?;
         // Compared as configs, not as text: a checkpoint of an earlier version serialises fields that have
         // since gained defaults differently.
