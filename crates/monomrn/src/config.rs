@@ -552,7 +552,7 @@ impl MonoMrnConfig {
     /// # Errors
     /// [`ConfigError::Read`], [`ConfigError::Parse`], or [`ConfigError::Invalid`] wrapping the field error.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        let text = ssc_core::files::read_text(path).map_err(|source| ConfigError::Read {
             path: path.to_path_buf(),
             source,
         })?;
@@ -808,6 +808,20 @@ mod tests {
         std::fs::write(&path, text).unwrap();
         let e = MonoMrnConfig::load(&path).unwrap_err().to_string();
         assert!(e.contains("c.toml") && e.contains("not UTF-8"), "{e}");
+    }
+
+    /// A device named as the config is refused at once instead of read until memory runs out.
+    #[cfg(unix)]
+    #[test]
+    fn special_files_are_not_configs() {
+        let e = MonoMrnConfig::load(Path::new("/dev/zero")).unwrap_err();
+        let cause = std::error::Error::source(&e)
+            .map(|c| c.to_string())
+            .unwrap_or_default();
+        assert!(
+            e.to_string().contains("/dev/zero") && cause.contains("not a regular file"),
+            "{e}: {cause}"
+        );
     }
 
     /// Bad values name their field.

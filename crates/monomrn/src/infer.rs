@@ -183,7 +183,7 @@ pub fn default_placement(config: &MonoMrnConfig) -> Result<CameraPlacement, Infe
 /// [`InferError::PoseIo`], or [`InferError::Pose`] for a wrong count, non-finite values, a last row other than
 /// `0 0 0 1`, or a singular matrix.
 pub fn read_pose(path: &Path) -> Result<[[f64; 4]; 4], InferError> {
-    let text = std::fs::read_to_string(path).map_err(|source| InferError::PoseIo {
+    let text = ssc_core::files::read_text(path).map_err(|source| InferError::PoseIo {
         path: path.to_path_buf(),
         source,
     })?;

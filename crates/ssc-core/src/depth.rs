@@ -286,21 +286,17 @@ fn check_values(origin: &Path, values: impl Iterator<Item = f64>) -> Result<(), 
 }
 
 fn read_grey16(path: &Path) -> Result<(usize, usize, Vec<u16>), DepthError> {
-    let img = image::ImageReader::open(path)
-        .map_err(|source| DepthError::Io {
-            path: path.into(),
-            source,
-        })?
-        .with_guessed_format()
-        .map_err(|source| DepthError::Io {
-            path: path.into(),
-            source,
-        })?
-        .decode()
-        .map_err(|source| DepthError::Image {
-            path: path.into(),
-            source,
+    let bytes =
+        crate::files::read_capped(path, crate::files::MAX_IMAGE_BYTES).map_err(|source| {
+            DepthError::Io {
+                path: path.into(),
+                source,
+            }
         })?;
+    let img = image::load_from_memory(&bytes).map_err(|source| DepthError::Image {
+        path: path.into(),
+        source,
+    })?;
     match img {
         DynamicImage::ImageLuma16(buf) => {
             let (w, h) = buf.dimensions();

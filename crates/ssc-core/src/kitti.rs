@@ -110,10 +110,13 @@ pub fn pack_bits(bits: &[bool]) -> Vec<u8> {
 }
 
 fn read_sized(path: &Path, expected: usize, voxels: usize) -> Result<Vec<u8>, KittiError> {
-    let bytes = std::fs::read(path).map_err(|source| KittiError::Io {
-        path: path.into(),
-        source,
-    })?;
+    let bytes =
+        crate::files::read_capped(path, crate::files::MAX_VOLUME_BYTES).map_err(|source| {
+            KittiError::Io {
+                path: path.into(),
+                source,
+            }
+        })?;
     if bytes.len() != expected {
         return Err(KittiError::WrongSize {
             path: path.into(),
@@ -282,7 +285,7 @@ impl Calib {
     /// # Errors
     /// I/O or any [`Calib::parse`] error.
     pub fn read(path: &Path) -> Result<Self, KittiError> {
-        let text = std::fs::read_to_string(path).map_err(|source| KittiError::Io {
+        let text = crate::files::read_text(path).map_err(|source| KittiError::Io {
             path: path.into(),
             source,
         })?;

@@ -11,6 +11,7 @@
 pub mod camera;
 pub mod depth;
 pub mod downsample;
+pub mod files;
 pub mod grid;
 pub mod kitti;
 pub mod labels;

@@ -309,7 +309,7 @@ fn parse<'a>(path: &Path, bytes: &'a [u8], expected: &'static str) -> Result<Raw
 }
 
 fn read_bytes(path: &Path) -> Result<Vec<u8>, NpyError> {
-    std::fs::read(path).map_err(|source| NpyError::Io {
+    crate::files::read_capped(path, crate::files::MAX_ARRAY_BYTES).map_err(|source| NpyError::Io {
         path: path.into(),
         source,
     })

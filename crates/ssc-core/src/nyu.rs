@@ -225,10 +225,13 @@ pub fn decode_bin(path: &Path, bytes: &[u8]) -> Result<NyuVolume, NyuError> {
 /// # Errors
 /// I/O, or any [`decode_bin`] error, naming `path`.
 pub fn read_bin(path: &Path) -> Result<NyuVolume, NyuError> {
-    let bytes = std::fs::read(path).map_err(|source| NyuError::Io {
-        path: path.into(),
-        source,
-    })?;
+    let bytes =
+        crate::files::read_capped(path, crate::files::MAX_VOLUME_BYTES).map_err(|source| {
+            NyuError::Io {
+                path: path.into(),
+                source,
+            }
+        })?;
     decode_bin(path, &bytes)
 }
 

@@ -195,7 +195,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
 /// Decodes an image as RGB8, naming the file on failure.
 pub fn read_image(path: &Path) -> anyhow::Result<RgbImage> {
-    Ok(image::open(path)
+    Ok(ssc_core::files::read_image(path)
         .with_context(|| format!("reading image {}", path.display()))?
         .to_rgb8())
 }

@@ -526,7 +526,7 @@ struct RawSample {
 /// Decodes an image as RGB8, cropped to the top-left `crop` (`[width, height]`, clamped to the image) when
 /// given (KITTI).
 fn read_rgb(path: &Path, crop: Option<[usize; 2]>) -> Result<image::RgbImage, DataError> {
-    let img = image::open(path)
+    let img = ssc_core::files::read_image(path)
         .map_err(|source| DataError::Image {
             path: path.to_path_buf(),
             source,

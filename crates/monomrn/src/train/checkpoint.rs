@@ -316,10 +316,12 @@ impl Checkpoint {
     /// # Errors
     /// [`CheckpointError::Io`] or any error of [`Self::from_bytes`].
     pub fn read(path: &Path) -> Result<Self, CheckpointError> {
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = ssc_core::files::read_capped(path, ssc_core::files::MAX_ARRAY_BYTES).map_err(
+            |source| CheckpointError::Io {
+                path: path.to_path_buf(),
+                source,
+            },
+        )?;
         Self::from_bytes(path, &bytes)
     }
 
@@ -413,10 +415,12 @@ pub fn load_checkpoint(
     device: &Device,
 ) -> Result<(MonoMrn, PathBuf), CheckpointError> {
     let file = resolve_checkpoint(path)?;
-    let bytes = std::fs::read(&file).map_err(|source| CheckpointError::Io {
-        path: file.clone(),
-        source,
-    })?;
+    let bytes = ssc_core::files::read_capped(&file, ssc_core::files::MAX_ARRAY_BYTES).map_err(
+        |source| CheckpointError::Io {
+            path: file.clone(),
+            source,
+        },
+    )?;
     Ok((load_checkpoint_bytes(&file, &bytes, device)?, file))
 }
 

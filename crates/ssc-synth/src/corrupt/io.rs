@@ -45,10 +45,13 @@ impl OutputFormat {
 /// # Errors
 /// [`CorruptionError::Read`], [`CorruptionError::Decode`], or [`CorruptionError::TooSmall`] under 32 pixels a side.
 pub fn read_rgb(path: &Path) -> Result<RgbImage, CorruptionError> {
-    let bytes = std::fs::read(path).map_err(|source| CorruptionError::Read {
-        path: path.to_owned(),
-        source,
-    })?;
+    let bytes =
+        ssc_core::files::read_capped(path, ssc_core::files::MAX_IMAGE_BYTES).map_err(|source| {
+            CorruptionError::Read {
+                path: path.to_owned(),
+                source,
+            }
+        })?;
     let img = image::load_from_memory(&bytes)
         .map_err(|source| CorruptionError::Decode {
             path: path.to_owned(),
