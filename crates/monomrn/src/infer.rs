@@ -205,19 +205,11 @@ pub fn read_pose(path: &Path) -> Result<[[f64; 4]; 4], InferError> {
             values.len()
         )));
     }
-    if values.iter().any(|v| !v.is_finite()) {
-        return Err(bad("the matrix has non-finite entries".into()));
-    }
     let mut m = [[0.0; 4]; 4];
     for (i, v) in values.iter().enumerate() {
         m[i / 4][i % 4] = *v;
     }
-    if m[3] != [0.0, 0.0, 0.0, 1.0] {
-        return Err(bad(format!(
-            "the last row is {:?}, expected [0, 0, 0, 1]",
-            m[3]
-        )));
-    }
+    ssc_core::camera::check_rigid(&m).map_err(|reason| bad(reason.into()))?;
     ssc_core::camera::inverse_4x4(&m).ok_or_else(|| bad("the matrix is singular".into()))
 }
 
@@ -497,8 +489,17 @@ mod tests {
                 .to_string()
                 .contains("expected 16 numbers")
         );
-        std::fs::write(&p, "1,0,0,0, 0,1,0,0, 0,0,0,0, 0,0,0,1").unwrap();
-        assert!(read_pose(&p).unwrap_err().to_string().contains("singular"));
+        // Singular, scaled and mirrored matrices are no camera pose.
+        for (m, says) in [
+            ("1,0,0,0, 0,1,0,0, 0,0,0,0, 0,0,0,1", "orthonormal"),
+            ("2,0,0,0, 0,2,0,0, 0,0,2,0, 0,0,0,1", "orthonormal"),
+            ("-1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,0,1", "mirrors"),
+            ("1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,1,1", "last row"),
+        ] {
+            std::fs::write(&p, m).unwrap();
+            let e = read_pose(&p).unwrap_err().to_string();
+            assert!(e.contains(says) && e.contains("pose.txt"), "{m}: {e}");
+        }
     }
 
     /// The NYU default placement's eval grid is the 60x36x60 target at 0.08 m for the tiny config's 30x18x30.

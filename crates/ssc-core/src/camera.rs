@@ -267,6 +267,61 @@ pub fn matmul_4x4(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
     std::array::from_fn(|r| std::array::from_fn(|c| (0..4).map(|k| a[r][k] * b[k][c]).sum()))
 }
 
+impl Intrinsics {
+    /// The one check of intrinsics on every path (datasets, `infer`, `eval`, `train`): finite values and
+    /// positive focal lengths. Where the principal point may lie depends on the image, which its user checks.
+    ///
+    /// # Errors
+    /// What is wrong, in words.
+    pub fn check(&self) -> Result<(), &'static str> {
+        if ![self.fx, self.fy, self.cx, self.cy]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            return Err("every value must be finite");
+        }
+        if self.fx <= 0.0 || self.fy <= 0.0 {
+            return Err("fx and fy must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// Largest departure from orthonormality of a rigid pose's rotation (float32 poses are not exact).
+pub const RIGID_TOLERANCE: f64 = 1e-3;
+
+/// The one check of a camera pose on every path: finite, last row `0 0 0 1`, and a rotation (orthonormal,
+/// determinant +1, to [`RIGID_TOLERANCE`]): a scaled, sheared or mirrored matrix would project the grid into a
+/// camera that does not exist, and be scored as if it did.
+///
+/// # Errors
+/// What is wrong, in words.
+pub fn check_rigid(m: &[[f64; 4]; 4]) -> Result<(), &'static str> {
+    if !m.iter().flatten().all(|v| v.is_finite()) {
+        return Err("the pose has non-finite entries");
+    }
+    if m[3] != [0.0, 0.0, 0.0, 1.0] {
+        return Err("the pose's last row is not 0 0 0 1");
+    }
+    for i in 0..3 {
+        for j in 0..3 {
+            let dot: f64 = (0..3).map(|k| m[i][k] * m[j][k]).sum();
+            let want = if i == j { 1.0 } else { 0.0 };
+            if (dot - want).abs() > RIGID_TOLERANCE {
+                return Err("the pose's rotation is not orthonormal (scaled or sheared)");
+            }
+        }
+    }
+    let r = |i: usize, j: usize| m[i][j];
+    let det = r(0, 0) * (r(1, 1) * r(2, 2) - r(1, 2) * r(2, 1))
+        - r(0, 1) * (r(1, 0) * r(2, 2) - r(1, 2) * r(2, 0))
+        + r(0, 2) * (r(1, 0) * r(2, 1) - r(1, 1) * r(2, 0));
+    if det < 0.0 {
+        return Err("the pose mirrors (its rotation has determinant -1)");
+    }
+    Ok(())
+}
+
 /// General 4×4 inverse by Gauss–Jordan elimination with partial pivoting; `None` if singular. General
 /// rather than rigid (`[Rᵀ, −Rᵀt]`) because MonoScene uses `numpy.linalg.inv` on poses whose float32 rotation
 /// is not exactly orthonormal.

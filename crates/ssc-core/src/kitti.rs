@@ -75,6 +75,16 @@ pub enum KittiError {
         /// What is wrong.
         reason: String,
     },
+    /// A calibration whose values no camera has (non-finite, a focal length <= 0, a pose that is not rigid).
+    #[error("{}: {key}: {reason}", path.display())]
+    CalibValue {
+        /// The file.
+        path: PathBuf,
+        /// `P2` or `Tr`.
+        key: &'static str,
+        /// What is wrong.
+        reason: &'static str,
+    },
     /// A required `calib.txt` key is missing or has the wrong number of values.
     #[error("{}: {key} needs {expected} numbers, found {actual}", path.display())]
     CalibKey {
@@ -274,10 +284,18 @@ impl Calib {
         };
         let p2 = take("P2", p2)?;
         let t = take("Tr", tr)?;
-        Ok(Self {
+        let calib = Self {
             p2,
             tr: [t[0], t[1], t[2], [0.0, 0.0, 0.0, 1.0]],
-        })
+        };
+        let invalid = |key: &'static str, reason: &'static str| KittiError::CalibValue {
+            path: path.into(),
+            key,
+            reason,
+        };
+        calib.intrinsics().check().map_err(|r| invalid("P2", r))?;
+        crate::camera::check_rigid(&calib.tr).map_err(|r| invalid("Tr", r))?;
+        Ok(calib)
     }
 
     /// Reads and parses a `calib.txt`.
@@ -392,6 +410,47 @@ mod tests {
         assert_eq!(Calib::parse(Path::new("w.txt"), &text).unwrap(), calib);
         let keys: Vec<&str> = text.lines().map(|l| l.split(':').next().unwrap()).collect();
         assert_eq!(keys, ["P0", "P1", "P2", "P3", "Tr"]);
+    }
+
+    /// Values no camera has are refused naming the key: NaN, inf, 1e400 (inf once parsed), fx <= 0, and a Tr
+    /// that scales, shears or mirrors.
+    #[test]
+    fn impossible_calibrations_are_refused() {
+        let p = Path::new("c.txt");
+        let rigid = "1 0 0 0 0 1 0 0 0 0 1 0";
+        for (p2, tr, key) in [
+            ("NaN 0 0 0 0 1 0 0 0 0 1 0", rigid, "P2"),
+            ("inf 0 0 0 0 1 0 0 0 0 1 0", rigid, "P2"),
+            ("1e400 0 0 0 0 1 0 0 0 0 1 0", rigid, "P2"),
+            ("0 0 5 0 0 1 5 0 0 0 1 0", rigid, "P2"),
+            (
+                "700 0 600 0 0 700 180 0 0 0 1 0",
+                "2 0 0 0 0 2 0 0 0 0 2 0",
+                "Tr",
+            ),
+            (
+                "700 0 600 0 0 700 180 0 0 0 1 0",
+                "1 1 0 0 0 1 0 0 0 0 1 0",
+                "Tr",
+            ),
+            (
+                "700 0 600 0 0 700 180 0 0 0 1 0",
+                "-1 0 0 0 0 1 0 0 0 0 1 0",
+                "Tr",
+            ),
+            (
+                "700 0 600 0 0 700 180 0 0 0 1 0",
+                "NaN 0 0 0 0 1 0 0 0 0 1 0",
+                "Tr",
+            ),
+        ] {
+            let e = Calib::parse(p, &format!("P2: {p2}\nTr: {tr}\n")).unwrap_err();
+            assert!(
+                matches!(e, KittiError::CalibValue { key: k, .. } if k == key),
+                "{p2} / {tr}: {e}"
+            );
+            assert!(e.to_string().contains("c.txt"), "{e}");
+        }
     }
 
     #[test]

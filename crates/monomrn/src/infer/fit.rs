@@ -45,12 +45,7 @@ pub fn fit_image(
         intrinsics: k,
         reason,
     };
-    if ![k.fx, k.fy, k.cx, k.cy].iter().all(|v| v.is_finite()) {
-        return Err(bad("every value must be finite"));
-    }
-    if k.fx <= 0.0 || k.fy <= 0.0 {
-        return Err(bad("fx and fy must be positive"));
-    }
+    k.check().map_err(bad)?;
     let outside = |cx: f64, cy: f64, size: [usize; 2], region| {
         (!(0.0..size[0] as f64).contains(&cx) || !(0.0..size[1] as f64).contains(&cy)).then(|| {
             InferError::PrincipalPoint {

@@ -16,6 +16,23 @@ pub enum GeometryError {
     /// `cam_from_world` has no inverse.
     #[error("the camera pose (cam_from_world) is singular")]
     SingularPose,
+    /// `cam_from_world` is not a rigid transform.
+    #[error("the camera pose (cam_from_world): {reason}")]
+    NotRigid {
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The intrinsics describe no camera.
+    #[error("the intrinsics {intrinsics:?}: {reason}")]
+    BadIntrinsics {
+        /// The values.
+        intrinsics: Intrinsics,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// The camera sees no voxel of the grid (a wrong origin or pose), which would be scored as if it did.
+    #[error("no voxel of the grid is in the camera's view")]
+    NothingInView,
     /// vox2pix output and grid disagree.
     #[error("vox2pix covers {actual} voxels, the grid has {expected}")]
     VoxelCount {
@@ -151,8 +168,12 @@ pub fn standard_geometry(config: &MonoMrnConfig) -> Result<SceneGeometry, Geomet
 impl SceneGeometry {
     /// Runs vox2pix (ssc-core, MonoScene's exact arithmetic) for `grid` and stores it in storage order.
     ///
+    /// The one validation of geometry that every path (dataset loader, `infer`, `eval`, `train`) goes through:
+    /// finite intrinsics with positive focal lengths, a rigid pose, and a grid the camera sees.
+    ///
     /// # Errors
-    /// [`GeometryError::SingularPose`].
+    /// [`GeometryError::BadIntrinsics`], [`GeometryError::NotRigid`], [`GeometryError::SingularPose`],
+    /// [`GeometryError::NothingInView`].
     pub fn new(
         cam_from_world: &[[f64; 4]; 4],
         intrinsics: &Intrinsics,
@@ -160,8 +181,19 @@ impl SceneGeometry {
         image: ImageSize,
         arithmetic: Arithmetic,
     ) -> Result<Self, GeometryError> {
+        intrinsics
+            .check()
+            .map_err(|reason| GeometryError::BadIntrinsics {
+                intrinsics: *intrinsics,
+                reason,
+            })?;
+        ssc_core::camera::check_rigid(cam_from_world)
+            .map_err(|reason| GeometryError::NotRigid { reason })?;
         let world_from_cam = inverse_4x4(cam_from_world).ok_or(GeometryError::SingularPose)?;
         let vox = vox2pix(cam_from_world, intrinsics, grid, image, arithmetic);
+        if !vox.fov_mask.iter().any(|&v| v) {
+            return Err(GeometryError::NothingInView);
+        }
         Self::from_vox2pix(&vox, grid, intrinsics, world_from_cam, image)
     }
 
