@@ -130,6 +130,17 @@ fn learns_on_synthetic_scenes() {
     assert!(matches!(err, TrainError::RunExists { .. }), "{err}");
 }
 
+/// The loss of every step line of a run's `metrics.jsonl`, in order.
+fn step_losses(dir: &Path) -> Vec<f64> {
+    std::fs::read_to_string(dir.join(METRICS_LOG))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|v| v["type"] == "step")
+        .map(|v| v["loss"].as_f64().unwrap())
+        .collect()
+}
+
 /// Stopping after 5 steps (mid-epoch, between two periodic checkpoints) and resuming gives exactly the
 /// weights, optimizer state and log of the uninterrupted run.
 #[test]
@@ -151,15 +162,6 @@ fn resume_continues_exactly() {
     let s = train(&config, &second, &mut NoEvents).unwrap();
     assert_eq!(s.step, s.total_steps);
 
-    let steps = |dir: &Path| -> Vec<f64> {
-        std::fs::read_to_string(dir.join(METRICS_LOG))
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-            .filter(|v| v["type"] == "step")
-            .map(|v| v["loss"].as_f64().unwrap())
-            .collect()
-    };
     let a = Checkpoint::read(&full.path().join(LATEST_CHECKPOINT)).unwrap();
     let b = Checkpoint::read(&split.path().join(LATEST_CHECKPOINT)).unwrap();
     assert_eq!(a.header.step, b.header.step);
@@ -172,7 +174,7 @@ fn resume_continues_exactly() {
     assert!(!wa.is_empty());
     assert!(wa == wb, "weights differ after resume");
     // The loss of every step after the resume depends on the restored optimizer state (AdamW moments).
-    assert_eq!(steps(full.path()), steps(split.path()));
+    assert_eq!(step_losses(full.path()), step_losses(split.path()));
 
     let mut changed = config.clone();
     changed.train.lr *= 2.0;
@@ -217,16 +219,7 @@ fn resume_without_validation_keeps_the_batchnorm_statistics() {
         tensors(full.path()) == tensors(split.path()),
         "tensors differ after resume"
     );
-    let losses = |dir: &Path| -> Vec<f64> {
-        std::fs::read_to_string(dir.join(METRICS_LOG))
-            .unwrap()
-            .lines()
-            .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-            .filter(|v| v["type"] == "step")
-            .map(|v| v["loss"].as_f64().unwrap())
-            .collect()
-    };
-    assert_eq!(losses(full.path()), losses(split.path()));
+    assert_eq!(step_losses(full.path()), step_losses(split.path()));
 }
 
 /// A dataset and a run directory whose names are not UTF-8 train (run.json names the data lossily) instead of
