@@ -48,6 +48,28 @@ pub enum DataError {
         /// `[width, height]` found.
         actual: [usize; 2],
     },
+    /// The image does not have the aspect ratio of the camera it comes with.
+    #[error(
+        "image {path} is {actual:?} pixels, not the aspect ratio of the {camera:?} image its camera describes"
+    )]
+    ImageShape {
+        /// The image file.
+        path: PathBuf,
+        /// `[width, height]` found.
+        actual: [usize; 2],
+        /// `[width, height]` the intrinsics refer to.
+        camera: [usize; 2],
+    },
+    /// The depth map and its image differ in size (a resize would misplace every depth).
+    #[error("depth map {path} is {depth:?} pixels, its image {image:?}")]
+    DepthSize {
+        /// The depth file.
+        path: PathBuf,
+        /// `[width, height]` of the depth map.
+        depth: [usize; 2],
+        /// `[width, height]` of the image.
+        image: [usize; 2],
+    },
     /// The depth source needs a depth map that is not there.
     #[error("depth map {path} is missing (depth.source = {source_kind:?} needs one)")]
     MissingDepth {
@@ -340,6 +362,7 @@ impl SscDataset {
         Ok(RawSample {
             name: scene.name.clone(),
             label_path: scene.bin_path.clone(),
+            image_path: scene.color_path.clone(),
             depth_path: scene.depth_path.clone(),
             rgb,
             depth,
@@ -380,6 +403,7 @@ impl SscDataset {
                     .unwrap_or("")
             ),
             label_path,
+            image_path,
             depth_path,
             rgb,
             depth,
@@ -401,6 +425,7 @@ impl SscDataset {
     ) -> Result<Sample, DataError> {
         let [w, h] = self.config.dataset.image_size;
         let (src_w, src_h) = (raw.rgb.width() as usize, raw.rgb.height() as usize);
+        check_image_and_depth(&raw, [src_w, src_h])?;
         let rgb_img = if (src_w, src_h) == (w, h) {
             raw.rgb
         } else {
@@ -510,6 +535,7 @@ impl SscDataset {
 struct RawSample {
     name: String,
     label_path: PathBuf,
+    image_path: PathBuf,
     depth_path: PathBuf,
     rgb: image::RgbImage,
     depth: Option<DepthMap>,
@@ -559,6 +585,37 @@ fn crop_depth(d: &DepthMap, crop: [usize; 2], path: &Path) -> Result<DepthMap, D
         height: ch,
         depth_m: out,
     })
+}
+
+/// The smallest image side a sample may have (the encoder's stride).
+const MIN_IMAGE_SIDE: usize = 32;
+
+/// A sample's image shows what its camera describes (its aspect ratio, to 1 %, and at least
+/// [`MIN_IMAGE_SIDE`] pixels a side), and its depth map has the image's size.
+fn check_image_and_depth(raw: &RawSample, image: [usize; 2]) -> Result<(), DataError> {
+    if image[0] < MIN_IMAGE_SIDE || image[1] < MIN_IMAGE_SIDE {
+        return Err(DataError::ImageSize {
+            path: raw.image_path.clone(),
+            expected: [MIN_IMAGE_SIDE; 2],
+            actual: image,
+        });
+    }
+    let aspect = |[a, b]: [usize; 2]| a as f64 / b as f64;
+    if (aspect(image) / aspect(raw.intrinsics_size) - 1.0).abs() > 0.01 {
+        return Err(DataError::ImageShape {
+            path: raw.image_path.clone(),
+            actual: image,
+            camera: raw.intrinsics_size,
+        });
+    }
+    match &raw.depth {
+        Some(d) if [d.width, d.height] != image => Err(DataError::DepthSize {
+            path: raw.depth_path.clone(),
+            depth: [d.width, d.height],
+            image,
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// Nearest-neighbour resize of a depth map to `[width, height]` (depth must not be blended across edges).

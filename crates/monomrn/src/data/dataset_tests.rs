@@ -103,3 +103,35 @@ fn crop_keeps_top_left() {
     );
     assert!(crop_depth(&d, [4, 1], Path::new("d.png")).is_err());
 }
+
+/// A depth map that is not its image's size, and an image that is not its camera's shape, are errors naming
+/// the file (they used to be resized silently).
+#[test]
+fn mismatched_depth_and_image_shapes_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    for i in 0..5 {
+        let s = ssc_synth::dataset::nyu_sample(3, i, 0.125);
+        ssc_synth::dataset::write_nyu(dir.path(), i, &s).unwrap();
+    }
+    let config = tiny_nyu_config();
+    let ds = SscDataset::open(dir.path(), &config, Split::Train).unwrap();
+    let scene = ds.load(0, None).unwrap().name;
+    let train_dir = dir.path().join("NYUtrain");
+    let depth = train_dir.join(format!("{scene}.png"));
+    DepthMap {
+        width: 40,
+        height: 30,
+        depth_m: vec![2.0; 40 * 30],
+    }
+    .write_nyu_png(&depth)
+    .unwrap();
+    let e = ds.load(0, None).unwrap_err();
+    assert!(matches!(e, DataError::DepthSize { .. }), "{e}");
+    assert!(e.to_string().contains(&format!("{scene}.png")), "{e}");
+
+    let color = train_dir.join(format!("{scene}_color.jpg"));
+    image::RgbImage::new(80, 80).save(&color).unwrap();
+    let e = ds.load(0, None).unwrap_err();
+    assert!(matches!(e, DataError::ImageShape { .. }), "{e}");
+    assert!(e.to_string().contains("_color.jpg"), "{e}");
+}
