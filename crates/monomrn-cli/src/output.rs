@@ -54,14 +54,14 @@ pub fn refuse_overwriting_inputs(
     output: Option<&Path>,
     inputs: &[(&str, &Path)],
 ) -> anyhow::Result<()> {
-    let Some(target) = output.and_then(canonical_target) else {
+    let Some((output, target)) = output.and_then(|o| Some((o, canonical_target(o)?))) else {
         return Ok(());
     };
     for (what, input) in inputs {
         if canonical_target(input).is_some_and(|p| p == target) {
             anyhow::bail!(
                 "{flag} {} is {what}; writing it would destroy it (choose another file)",
-                output.map_or_else(String::new, |p| p.display().to_string())
+                output.display()
             );
         }
     }

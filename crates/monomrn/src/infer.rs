@@ -277,11 +277,9 @@ pub fn read_depth(
 /// [`CheckpointError::Record`] if Burn cannot encode the record.
 pub fn inference_checkpoint(model: &MonoMrn) -> Result<Checkpoint, InferError> {
     let record = model.clone().into_record();
-    let bytes = record.into_bytes().map_err(|e| CheckpointError::Record {
-        path: PathBuf::from("<memory>"),
-        what: "model",
-        message: e.to_string(),
-    })?;
+    let bytes = record
+        .into_bytes()
+        .map_err(|e| CheckpointError::record(Path::new("<memory>"), "model", e))?;
     let header = CheckpointHeader {
         config_toml: model.config().to_toml_string(),
         finished: true,

@@ -79,6 +79,16 @@ pub struct OpenedEval {
 }
 
 impl EvalInput {
+    /// Refuses an output (`flag`) that names the checkpoint this input reads, before anything is loaded.
+    pub fn refuse_as_output(
+        &self,
+        flag: &str,
+        output: Option<&std::path::Path>,
+    ) -> anyhow::Result<()> {
+        let checkpoint = monomrn::train::resolve_checkpoint(&self.checkpoint)?;
+        crate::output::refuse_overwriting_inputs(flag, output, &[("the checkpoint", &checkpoint)])
+    }
+
     /// Loads the checkpoint and opens the split, so that `eval` and `robustness` read them the same way.
     pub fn open(&self, device: &burn::prelude::Device) -> anyhow::Result<OpenedEval> {
         let (model, path) = load_checkpoint(&self.checkpoint, device)?;
@@ -109,12 +119,8 @@ pub(crate) fn split_of(arg: SplitArg) -> Split {
 
 /// Runs `monomrn eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let checkpoint = monomrn::train::resolve_checkpoint(&args.input.checkpoint)?;
-    crate::output::refuse_overwriting_inputs(
-        "--json",
-        args.json.as_deref(),
-        &[("the checkpoint", &checkpoint)],
-    )?;
+    args.input
+        .refuse_as_output("--json", args.json.as_deref())?;
     let device = super::device();
     let OpenedEval {
         path,

@@ -111,12 +111,8 @@ fn corruption_transform(kind: Corruption, severity: Severity, seed: u64) -> Imag
 
 /// Runs `monomrn robustness`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let checkpoint = monomrn::train::resolve_checkpoint(&args.input.checkpoint)?;
-    crate::output::refuse_overwriting_inputs(
-        "--json",
-        args.json.as_deref(),
-        &[("the checkpoint", &checkpoint)],
-    )?;
+    args.input
+        .refuse_as_output("--json", args.json.as_deref())?;
     let mut kinds = Vec::new();
     for &kind in &args.kinds {
         if !kinds.contains(&kind) {

@@ -17,15 +17,20 @@ fn tiny_nyu_config() -> MonoMrnConfig {
     MonoMrnConfig::synth_tiny().shrunk_for_tests()
 }
 
+/// Five synthetic NYU scenes at 80x60 (four training scenes, one test scene) in `root`.
+fn write_nyu_scenes(root: &Path) {
+    for i in 0..5 {
+        let s = ssc_synth::dataset::nyu_sample(3, i, 0.125);
+        ssc_synth::dataset::write_nyu(root, i, &s).unwrap();
+    }
+}
+
 /// A synthetic NYU scene at 80x60 loads with its target pooled to the 30x18x30 evaluation grid; the
 /// augmentation flips the pixel lookup (and only it) on some draws and never touches the labels.
 #[test]
 fn nyu_sample_loads_and_flips_the_lookup() {
     let dir = tempfile::tempdir().unwrap();
-    for i in 0..5 {
-        let s = ssc_synth::dataset::nyu_sample(3, i, 0.125);
-        ssc_synth::dataset::write_nyu(dir.path(), i, &s).unwrap();
-    }
+    write_nyu_scenes(dir.path());
     let config = tiny_nyu_config();
     let ds = SscDataset::open(dir.path(), &config, Split::Train).unwrap();
     assert_eq!(ds.len(), 4);
@@ -109,10 +114,7 @@ fn crop_keeps_top_left() {
 #[test]
 fn mismatched_depth_and_image_shapes_are_refused() {
     let dir = tempfile::tempdir().unwrap();
-    for i in 0..5 {
-        let s = ssc_synth::dataset::nyu_sample(3, i, 0.125);
-        ssc_synth::dataset::write_nyu(dir.path(), i, &s).unwrap();
-    }
+    write_nyu_scenes(dir.path());
     let config = tiny_nyu_config();
     let ds = SscDataset::open(dir.path(), &config, Split::Train).unwrap();
     let scene = ds.load(0, None).unwrap().name;

@@ -144,6 +144,18 @@ pub enum CheckpointError {
     },
 }
 
+impl CheckpointError {
+    /// A record (`what`: `model` or `optimizer`) of the checkpoint `path` that Burn could not encode or
+    /// decode: one constructor for the loader, the version upgrade, the trainer and `infer`.
+    pub fn record(path: &Path, what: &'static str, e: impl std::fmt::Display) -> Self {
+        Self::Record {
+            path: path.to_path_buf(),
+            what,
+            message: e.to_string(),
+        }
+    }
+}
+
 /// Where training stands; everything needed to continue exactly. The default is the position of a model that
 /// never trained.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -276,14 +288,10 @@ impl Checkpoint {
 
     /// Version 1 in version 2's layout (see the module docs).
     fn upgraded_from_v1(mut self, path: &Path) -> Result<Self, CheckpointError> {
-        let record_error = |message: String| CheckpointError::Record {
-            path: path.to_path_buf(),
-            what: "model",
-            message,
-        };
+        let record_error = |e: &dyn std::fmt::Display| CheckpointError::record(path, "model", e);
         let tensors = burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(self.model))
             .and_then(|r| r.into_tensors())
-            .map_err(|e| record_error(e.to_string()))?;
+            .map_err(|e| record_error(&e))?;
         let renamed = tensors
             .into_iter()
             .map(|t| {
@@ -297,13 +305,13 @@ impl Checkpoint {
                 Ok(burn_pack::Tensor::new(name, dtype, shape, id, bytes))
             })
             .collect::<Result<Vec<_>, burn_pack::Error>>()
-            .map_err(|e| record_error(e.to_string()))?;
+            .map_err(|e| record_error(&e))?;
         self.model = burn_pack::Writer::new(renamed)
             .into_bytes()
-            .map_err(|e| record_error(e.to_string()))?
+            .map_err(|e| record_error(&e))?
             .to_vec();
         let mut config: toml::Table = toml::from_str(&self.header.config_toml)
-            .map_err(|e| record_error(format!("its config: {}", e.message())))?;
+            .map_err(|e| record_error(&format!("its config: {}", e.message())))?;
         if let Some(projection) = config.get_mut("projection").and_then(|p| p.as_table_mut()) {
             projection.remove("surface_reduce");
         }
@@ -367,11 +375,7 @@ pub fn load_model(
     path: &Path,
     device: &Device,
 ) -> Result<MonoMrn, CheckpointError> {
-    let record_error = |e: burn::store::RecordError| CheckpointError::Record {
-        path: path.to_path_buf(),
-        what: "model",
-        message: e.to_string(),
-    };
+    let record_error = |e| CheckpointError::record(path, "model", e);
     let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(checkpoint.model.clone()))
         .map_err(record_error)?;
     MonoMrn::init(config, device)

@@ -7,6 +7,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::TrainError;
+use super::trainer::io_error;
 
 /// Name of the claim file in a run directory.
 pub const LOCK_FILE: &str = ".monomrn.lock";
@@ -24,10 +25,6 @@ impl RunLock {
     /// [`TrainError::Locked`] naming the process that holds it; I/O errors naming the claim file.
     pub fn acquire(dir: &Path) -> Result<Self, TrainError> {
         let path = dir.join(LOCK_FILE);
-        let io = |source| TrainError::Io {
-            path: path.clone(),
-            source,
-        };
         // Twice at most: the second attempt follows the removal of a dead process's claim.
         for _ in 0..2 {
             match std::fs::OpenOptions::new()
@@ -36,7 +33,7 @@ impl RunLock {
                 .open(&path)
             {
                 Ok(mut f) => {
-                    writeln!(f, "{}", std::process::id()).map_err(io)?;
+                    writeln!(f, "{}", std::process::id()).map_err(io_error(&path))?;
                     return Ok(Self { path });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
@@ -53,10 +50,10 @@ impl RunLock {
                         // Dead, or a claim cut short before its id was written: take it over.
                         _ => std::fs::remove_file(&path)
                             .or_else(ignore_missing)
-                            .map_err(io)?,
+                            .map_err(io_error(&path))?,
                     }
                 }
-                Err(e) => return Err(io(e)),
+                Err(e) => return Err(io_error(&path)(e)),
             }
         }
         Err(TrainError::Locked {
@@ -75,19 +72,15 @@ impl RunLock {
     /// I/O errors of reading the directory or removing a file, naming it.
     pub fn remove_stale_temporaries(&self) -> Result<usize, TrainError> {
         let dir = self.path.parent().unwrap_or(Path::new("."));
-        let io = |path: &Path| {
-            let path = path.to_path_buf();
-            move |source| TrainError::Io { path, source }
-        };
         let mut removed = 0;
-        for entry in std::fs::read_dir(dir).map_err(io(dir))? {
-            let path = entry.map_err(io(dir))?.path();
+        for entry in std::fs::read_dir(dir).map_err(io_error(dir))? {
+            let path = entry.map_err(io_error(dir))?.path();
             let stale = path
                 .file_name()
                 .and_then(|n| n.to_str())
                 .is_some_and(|n| n.starts_with(".tmp"));
             if stale && path.is_file() {
-                std::fs::remove_file(&path).map_err(io(&path))?;
+                std::fs::remove_file(&path).map_err(io_error(&path))?;
                 removed += 1;
             }
         }

@@ -106,12 +106,7 @@ pub fn parameter_values(model: &MonoMrn) -> Vec<f32> {
 }
 
 fn record_error(path: &Path, what: &'static str, e: impl std::fmt::Display) -> TrainError {
-    super::CheckpointError::Record {
-        path: path.to_path_buf(),
-        what,
-        message: e.to_string(),
-    }
-    .into()
+    super::CheckpointError::record(path, what, e).into()
 }
 
 fn build_optimizer(config: &MonoMrnConfig) -> ModuleOptimizer {
@@ -141,7 +136,8 @@ fn step_seed(seed: u64, step: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+/// The map of an I/O error on `path` into [`TrainError::Io`] (the run directory's files, the lock).
+pub(super) fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
     move |source| TrainError::Io {
         path: path.to_path_buf(),
         source,
@@ -222,11 +218,6 @@ impl MetricsLog {
     }
 }
 
-/// Mutable position of the run (what the checkpoint header stores).
-struct Position {
-    header: CheckpointHeader,
-}
-
 /// When a run must stop early: `--max-minutes` of wall time, keeping in reserve one more step and one
 /// validation (so that the stop itself fits), or a number of steps of this invocation.
 #[derive(Debug, Clone)]
@@ -275,8 +266,8 @@ impl TimeBudget {
     }
 
     /// Remembers how long a validation took.
-    pub fn record_validation(&mut self, dt: Option<f64>) {
-        self.val_time_s = dt.or(self.val_time_s);
+    pub fn record_validation(&mut self, dt: f64) {
+        self.val_time_s = Some(dt);
     }
 
     /// Steps of this invocation.
@@ -311,12 +302,23 @@ pub struct Trainer<'a> {
     /// place.
     model: Option<MonoMrn>,
     optim: ModuleOptimizer,
-    pos: Position,
+    /// Where the run stands (what every checkpoint stores).
+    header: CheckpointHeader,
     log: MetricsLog,
     schedule: PolyLr,
     loss_config: SequenceLossConfig,
     budget: TimeBudget,
     last_val: Option<EvalScores>,
+}
+
+/// What `start` and `resume` establish differently: the claim on the directory, the weights, the optimizer,
+/// the position and the log.
+struct RunState {
+    lock: RunLock,
+    model: MonoMrn,
+    optim: ModuleOptimizer,
+    header: CheckpointHeader,
+    log: MetricsLog,
 }
 
 /// What a run reads before its model exists: the data and the shape of the schedule.
@@ -392,19 +394,14 @@ impl<'a> Trainer<'a> {
             total_steps: data.total_steps,
             ..CheckpointHeader::default()
         };
-        let log = MetricsLog::open(run_dir.join(METRICS_LOG), None)?;
-        Ok(Self::assemble(
+        let state = RunState {
             lock,
-            config,
-            options,
-            data,
-            device,
             model,
-            build_optimizer(config),
-            Position { header },
-            log,
-            budget,
-        ))
+            optim: build_optimizer(config),
+            header,
+            log: MetricsLog::open(run_dir.join(METRICS_LOG), None)?,
+        };
+        Ok(Self::new(config, options, data, device, state, budget))
     }
 
     /// Continues the run in `options.run_dir` from its `latest.ckpt`, with the same config and dataset.
@@ -446,30 +443,26 @@ impl<'a> Trainer<'a> {
         let optim = build_optimizer(config)
             .from_bytes(Bytes::from_bytes_vec(ckpt.optimizer.clone()))
             .map_err(|e| record_error(&latest_path, "optimizer", e))?;
-        let log = MetricsLog::open(run_dir.join(METRICS_LOG), Some(ckpt.header.step))?;
-        let pos = Position {
+        let state = RunState {
+            lock,
+            model,
+            optim,
+            log: MetricsLog::open(run_dir.join(METRICS_LOG), Some(ckpt.header.step))?,
             header: ckpt.header,
         };
-        Ok(Self::assemble(
-            lock, config, options, data, device, model, optim, pos, log, budget,
-        ))
+        Ok(Self::new(config, options, data, device, state, budget))
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn assemble(
-        lock: RunLock,
+    fn new(
         config: &'a MonoMrnConfig,
         options: &'a TrainOptions,
         data: RunData,
         device: Device,
-        model: MonoMrn,
-        optim: ModuleOptimizer,
-        pos: Position,
-        log: MetricsLog,
+        state: RunState,
         budget: TimeBudget,
     ) -> Self {
         Self {
-            _lock: lock,
+            _lock: state.lock,
             config,
             options,
             train_set: data.train_set,
@@ -479,10 +472,10 @@ impl<'a> Trainer<'a> {
             schedule: PolyLr::new(config.train.lr, config.train.poly_power, data.total_steps),
             loss_config: SequenceLossConfig::from_config(config),
             device,
-            model: Some(model),
-            optim,
-            pos,
-            log,
+            model: Some(state.model),
+            optim: state.optim,
+            header: state.header,
+            log: state.log,
             budget,
             last_val: None,
         }
@@ -497,12 +490,12 @@ impl<'a> Trainer<'a> {
 
     /// Whether every epoch has run.
     pub fn done(&self) -> bool {
-        self.pos.header.epoch >= self.config.train.epochs as u64
+        self.header.epoch >= self.config.train.epochs as u64
     }
 
     /// The optimizer steps completed, every invocation together.
     pub fn step_count(&self) -> u64 {
-        self.pos.header.step
+        self.header.step
     }
 
     /// Runs the rest of the current epoch (a resumed run continues mid-epoch), then validates, logs and
@@ -513,11 +506,11 @@ impl<'a> Trainer<'a> {
     pub fn run_epoch(&mut self, events: &mut dyn TrainEvents) -> Result<EpochEnd, TrainError> {
         let config = self.config;
         let seed = config.train.seed;
-        let epoch = self.pos.header.epoch;
+        let epoch = self.header.epoch;
         let order = epoch_order(self.train_set.len(), seed, epoch, true);
         let batches: Vec<Vec<usize>> = order
             .chunks(self.batch_size)
-            .skip(self.pos.header.batch_in_epoch as usize)
+            .skip(self.header.batch_in_epoch as usize)
             .map(|c| c.to_vec())
             .collect();
         let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
@@ -530,7 +523,7 @@ impl<'a> Trainer<'a> {
         let val_batches =
             self.val_set.as_ref().map_or(0, |v| v.len()) as f64 / self.batch_size as f64;
         let mut t_batch = Instant::now();
-        while self.pos.header.batch_in_epoch < self.batches_per_epoch {
+        while self.header.batch_in_epoch < self.batches_per_epoch {
             if self.budget.exhausted(val_batches) {
                 return Ok(EpochEnd::OutOfTime);
             }
@@ -544,7 +537,7 @@ impl<'a> Trainer<'a> {
         let (val, is_best) = self.validate(events)?;
         self.report_epoch(val.clone(), is_best, true, events)?;
         self.last_val = val.or(self.last_val.take());
-        let h = &mut self.pos.header;
+        let h = &mut self.header;
         h.epoch += 1;
         h.batch_in_epoch = 0;
         h.epoch_loss_sum = 0.0;
@@ -575,7 +568,7 @@ impl<'a> Trainer<'a> {
                 first_sample: host.names[0].clone(),
                 source,
             })?;
-        device.seed(step_seed(config.train.seed, self.pos.header.step));
+        device.seed(step_seed(config.train.seed, self.header.step));
         let (output, gru) = self.model().forward_with_stats(&input);
         let target = SscTarget::from_labels(&host.labels, host.label_dims, classes, device)?;
         let occupancy =
@@ -611,11 +604,11 @@ impl<'a> Trainer<'a> {
         let loss_value = scalar(&total);
         if !loss_value.is_finite() {
             return Err(TrainError::NonFiniteLoss {
-                step: self.pos.header.step + 1,
+                step: self.header.step + 1,
                 value: loss_value,
             });
         }
-        let lr = self.schedule.lr_at(self.pos.header.step);
+        let lr = self.schedule.lr_at(self.header.step);
         let grads = GradientsParams::from_grads(total.backward(), self.model());
         let model = self
             .model
@@ -623,7 +616,7 @@ impl<'a> Trainer<'a> {
             .expect("the model is back after every step");
         self.model = Some(self.optim.step(lr, model, grads));
 
-        let h = &mut self.pos.header;
+        let h = &mut self.header;
         h.step += 1;
         h.batch_in_epoch += 1;
         h.epoch_loss_sum += loss_value;
@@ -649,7 +642,7 @@ impl<'a> Trainer<'a> {
         self.log.append(line)?;
         events.on_step(&report);
         let every = self.options.checkpoint_every_steps;
-        let h = &self.pos.header;
+        let h = &self.header;
         if every > 0 && h.step.is_multiple_of(every) && h.batch_in_epoch < self.batches_per_epoch {
             self.save(LATEST_CHECKPOINT, events)?;
         }
@@ -674,14 +667,14 @@ impl<'a> Trainer<'a> {
             }
             self.checkpoint(is_best, events)?;
         }
-        events.on_stop(stop, self.pos.header.step);
+        events.on_stop(stop, self.header.step);
         Ok(TrainSummary {
             stop,
-            step: self.pos.header.step,
-            total_steps: self.pos.header.total_steps,
+            step: self.header.step,
+            total_steps: self.header.total_steps,
             last_val: self.last_val,
-            best: self.pos.header.best,
-            elapsed_s: self.pos.header.elapsed_s + self.budget.elapsed_s(),
+            best: self.header.best,
+            elapsed_s: self.header.elapsed_s + self.budget.elapsed_s(),
         })
     }
 
@@ -703,12 +696,11 @@ impl<'a> Trainer<'a> {
             &self.options.device,
             events,
         )?;
-        self.budget
-            .record_validation(Some(t.elapsed().as_secs_f64()));
+        self.budget.record_validation(t.elapsed().as_secs_f64());
         let miou = scores.r#final.ssc.miou;
-        let is_best = self.pos.header.best.is_none_or(|(b, _)| miou > b);
+        let is_best = self.header.best.is_none_or(|(b, _)| miou > b);
         if is_best {
-            self.pos.header.best = Some((miou, self.pos.header.step));
+            self.header.best = Some((miou, self.header.step));
         }
         Ok((Some(scores), is_best))
     }
@@ -735,7 +727,7 @@ impl<'a> Trainer<'a> {
         complete: bool,
         events: &mut dyn TrainEvents,
     ) -> Result<(), TrainError> {
-        let h = &self.pos.header;
+        let h = &self.header;
         let report = EpochReport {
             epoch: h.epoch,
             step: h.step,
@@ -759,7 +751,7 @@ impl<'a> Trainer<'a> {
         // the model being trained sees the same values it would have read anyway).
         drop(self.model().valid());
         let path = self.options.run_dir.join(name);
-        let mut header = self.pos.header.clone();
+        let mut header = self.header.clone();
         header.elapsed_s += self.budget.elapsed_s();
         let model_bytes = self
             .model()
@@ -800,7 +792,7 @@ pub fn train(
     };
     events.on_start(
         trainer.step_count(),
-        trainer.pos.header.total_steps,
+        trainer.header.total_steps,
         trainer.batches_per_epoch,
     );
     let mut stop = StopReason::Finished;
