@@ -1,5 +1,7 @@
 //! Shared output plumbing for every subcommand: logging to stderr, atomic file writes, JSON reports.
 
+use std::ffi::OsString;
+use std::io;
 use std::path::Path;
 
 use anyhow::Context;
@@ -68,6 +70,83 @@ pub fn refuse_overwriting_inputs(
     Ok(())
 }
 
+/// Moves the files `names` of the folder `stage` into the existing folder `dir` as one set: the earlier files
+/// of those names, and of every name in `owned` (what an earlier run of the command may have left, such as a
+/// KITTI run's `prediction.label`), are set aside first and deleted only once every new file is in place. A
+/// failed move puts the old set back, so `dir` never holds a mix of two runs. Other files in `dir` are left
+/// alone. `stage` must be on `dir`'s file system (a sibling folder).
+///
+/// # Errors
+/// A name that is a folder in `dir` (refused before anything moves), or the failed move, after the rollback.
+pub fn replace_file_set(
+    stage: &Path,
+    dir: &Path,
+    names: &[OsString],
+    owned: &[&str],
+) -> anyhow::Result<()> {
+    replace_file_set_with(stage, dir, names, owned, &mut |from, to| {
+        std::fs::rename(from, to)
+    })
+}
+
+/// [`replace_file_set`] with the rename to use, so that a test can make one fail.
+fn replace_file_set_with(
+    stage: &Path,
+    dir: &Path,
+    names: &[OsString],
+    owned: &[&str],
+    rename: &mut dyn FnMut(&Path, &Path) -> io::Result<()>,
+) -> anyhow::Result<()> {
+    let mut replaced: Vec<OsString> = names.to_vec();
+    for name in owned {
+        if !replaced.iter().any(|n| n == name) {
+            replaced.push(OsString::from(name));
+        }
+    }
+    replaced.retain(|name| dir.join(name).symlink_metadata().is_ok());
+    if let Some(folder) = replaced.iter().map(|n| dir.join(n)).find(|p| p.is_dir()) {
+        anyhow::bail!(
+            "{} is a folder where this command writes a file; move it away",
+            folder.display()
+        );
+    }
+    let parent = stage.parent().unwrap_or(Path::new("."));
+    let old = tempfile::Builder::new()
+        .prefix(".monomrn-old-")
+        .tempdir_in(parent)
+        .with_context(|| {
+            format!(
+                "creating a folder for the replaced files in {}",
+                parent.display()
+            )
+        })?;
+    let (mut set_aside, mut placed) = (Vec::new(), Vec::new());
+    let mut moves = || -> anyhow::Result<()> {
+        for name in &replaced {
+            let from = dir.join(name);
+            rename(&from, &old.path().join(name))
+                .with_context(|| format!("setting {} aside", from.display()))?;
+            set_aside.push(name);
+        }
+        for name in names {
+            let to = dir.join(name);
+            rename(&stage.join(name), &to).with_context(|| format!("writing {}", to.display()))?;
+            placed.push(name);
+        }
+        Ok(())
+    };
+    let outcome = moves();
+    if outcome.is_err() {
+        for name in placed.iter().rev() {
+            let _ = rename(&dir.join(name), &stage.join(name));
+        }
+        for name in set_aside.iter().rev() {
+            let _ = rename(&old.path().join(name), &dir.join(name));
+        }
+    }
+    outcome
+}
+
 /// Serialises `report` as pretty JSON and writes it atomically to `path`.
 pub fn write_json<T: serde::Serialize>(path: &Path, report: &T) -> anyhow::Result<()> {
     let mut text = serde_json::to_string_pretty(report).context("serialising the JSON report")?;
@@ -121,4 +200,86 @@ pub fn mask_report_text(report: &monomrn::mask_stats::MaskReport) -> String {
         ));
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn files(dir: &Path) -> Vec<(String, String)> {
+        let mut v: Vec<_> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| {
+                let e = e.unwrap();
+                let text = std::fs::read_to_string(e.path()).unwrap_or_default();
+                (e.file_name().to_string_lossy().into_owned(), text)
+            })
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// A move that fails at any point leaves the earlier set exactly as it was; when none fails, the new set
+    /// replaces it, an owned leftover of the earlier run is gone, and the user's own file stays.
+    #[test]
+    fn a_file_set_is_replaced_whole_or_not_at_all() {
+        let names: Vec<OsString> = ["a.npy", "b.png"].map(OsString::from).to_vec();
+        let owned = ["a.npy", "b.png", "c.label"];
+        let moves = 3 + names.len(); // three old files set aside, then the new ones
+        for fail_at in 0..=moves {
+            let root = tempfile::tempdir().unwrap();
+            let (stage, dir) = (root.path().join("stage"), root.path().join("out"));
+            std::fs::create_dir_all(&stage).unwrap();
+            std::fs::create_dir_all(&dir).unwrap();
+            for (name, text) in [("a.npy", "old a"), ("b.png", "old b"), ("c.label", "old c")] {
+                std::fs::write(dir.join(name), text).unwrap();
+            }
+            std::fs::write(dir.join("mine.txt"), "user").unwrap();
+            std::fs::write(stage.join("a.npy"), "new a").unwrap();
+            std::fs::write(stage.join("b.png"), "new b").unwrap();
+            let before = files(&dir);
+            let mut calls = 0;
+            let outcome = replace_file_set_with(&stage, &dir, &names, &owned, &mut |from, to| {
+                calls += 1;
+                if calls == fail_at + 1 && fail_at < moves {
+                    return Err(io::Error::other("injected failure"));
+                }
+                std::fs::rename(from, to)
+            });
+            if fail_at < moves {
+                assert!(
+                    outcome.is_err(),
+                    "failure at move {fail_at} was not reported"
+                );
+                assert_eq!(files(&dir), before, "failure at move {fail_at}");
+            } else {
+                outcome.unwrap();
+                let after: Vec<(String, String)> =
+                    [("a.npy", "new a"), ("b.png", "new b"), ("mine.txt", "user")]
+                        .map(|(n, t)| (n.to_string(), t.to_string()))
+                        .to_vec();
+                assert_eq!(files(&dir), after);
+            }
+            let leftovers: Vec<_> = std::fs::read_dir(root.path())
+                .unwrap()
+                .map(|e| e.unwrap().file_name())
+                .filter(|n| n.to_string_lossy().starts_with(".monomrn-old-"))
+                .collect();
+            assert!(leftovers.is_empty(), "{leftovers:?}");
+        }
+    }
+
+    #[test]
+    fn a_folder_in_place_of_an_output_file_is_refused_before_anything_moves() {
+        let root = tempfile::tempdir().unwrap();
+        let (stage, dir) = (root.path().join("stage"), root.path().join("out"));
+        std::fs::create_dir_all(&stage).unwrap();
+        std::fs::create_dir_all(dir.join("b.png")).unwrap();
+        std::fs::write(dir.join("a.npy"), "old a").unwrap();
+        std::fs::write(stage.join("a.npy"), "new a").unwrap();
+        let names: Vec<OsString> = ["a.npy"].map(OsString::from).to_vec();
+        let e = replace_file_set(&stage, &dir, &names, &["a.npy", "b.png"]).unwrap_err();
+        assert!(e.to_string().contains("b.png is a folder"), "{e}");
+        assert_eq!(std::fs::read_to_string(dir.join("a.npy")).unwrap(), "old a");
+    }
 }

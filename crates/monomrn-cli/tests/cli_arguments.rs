@@ -23,6 +23,18 @@ fn bad_values_exit_2_naming_the_flag() {
         (train(&["--max-minutes", "0"]), "--max-minutes"),
         (train(&["--max-minutes=-1"]), "--max-minutes"),
         (train(&["--max-train-samples", "0"]), "--max-train-samples"),
+        (train(&["--set", "mrn.no_such_field=1"]), "--set"),
+        (train(&["--set", "mrn.iterations=two"]), "--set"),
+        (train(&["--set", "iterations"]), "--set"),
+        (train(&["--set", "nosection.x=1"]), "--set"),
+        (
+            [
+                "ablate", "--config", &none, "--data", &none, "--out", &out, "--set", "x=1",
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--set",
+        ),
         (
             [
                 "eval",

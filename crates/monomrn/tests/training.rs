@@ -301,3 +301,58 @@ fn fresh_run_loads_the_pretrained_encoder() {
     );
     assert!(!run_dir.exists());
 }
+
+/// A fresh run that fails before its first checkpoint (here at its first batch: every training `.bin` is cut
+/// short, which only reading the sample finds) leaves no files behind, and removes the run directory it
+/// created; a folder that existed before stays, empty.
+#[test]
+fn a_run_that_fails_before_its_first_checkpoint_leaves_nothing() {
+    let _turn = exclusive();
+    let data = tempfile::tempdir().unwrap();
+    write_dataset(data.path());
+    for entry in std::fs::read_dir(data.path().join("NYUtrain")).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "bin") {
+            let bytes = std::fs::read(&path).unwrap();
+            std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+        }
+    }
+    let root = tempfile::tempdir().unwrap();
+    let new_dir = root.path().join("run");
+    let err = train(
+        &tiny_config(1),
+        &options(data.path(), &new_dir),
+        &mut NoEvents,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains(".bin"), "{err}");
+    assert!(!new_dir.exists(), "the run directory it created is gone");
+    let err = train(
+        &tiny_config(1),
+        &options(data.path(), root.path()),
+        &mut NoEvents,
+    )
+    .unwrap_err();
+    assert!(err.to_string().contains(".bin"), "{err}");
+    let left: Vec<_> = std::fs::read_dir(root.path()).unwrap().collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+/// A wall-time budget too short for any step still makes one, so that the run ends with a checkpoint to
+/// resume from (before, it exited successfully with none).
+#[test]
+fn a_run_out_of_time_at_once_still_checkpoints_one_step() {
+    let _turn = exclusive();
+    let data = tempfile::tempdir().unwrap();
+    write_dataset(data.path());
+    let run = tempfile::tempdir().unwrap();
+    let opts = TrainOptions {
+        max_minutes: Some(1e-9),
+        max_val_samples: Some(0),
+        ..options(data.path(), run.path())
+    };
+    let s = train(&tiny_config(2), &opts, &mut NoEvents).unwrap();
+    assert_eq!((s.stop, s.step), (StopReason::TimeBudget, 1));
+    let ckpt = Checkpoint::read(&run.path().join(LATEST_CHECKPOINT)).unwrap();
+    assert_eq!(ckpt.header.step, 1);
+}

@@ -217,11 +217,16 @@ impl DepthMap {
     /// Unreadable or non-float file, a shape that is not 2-D, NaN/negative values.
     pub fn read_npy(path: &Path) -> Result<Self, DepthError> {
         let arr = npy::read_npy(path)?;
-        let NpyData::F32(values) = arr.data else {
-            return Err(DepthError::NpyShape {
-                path: path.into(),
-                shape: arr.shape,
-            });
+        let values = match arr.data {
+            NpyData::F32(values) => values,
+            // A value beyond f32's range becomes inf, which the check below refuses.
+            NpyData::F64(values) => values.iter().map(|&d| d as f32).collect(),
+            _ => {
+                return Err(DepthError::NpyShape {
+                    path: path.into(),
+                    shape: arr.shape,
+                });
+            }
         };
         let [height, width] = arr.shape[..] else {
             return Err(DepthError::NpyShape {
@@ -293,7 +298,7 @@ fn read_grey16(path: &Path) -> Result<(usize, usize, Vec<u16>), DepthError> {
                 source,
             }
         })?;
-    let img = image::load_from_memory(&bytes).map_err(|source| DepthError::Image {
+    let img = crate::files::decode_image(&bytes).map_err(|source| DepthError::Image {
         path: path.into(),
         source,
     })?;
@@ -426,6 +431,14 @@ mod tests {
         assert!(matches!(
             DepthMap::read_npy(&n),
             Err(DepthError::NpyShape { .. })
+        ));
+        // float64, numpy's default: read as metres; a value beyond float32's range is refused.
+        npy::write_npy(&n, &[1, 2], &[1.5f64, 0.25]).unwrap();
+        assert_eq!(DepthMap::read_npy(&n).unwrap().depth_m, vec![1.5, 0.25]);
+        npy::write_npy(&n, &[1, 2], &[1.5f64, 1e300]).unwrap();
+        assert!(matches!(
+            DepthMap::read_npy(&n),
+            Err(DepthError::InvalidDepth { index: 1, .. })
         ));
     }
 }

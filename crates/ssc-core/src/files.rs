@@ -56,18 +56,77 @@ pub fn read_text(path: &Path) -> io::Result<String> {
         .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e))
 }
 
-/// An image file of at most [`MAX_IMAGE_BYTES`], decoded (the format from its content).
+/// An image file of at most [`MAX_IMAGE_BYTES`], decoded by [`decode_image`].
 ///
 /// # Errors
-/// The read error (as [`image::ImageError::IoError`]) or the decoder's.
+/// The read error (as [`image::ImageError::IoError`]) or [`decode_image`]'s.
 pub fn read_image(path: &Path) -> image::ImageResult<image::DynamicImage> {
-    let bytes = read_capped(path, MAX_IMAGE_BYTES).map_err(image::ImageError::IoError)?;
-    image::load_from_memory(&bytes)
+    decode_image(&read_capped(path, MAX_IMAGE_BYTES).map_err(image::ImageError::IoError)?)
+}
+
+/// An encoded image decoded, the format from its content; a JPEG must be whole ([`jpeg_is_complete`]).
+///
+/// # Errors
+/// A JPEG cut short, or the decoder's error.
+pub fn decode_image(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
+    if bytes.starts_with(&[0xFF, 0xD8]) && !jpeg_is_complete(bytes) {
+        return Err(image::ImageError::IoError(io::Error::new(
+            io::ErrorKind::UnexpectedEof,
+            "the JPEG is cut short (no end-of-image marker after its last scan)",
+        )));
+    }
+    image::load_from_memory(bytes)
+}
+
+/// Whether a JPEG stream ends: an end-of-image marker (FF D9) after the start of its last scan (FF DA).
+/// The JPEG decoder fills a truncated file's missing rows with grey and reports nothing, so half a photo would
+/// be trained on or scored as if whole. Neither marker can occur inside entropy-coded data (an FF byte there
+/// is followed by 00 or a restart marker), and an embedded EXIF thumbnail's markers all come before the main
+/// image's scans, so the last FF DA is the main image's last scan.
+pub fn jpeg_is_complete(bytes: &[u8]) -> bool {
+    let last = |marker: u8| bytes.windows(2).rposition(|w| w == [0xFF, marker]);
+    match (last(0xDA), last(0xD9)) {
+        (Some(scan), Some(end)) => end > scan,
+        _ => false,
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Half a JPEG decodes without an error in the `image` crate; here it is refused, while the whole file,
+    /// and one with bytes after its end marker, decode. A truncated PNG fails in its decoder.
+    #[test]
+    fn images_cut_short_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let img =
+            image::RgbImage::from_fn(64, 48, |x, y| image::Rgb([x as u8 * 4, y as u8 * 5, 90]));
+        for (name, format) in [
+            ("a.jpg", image::ImageFormat::Jpeg),
+            ("a.png", image::ImageFormat::Png),
+        ] {
+            let mut bytes = std::io::Cursor::new(Vec::new());
+            img.write_to(&mut bytes, format).unwrap();
+            let bytes = bytes.into_inner();
+            let path = dir.path().join(name);
+            std::fs::write(&path, &bytes).unwrap();
+            assert_eq!(read_image(&path).unwrap().width(), 64, "{name}");
+            let mut padded = bytes.clone();
+            padded.extend_from_slice(&[0; 16]);
+            std::fs::write(&path, &padded).unwrap();
+            assert_eq!(
+                read_image(&path).unwrap().width(),
+                64,
+                "{name} with padding"
+            );
+            std::fs::write(&path, &bytes[..bytes.len() / 2]).unwrap();
+            let e = read_image(&path).unwrap_err();
+            if format == image::ImageFormat::Jpeg {
+                assert!(e.to_string().contains("cut short"), "{e}");
+            }
+        }
+    }
 
     #[test]
     fn special_and_oversized_files_are_refused() {

@@ -69,7 +69,7 @@ pub enum NpyError {
         path: PathBuf,
     },
     /// The data section does not hold exactly `product(shape)` elements.
-    #[error("{}: data section has {actual} bytes, shape {shape:?} needs {expected}", path.display())]
+    #[error("{}: data section has {actual} bytes, shape {shape:?} needs {}", path.display(), if *expected == u64::MAX { "more than any file holds".to_string() } else { expected.to_string() })]
     DataLength {
         /// The file.
         path: PathBuf,
@@ -115,6 +115,8 @@ pub enum NpyData {
     I64(Vec<i64>),
     /// `<f4`
     F32(Vec<f32>),
+    /// `<f8` (numpy's default float, so what `np.save` of a float array writes unless told otherwise)
+    F64(Vec<f64>),
 }
 
 /// A C-order array read by [`read_npy`].
@@ -142,6 +144,7 @@ impl NpyElement for u16 {}
 impl NpyElement for i32 {}
 impl NpyElement for i64 {}
 impl NpyElement for f32 {}
+impl NpyElement for f64 {}
 mod sealed {
     pub trait Sealed {}
     impl Sealed for u8 {}
@@ -149,9 +152,10 @@ mod sealed {
     impl Sealed for i32 {}
     impl Sealed for i64 {}
     impl Sealed for f32 {}
+    impl Sealed for f64 {}
 }
 
-const STRICT_DTYPES: &str = "|u1, <u2, <i4, <i8 or <f4";
+const STRICT_DTYPES: &str = "|u1, <u2, <i4, <i8, <f4 or <f8";
 const LABEL_DTYPES: &str = "a bool, integer or float dtype";
 
 /// Unix permissions of every written file (`rw-r--r--`, what a default umask gives).
@@ -365,6 +369,7 @@ pub fn read_npy(path: &Path) -> Result<NpyArray, NpyError> {
         (TypeChar::Int, 4) => NpyData::I32(decode(&raw)),
         (TypeChar::Int, 8) => NpyData::I64(decode(&raw)),
         (TypeChar::Float, 4) => NpyData::F32(decode(&raw)),
+        (TypeChar::Float, 8) => NpyData::F64(decode(&raw)),
         _ => {
             return Err(NpyError::UnsupportedDtype {
                 path: path.into(),
@@ -537,8 +542,9 @@ mod tests {
         let nan: Vec<u8> = f64::NAN.to_le_bytes().to_vec();
         std::fs::write(&p, npy_bytes("<f8", "(1,)", &nan)).unwrap();
         assert!(matches!(read_labels(&p), Err(NpyError::NotALabel { .. })));
-        // f64 is a label dtype but not a strict one.
-        std::fs::write(&p, npy_bytes("<f8", "(1,)", &0f64.to_le_bytes())).unwrap();
+        // i1 is a label dtype but not a strict one.
+        std::fs::write(&p, npy_bytes("|i1", "(1,)", &[3])).unwrap();
+        assert_eq!(read_labels(&p).unwrap().labels, vec![3]);
         assert!(matches!(
             read_npy(&p),
             Err(NpyError::UnsupportedDtype { .. })

@@ -242,6 +242,9 @@ impl SceneExport<'_> {
     }
 }
 
+/// The names of the files [`write_scene`] writes, in the order of [`ExportedFiles`]'s fields.
+pub const SCENE_FILES: [&str; 4] = ["scene.ply", "scene.glb", "render.png", "viewer.html"];
+
 /// Writes `scene.ply`, `scene.glb`, `render.png` and `viewer.html` into `dir` (created if missing), each
 /// atomically. Everything is built in memory first, so invalid input writes nothing.
 ///
@@ -279,11 +282,12 @@ pub fn write_scene(dir: &Path, scene: &SceneExport) -> Result<ExportedFiles, Exp
         path: dir.to_owned(),
         source,
     })?;
+    let [ply_name, glb_name, render_name, viewer_name] = SCENE_FILES;
     let files = ExportedFiles {
-        ply: dir.join("scene.ply"),
-        glb: dir.join("scene.glb"),
-        render_png: dir.join("render.png"),
-        viewer_html: dir.join("viewer.html"),
+        ply: dir.join(ply_name),
+        glb: dir.join(glb_name),
+        render_png: dir.join(render_name),
+        viewer_html: dir.join(viewer_name),
     };
     let mut png = std::io::Cursor::new(Vec::new());
     figure

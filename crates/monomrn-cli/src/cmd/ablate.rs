@@ -51,7 +51,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', value_name = "SEEDS")]
     pub seeds: Vec<u64>,
     /// Override a field of the base config before the variants' own overrides (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = super::parse::config_override)]
     pub overrides: Vec<String>,
     /// Train on the first N training scenes only.
     #[arg(long, value_parser = super::parse::at_least_one)]

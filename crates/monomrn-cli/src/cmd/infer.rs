@@ -3,6 +3,7 @@
 //! through one [`ssc_export::write_scene`] call and prints timings. [`write_outputs`] and
 //! [`print_report`] are shared with `monomrn demo`.
 
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -96,7 +97,7 @@ pub struct Args {
     /// difference panels and prints SC IoU / mIoU.
     #[arg(long, value_name = "FILE")]
     pub gt: Option<PathBuf>,
-    /// Output folder (created; existing output files in it are replaced).
+    /// Output folder (created; an earlier run's outputs in it are replaced as one set, other files are kept).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
 }
@@ -355,9 +356,9 @@ pub fn write_outputs(
     };
     write_scene(stage, &scene)?;
 
-    let names: Vec<PathBuf> = std::fs::read_dir(stage)
+    let names: Vec<OsString> = std::fs::read_dir(stage)
         .with_context(|| format!("listing {}", stage.display()))?
-        .map(|e| e.map(|e| PathBuf::from(e.file_name())))
+        .map(|e| e.map(|e| e.file_name()))
         .collect::<Result<_, _>>()
         .with_context(|| format!("listing {}", stage.display()))?;
     if !dir.exists() {
@@ -368,11 +369,9 @@ pub fn write_outputs(
         }
         set_dir_mode(dir);
     } else {
-        for name in &names {
-            let to = dir.join(name);
-            std::fs::rename(stage.join(name), &to)
-                .with_context(|| format!("writing {}", to.display()))?;
-        }
+        let owned = [PREDICTION_NPY, PREDICTION_LABEL, INPUT_PNG];
+        let owned: Vec<&str> = owned.into_iter().chain(ssc_export::SCENE_FILES).collect();
+        crate::output::replace_file_set(stage, dir, &names, &owned)?;
     }
     let mut files: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
     files.sort();

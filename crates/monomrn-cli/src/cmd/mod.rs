@@ -42,6 +42,16 @@ pub mod parse {
         }
     }
 
+    /// A `--set KEY=VALUE` override whose key is a field of the config schema and whose value has the field's
+    /// type. The schema is the same for every config, so this is checked on the embedded preset; whether the
+    /// overrides make sense together is the config validation's to say, once they are applied.
+    pub fn config_override(s: &str) -> Result<String, String> {
+        monomrn::config::MonoMrnConfig::synth_tiny()
+            .with_override(s)
+            .map(|_| s.to_string())
+            .map_err(|e| e.to_string())
+    }
+
     /// A finite angle in degrees.
     pub fn degrees(s: &str) -> Result<f64, String> {
         match s.parse::<f64>() {

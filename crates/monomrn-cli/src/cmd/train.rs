@@ -48,7 +48,7 @@ pub struct Args {
     #[arg(long)]
     pub seed: Option<u64>,
     /// Override any config field, e.g. --set mrn.iterations=3 --set projection.mrn=sight (repeatable).
-    #[arg(long = "set", value_name = "KEY=VALUE")]
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = super::parse::config_override)]
     pub overrides: Vec<String>,
     /// Write latest.ckpt every N steps as well as at every epoch end (0: epoch ends only).
     #[arg(long, default_value_t = 20)]

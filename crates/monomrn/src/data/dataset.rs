@@ -50,7 +50,11 @@ pub enum DataError {
     },
     /// The image does not have the aspect ratio of the camera it comes with.
     #[error(
-        "image {path} is {actual:?} pixels, not the aspect ratio of the {camera:?} image its camera describes"
+        "image {path} is {}x{}, not the aspect ratio of the {}x{} image its camera describes",
+        actual[0],
+        actual[1],
+        camera[0],
+        camera[1]
     )]
     ImageShape {
         /// The image file.
@@ -61,7 +65,7 @@ pub enum DataError {
         camera: [usize; 2],
     },
     /// The depth map and its image differ in size (a resize would misplace every depth).
-    #[error("depth map {path} is {depth:?} pixels, its image {image:?}")]
+    #[error("depth map {path} is {}x{}, the image is {}x{}", depth[0], depth[1], image[0], image[1])]
     DepthSize {
         /// The depth file.
         path: PathBuf,

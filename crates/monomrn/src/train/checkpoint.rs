@@ -151,8 +151,21 @@ impl CheckpointError {
         Self::Record {
             path: path.to_path_buf(),
             what,
-            message: e.to_string(),
+            message: first_of_list(&e.to_string()),
         }
+    }
+}
+
+/// Burn's record errors list every tensor that does not fit, as one `[\"...\", \"...\"]` list (hundreds of
+/// entries for a model of another size): the first entry says what is wrong, and a count says how far it goes.
+fn first_of_list(message: &str) -> String {
+    let Some((head, list)) = message.split_once("[\"") else {
+        return message.to_string();
+    };
+    let entries: Vec<&str> = list.trim_end_matches("\"]").split("\", \"").collect();
+    match entries.len() {
+        1 => format!("{head}{}", entries[0]),
+        n => format!("{head}{} (and {} more)", entries[0], n - 1),
     }
 }
 
@@ -464,6 +477,20 @@ mod tests {
         );
         // No temporary file is left behind.
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+
+    /// A record error names the first tensor that does not fit and counts the others.
+    #[test]
+    fn record_errors_are_cut_to_their_first_entry() {
+        assert_eq!(
+            first_of_list(r#"Apply errors: ["a: shape mismatch", "b: shape mismatch", "c"]"#),
+            "Apply errors: a: shape mismatch (and 2 more)"
+        );
+        assert_eq!(
+            first_of_list(r#"Missing tensors: ["x.weight"]"#),
+            "Missing tensors: x.weight"
+        );
+        assert_eq!(first_of_list("no list"), "no list");
     }
 
     #[test]

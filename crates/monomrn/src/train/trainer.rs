@@ -250,12 +250,15 @@ impl TimeBudget {
 
     /// Whether another step (and the validation that may follow it) would overrun. Until a validation has
     /// been timed, it is guessed as half a step per validation batch (`val_batches`: samples / batch size).
+    /// The wall-time budget allows one step at least: an invocation that stopped before its first step would
+    /// end without a checkpoint, and a fresh run would leave nothing to resume.
     pub fn exhausted(&self, val_batches: f64) -> bool {
         let step = self.step_time_s.unwrap_or(0.0);
         let reserve = step + self.val_time_s.unwrap_or(step * val_batches / 2.0);
-        let over_time = self
-            .budget_s
-            .is_some_and(|b| self.elapsed_s() + reserve > b);
+        let over_time = self.steps > 0
+            && self
+                .budget_s
+                .is_some_and(|b| self.elapsed_s() + reserve > b);
         over_time || self.stop_after_steps.is_some_and(|n| self.steps >= n)
     }
 
@@ -309,11 +312,21 @@ pub struct Trainer<'a> {
     loss_config: SequenceLossConfig,
     budget: TimeBudget,
     last_val: Option<EvalScores>,
+    /// Set for a fresh start: what [`Trainer::abandon`] removes if the run fails before its first checkpoint.
+    fresh: Option<FreshRun>,
+}
+
+/// What a fresh start created in the run directory, besides its files.
+#[derive(Debug, Clone, Copy)]
+struct FreshRun {
+    /// The run directory itself did not exist before.
+    created_dir: bool,
 }
 
 /// What `start` and `resume` establish differently: the claim on the directory, the weights, the optimizer,
 /// the position and the log.
 struct RunState {
+    fresh: Option<FreshRun>,
     lock: RunLock,
     model: MonoMrn,
     optim: ModuleOptimizer,
@@ -381,6 +394,7 @@ impl<'a> Trainer<'a> {
             tracing::info!(?report, "loaded the pretrained encoder");
         }
         let run_dir = &options.run_dir;
+        let created_dir = !run_dir.exists();
         std::fs::create_dir_all(run_dir).map_err(io_error(run_dir))?;
         let lock = RunLock::acquire(run_dir)?;
         // Checked again under the lock: another start may have won the race for the directory.
@@ -395,6 +409,7 @@ impl<'a> Trainer<'a> {
             ..CheckpointHeader::default()
         };
         let state = RunState {
+            fresh: Some(FreshRun { created_dir }),
             lock,
             model,
             optim: build_optimizer(config),
@@ -444,6 +459,7 @@ impl<'a> Trainer<'a> {
             .from_bytes(Bytes::from_bytes_vec(ckpt.optimizer.clone()))
             .map_err(|e| record_error(&latest_path, "optimizer", e))?;
         let state = RunState {
+            fresh: None,
             lock,
             model,
             optim,
@@ -478,6 +494,7 @@ impl<'a> Trainer<'a> {
             log: state.log,
             budget,
             last_val: None,
+            fresh: state.fresh,
         }
     }
 
@@ -655,7 +672,7 @@ impl<'a> Trainer<'a> {
     /// # Errors
     /// Evaluation, checkpoint and I/O errors.
     pub fn finish(
-        mut self,
+        &mut self,
         stop: StopReason,
         events: &mut dyn TrainEvents,
     ) -> Result<TrainSummary, TrainError> {
@@ -672,10 +689,34 @@ impl<'a> Trainer<'a> {
             stop,
             step: self.header.step,
             total_steps: self.header.total_steps,
-            last_val: self.last_val,
+            last_val: self.last_val.clone(),
             best: self.header.best,
             elapsed_s: self.header.elapsed_s + self.budget.elapsed_s(),
         })
+    }
+
+    /// After a failure: a fresh run that never wrote a checkpoint cannot be resumed, so the files its start
+    /// wrote are removed, and the run directory too when the start created it (and nothing else is in it).
+    /// A run with a checkpoint is left as it is, for `--resume`.
+    pub fn abandon(self) {
+        let Some(fresh) = self.fresh else { return };
+        let run_dir = self.options.run_dir.clone();
+        if run_dir.join(LATEST_CHECKPOINT).exists() {
+            return;
+        }
+        for name in [
+            RUN_CONFIG,
+            RUN_INFO,
+            METRICS_LOG,
+            PLOT_FILE,
+            BEST_CHECKPOINT,
+        ] {
+            let _ = std::fs::remove_file(run_dir.join(name));
+        }
+        drop(self); // releases the claim on the directory
+        if fresh.created_dir {
+            let _ = std::fs::remove_dir(&run_dir);
+        }
     }
 
     /// Validation of the current model; updates the best score. Returns the scores and whether they are the
@@ -796,13 +837,20 @@ pub fn train(
         trainer.batches_per_epoch,
     );
     let mut stop = StopReason::Finished;
-    while !trainer.done() {
-        if trainer.run_epoch(events)? == EpochEnd::OutOfTime {
-            stop = StopReason::TimeBudget;
-            break;
+    let mut run = || {
+        while !trainer.done() {
+            if trainer.run_epoch(events)? == EpochEnd::OutOfTime {
+                stop = StopReason::TimeBudget;
+                break;
+            }
         }
+        trainer.finish(stop, events)
+    };
+    let outcome = run();
+    if outcome.is_err() {
+        trainer.abandon();
     }
-    trainer.finish(stop, events)
+    outcome
 }
 
 fn plot(run_dir: &Path, log: &MetricsLog) -> Result<(), TrainError> {

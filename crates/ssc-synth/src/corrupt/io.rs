@@ -52,7 +52,7 @@ pub fn read_rgb(path: &Path) -> Result<RgbImage, CorruptionError> {
                 source,
             }
         })?;
-    let img = image::load_from_memory(&bytes)
+    let img = ssc_core::files::decode_image(&bytes)
         .map_err(|source| CorruptionError::Decode {
             path: path.to_owned(),
             source,
