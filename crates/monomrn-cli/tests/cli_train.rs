@@ -1,5 +1,5 @@
-//! `monomrn train` and `monomrn eval` end to end on tiny synthetic NYU scenes: the JSON reports, SIGKILL
-//! mid-epoch then `--resume` (nothing lost but the unfinished steps: the result equals an uninterrupted run),
+//! `monomrn train` and `monomrn eval` end to end on tiny synthetic NYU scenes: the JSON reports, SIGKILL at
+//! two points then `--resume` (nothing lost but the unfinished steps: the result equals an uninterrupted run),
 //! and refusal of corrupted or truncated checkpoints.
 
 use std::path::Path;
@@ -171,8 +171,29 @@ fn assert_mask_quality(v: &serde_json::Value) {
     }
 }
 
-/// SIGKILL after the checkpoint of step 4 but before the run ends (mid-epoch steps unfinished), then
-/// `--resume`: the final weights and every step's loss equal an uninterrupted run's.
+/// Every line of `metrics.jsonl` without its timings (the only fields that differ between two runs).
+fn log_lines(run: &Path) -> Vec<serde_json::Value> {
+    fn drop_timings(v: &mut serde_json::Value) {
+        if let Some(map) = v.as_object_mut() {
+            map.remove("samples_per_s");
+            map.remove("fps");
+            map.values_mut().for_each(drop_timings);
+        }
+    }
+    std::fs::read_to_string(run.join(METRICS_LOG))
+        .unwrap_or_default()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            drop_timings(&mut v);
+            v
+        })
+        .collect()
+}
+
+/// SIGKILL twice, mid-epoch in the first epoch and again two epoch ends later, each time followed by
+/// `--resume`: the run ends with every tensor (weights and BatchNorm statistics) and every `metrics.jsonl`
+/// line (steps and validations, timings aside) of an uninterrupted run.
 #[test]
 fn sigkill_then_resume_loses_nothing() {
     let dir = tempfile::tempdir().unwrap();
@@ -181,46 +202,49 @@ fn sigkill_then_resume_loses_nothing() {
     assert!(train_cmd(&config, &data, &full).status().unwrap().success());
 
     let run = dir.path().join("killed");
-    let mut child = train_cmd(&config, &data, &run).spawn().unwrap();
-    let t0 = Instant::now();
-    loop {
-        let steps = step_losses(&run);
-        if steps.len() >= 5 {
-            break;
+    // 16 steps in all (8 training scenes, batches of 2, 4 epochs).
+    for (kill_at, resume) in [(3, false), (10, true)] {
+        let mut cmd = train_cmd(&config, &data, &run);
+        if resume {
+            cmd.arg("--resume");
         }
+        let mut child = cmd.spawn().unwrap();
+        let t0 = Instant::now();
+        while step_losses(&run).len() < kill_at {
+            assert!(
+                t0.elapsed() < Duration::from_secs(300),
+                "training made no progress"
+            );
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "training ended before the kill"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        child.kill().unwrap(); // SIGKILL on Unix
+        child.wait().unwrap();
+        let ckpt = Checkpoint::read(&run.join(LATEST_CHECKPOINT)).unwrap();
         assert!(
-            t0.elapsed() < Duration::from_secs(300),
-            "training made no progress"
+            ckpt.header.step >= kill_at as u64 - 2 && !ckpt.header.finished,
+            "{:?}",
+            ckpt.header
         );
-        assert!(
-            child.try_wait().unwrap().is_none(),
-            "training ended before the kill"
-        );
-        std::thread::sleep(Duration::from_millis(20));
     }
-    child.kill().unwrap(); // SIGKILL on Unix
-    child.wait().unwrap();
-    let before = step_losses(&run).len();
-    let ckpt = Checkpoint::read(&run.join(LATEST_CHECKPOINT)).unwrap();
-    assert!(
-        ckpt.header.step >= 4 && !ckpt.header.finished,
-        "{:?}",
-        ckpt.header
-    );
-
     let ok = train_cmd(&config, &data, &run)
         .arg("--resume")
         .status()
         .unwrap();
     assert!(ok.success());
-    assert_eq!(
-        step_losses(&run),
-        step_losses(&full),
-        "killed after {before} logged steps"
-    );
+    assert_eq!(step_losses(&run), step_losses(&full));
+    assert!(log_lines(&full).iter().any(|v| v["type"] == "epoch"));
+    let (resumed, uninterrupted) = (log_lines(&run), log_lines(&full));
+    assert_eq!(resumed.len(), uninterrupted.len());
+    for (a, b) in resumed.iter().zip(&uninterrupted) {
+        assert!(a == b, "metrics.jsonl differs:\n{a}\n{b}");
+    }
     assert!(
         weights(&run, &config) == weights(&full, &config),
-        "weights differ after kill + resume"
+        "tensors differ after two kills and resumes"
     );
 }
 
