@@ -144,6 +144,9 @@ fn assert_outputs_parse(out: &Path) {
     );
     let render = image::open(out.join("render.png")).unwrap();
     assert!(render.width() > 160 && render.height() > 0);
+    let scene: monomrn::infer::SceneDescription =
+        serde_json::from_str(&std::fs::read_to_string(out.join("scene.json")).unwrap()).unwrap();
+    assert_eq!(scene.dims, [60, 36, 60]);
     assert_eq!(
         image::open(out.join("input.png"))
             .unwrap()
@@ -421,46 +424,56 @@ fn demo_names_a_missing_checkpoint() {
 
 /// A real photo, depth map and camera that no one here made (Middlebury 2014 "Motorcycle" from the
 /// scikit-image wheel, `fixtures/real/README.md`), through the whole pipeline with the full synth-tiny input
-/// size (640x480): the 741x500 image is centre-cropped to 667x500 (u0 = 37) and resized. The model is untrained,
-/// so only the plumbing is checked; the printed timings are the run's (see `--nocapture`).
+/// size (640x480) and the shipped `assets/demo.ckpt`: the 741x500 image is centre-cropped to 667x500 (u0 = 37)
+/// and resized; `scene.json` records both cameras; with the seen free space carved (the default with a depth
+/// map) the prediction agrees with the sensor: at most 5 % free-space violations, at least 50 % surface hits.
 #[test]
 fn infer_runs_on_the_real_middlebury_photo() {
     let real = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/real"));
+    let ckpt = Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../assets/demo.ckpt"
+    ));
     let dir = tempfile::tempdir().unwrap();
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
-    let config = MonoMrnConfig::load(Path::new(p)).unwrap();
-    let ckpt = dir.path().join("untrained-synth-tiny.ckpt");
-    inference_checkpoint(&MonoMrn::init(&config, &Device::flex()))
-        .unwrap()
-        .write(&ckpt)
-        .unwrap();
+    let run = |out: &Path, free_space: &str| {
+        let assert = monomrn()
+            .arg("infer")
+            .arg("--checkpoint")
+            .arg(ckpt)
+            .arg("--image")
+            .arg(real.join("motorcycle_left.jpg"))
+            .arg("--depth")
+            .arg(real.join("motorcycle_depth_mm.png"))
+            .args([
+                "--depth-format",
+                "mm-png",
+                "--intrinsics",
+                "994.978,994.978,311.193,254.877",
+                "--free-space",
+                free_space,
+                "--out",
+            ])
+            .arg(out)
+            .arg("--json")
+            .arg(out.with_extension("json"))
+            .assert()
+            .success();
+        let stdout = String::from_utf8_lossy(&assert.get_output().stdout).into_owned();
+        println!("{stdout}");
+        let report: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap())
+                .unwrap();
+        (stdout, report)
+    };
     let out = dir.path().join("motorcycle");
-    let assert = monomrn()
-        .arg("infer")
-        .arg("--checkpoint")
-        .arg(&ckpt)
-        .arg("--image")
-        .arg(real.join("motorcycle_left.jpg"))
-        .arg("--depth")
-        .arg(real.join("motorcycle_depth_mm.png"))
-        .args([
-            "--depth-format",
-            "mm-png",
-            "--intrinsics",
-            "994.978,994.978,311.193,254.877",
-            "--out",
-        ])
-        .arg(&out)
-        .assert()
-        .success();
-    let stdout = String::from_utf8_lossy(&assert.get_output().stdout).into_owned();
-    println!("{stdout}");
+    let (stdout, report) = run(&out, "carve");
     assert!(
         stdout.contains("741x500 -> crop 667x500 at (37, 0) -> model input 640x480"),
         "{stdout}"
     );
     for f in [
         "prediction.npy",
+        "scene.json",
         "scene.ply",
         "scene.glb",
         "render.png",
@@ -475,6 +488,36 @@ fn infer_runs_on_the_real_middlebury_photo() {
             .to_rgb8()
             .dimensions(),
         (640, 480)
+    );
+    // scene.json names the camera as given and the fit the network saw.
+    let scene: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("scene.json")).unwrap()).unwrap();
+    assert_eq!(scene["image_camera"]["size"], serde_json::json!([741, 500]));
+    assert_eq!(scene["image_camera"]["fx"], 994.978);
+    assert_eq!(scene["crop"], serde_json::json!([37, 0, 667, 500]));
+    assert_eq!(scene["model_camera"]["size"], serde_json::json!([640, 480]));
+    assert_eq!(scene["camera_placement"], "preset");
+    assert_eq!(scene, report["scene"]);
+    // The shipped model with the seen free space carved agrees with the sensor (issue 15's bar).
+    let a = &report["depth_agreement"];
+    let carved = &a["carved"];
+    assert!(
+        carved["free_space_violations"].as_f64().unwrap() <= 0.05,
+        "{a}"
+    );
+    assert!(carved["surface_hits"].as_f64().unwrap() >= 0.5, "{a}");
+    assert!(a["carved_voxels"].as_u64().unwrap() > 0, "{a}");
+    // --free-space keep writes the network's output: exactly the carved voxels more are occupied.
+    let kept = dir.path().join("kept");
+    let (_, kept_report) = run(&kept, "keep");
+    assert!(kept_report["depth_agreement"]["carved"].is_null());
+    let occupied = |dir: &Path| {
+        let a = ssc_core::npy::read_labels(&dir.join("prediction.npy")).unwrap();
+        a.labels.iter().filter(|&&l| l != 0).count() as u64
+    };
+    assert_eq!(
+        occupied(&kept) - occupied(&out),
+        a["carved_voxels"].as_u64().unwrap()
     );
 }
 

@@ -39,7 +39,12 @@ use crate::model::geometry::standard_geometry;
 use crate::model::ms_gru::GruStepStats;
 use crate::model::{BatchError, GeometryError, MonoMrn, SceneBatch, SceneGeometry, model_grid};
 mod fit;
+mod scene;
 pub use fit::{ImageFit, apply_fit_depth, apply_fit_rgb, fit_image, median_depth_m};
+pub use scene::{
+    CameraModel, DepthAgreement, FREE_SPACE_MARGIN_VOXELS, PlacementSource, SCENE_FORMAT,
+    SceneDescription, carve_free_space, depth_agreement, seen_free,
+};
 
 use crate::train::{Checkpoint, CheckpointError, CheckpointHeader, argmax_labels};
 
@@ -151,6 +156,8 @@ pub struct CameraPlacement {
     pub cam_from_world: [[f64; 4]; 4],
     /// The evaluation grid (the one the predicted labels live on).
     pub eval_grid: VoxelGrid,
+    /// Where the pose comes from (recorded in `scene.json`).
+    pub source: PlacementSource,
 }
 
 /// The evaluation grid of a model grid: `eval_upsample` times finer, same origin and axes.
@@ -173,6 +180,7 @@ pub fn default_placement(config: &MonoMrnConfig) -> Result<CameraPlacement, Infe
     Ok(CameraPlacement {
         cam_from_world,
         eval_grid: eval_grid_of(&g.grid, config.grid.eval_upsample),
+        source: PlacementSource::Preset,
     })
 }
 

@@ -12,14 +12,17 @@ use std::time::Instant;
 
 use anyhow::Context;
 use monomrn::config::DatasetKind;
-use monomrn::infer::{CameraPlacement, prepare_input, run_inference};
+use monomrn::infer::{
+    CameraPlacement, PlacementSource, SceneDescription, prepare_input, run_inference,
+};
 use monomrn::train::load_checkpoint;
 use ssc_core::depth::DepthMap;
 use ssc_core::grid::VoxelGrid;
 use ssc_synth::dataset::nyu_sample;
 
 use super::infer::{
-    INPUT_PNG, print_files, print_masks, print_report, print_scores, write_outputs,
+    AgreementReport, INPUT_PNG, label_set, print_agreement, print_files, print_masks, print_report,
+    print_scores, write_outputs,
 };
 
 /// The shipped demo checkpoint, relative to the workspace root.
@@ -100,6 +103,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let placement = CameraPlacement {
         cam_from_world,
         eval_grid: VoxelGrid::nyu_target(sample.volume.vox_origin_m),
+        source: PlacementSource::Scene,
     };
     let rgb = &sample.view.rgb;
     let (iw, ih) = (rgb.width() as usize, rgb.height() as usize);
@@ -124,11 +128,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     let prediction = run_inference(&model, &input, &device)?;
     let title = format!("monomrn demo: synthetic room, seed {}", args.seed);
+    let scene = SceneDescription::new(&input.placement, &input.fit, &label_set(&config));
     let t = Instant::now();
     let files = write_outputs(
         &args.out,
         &config,
         &input,
+        &scene,
         &prediction,
         Some(&target),
         &title,
@@ -142,6 +148,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.out.join(INPUT_PNG).display()
     );
     print_scores(&config, &prediction, &target)?;
+    print_agreement(&AgreementReport::new(&scene, &prediction, &depth));
     print_masks(&config, &prediction, Some(&target))?;
     print_report(
         &[

@@ -10,9 +10,11 @@ use std::time::Instant;
 use anyhow::Context;
 use image::RgbImage;
 use monomrn::config::{DatasetKind, MonoMrnConfig};
+use monomrn::infer::DepthAgreement;
 use monomrn::infer::{
-    CameraPlacement, DepthFormat, Prediction, PreparedInput, default_placement, prepare_input,
-    read_depth, read_pose, run_inference,
+    CameraPlacement, DepthFormat, PlacementSource, Prediction, PreparedInput, SceneDescription,
+    carve_free_space, default_placement, depth_agreement, prepare_input, read_depth, read_pose,
+    run_inference, seen_free,
 };
 use monomrn::loss::GridOccupancy;
 use monomrn::train::load_checkpoint;
@@ -29,6 +31,8 @@ pub const PREDICTION_NPY: &str = "prediction.npy";
 pub const PREDICTION_LABEL: &str = "prediction.label";
 /// Name of the model-size input image.
 pub const INPUT_PNG: &str = "input.png";
+/// Name of the grid's placement and cameras ([`SceneDescription`]).
+pub const SCENE_JSON: &str = "scene.json";
 
 /// `--depth-format` values.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -55,6 +59,15 @@ impl From<DepthFormatArg> for DepthFormat {
             DepthFormatArg::Npy => DepthFormat::Npy,
         }
     }
+}
+
+/// `--free-space` values.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum FreeSpace {
+    /// Set the voxels the depth map sees through (more than two voxels in front of its surface) to empty.
+    Carve,
+    /// Write the network's prediction as it is.
+    Keep,
 }
 
 /// Flags of `monomrn infer`.
@@ -100,6 +113,46 @@ pub struct Args {
     /// Output folder (created; an earlier run's outputs in it are replaced as one set, other files are kept).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
+    /// With --depth: what to do with the voxels the depth map sees as free space. A sensor that sees through a
+    /// voxel proves it empty; the network, which sees only its input, may still fill it.
+    #[arg(long, value_enum, default_value = "carve")]
+    pub free_space: FreeSpace,
+    /// Write the report (scores, masks, depth agreement, timings) as JSON to FILE.
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<PathBuf>,
+}
+
+/// `infer --json`: what the text report says.
+#[derive(serde::Serialize)]
+struct InferReport {
+    checkpoint: PathBuf,
+    image: PathBuf,
+    scene: SceneDescription,
+    /// Against `--gt`.
+    scores: Option<Outputs<MetricReport>>,
+    masks: monomrn::mask_stats::MaskReport,
+    /// Against `--depth`.
+    depth_agreement: Option<AgreementReport>,
+    timings_s: monomrn::infer::StageTimings,
+    files: Vec<PathBuf>,
+}
+
+/// How the outputs agree with the depth map: the network's coarse and final outputs, then what was written
+/// after carving the free space (absent with `--free-space keep`).
+#[derive(serde::Serialize)]
+pub struct AgreementReport {
+    coarse: DepthAgreement,
+    r#final: DepthAgreement,
+    carved: Option<DepthAgreement>,
+    /// Voxels of the final output that carving emptied.
+    carved_voxels: usize,
+}
+
+/// One value for the coarse output y0 and one for the final output.
+#[derive(serde::Serialize)]
+pub struct Outputs<T> {
+    coarse: T,
+    r#final: T,
 }
 
 /// Runs `monomrn infer`.
@@ -125,11 +178,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let placement = match (&args.pose, calib_pose) {
         (Some(p), _) => CameraPlacement {
             cam_from_world: read_pose(p)?,
+            source: PlacementSource::PoseFile,
             ..default_placement(&config)?
         },
         (None, Some(tr)) if config.dataset.kind == DatasetKind::Kitti => CameraPlacement {
             cam_from_world: tr,
             eval_grid: ssc_core::grid::VoxelGrid::semantic_kitti(),
+            source: PlacementSource::CalibTr,
         },
         (None, _) => default_placement(&config)?,
     };
@@ -147,13 +202,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let prepare_s = t.elapsed().as_secs_f64();
 
-    let prediction = run_inference(&model, &input, &device)?;
+    let mut prediction = run_inference(&model, &input, &device)?;
     let title = format!("monomrn infer: {}", args.image.display());
+    let scene = SceneDescription::new(&input.placement, &input.fit, &label_set(&config));
+    let agreement = depth.as_ref().map(|d| {
+        let mut a = AgreementReport::new(&scene, &prediction, d);
+        if args.free_space == FreeSpace::Carve {
+            a.carve(&scene, &mut prediction.final_labels, d);
+        }
+        a
+    });
     let t = Instant::now();
     let files = write_outputs(
         &args.out,
         &config,
         &input,
+        &scene,
         &prediction,
         gt.as_deref(),
         &title,
@@ -177,10 +241,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         f.intrinsics.cx,
         f.intrinsics.cy
     );
-    if let Some(gt) = &gt {
-        print_scores(&config, &prediction, gt)?;
+    let scores = match &gt {
+        Some(gt) => Some(print_scores(&config, &prediction, gt)?),
+        None => None,
+    };
+    if let Some(a) = &agreement {
+        print_agreement(a);
     }
-    print_masks(&config, &prediction, gt.as_deref())?;
+    let masks = print_masks(&config, &prediction, gt.as_deref())?;
     print_report(
         &[
             ("load checkpoint", load_s),
@@ -191,7 +259,72 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         started,
     );
     print_files(&args.out, &files);
+    if let Some(path) = &args.json {
+        let report = InferReport {
+            checkpoint: ckpt_path,
+            image: args.image.clone(),
+            scene,
+            scores,
+            masks,
+            depth_agreement: agreement,
+            timings_s: prediction.timings.clone(),
+            files,
+        };
+        crate::output::write_json(path, &report)?;
+    }
     Ok(())
+}
+
+impl AgreementReport {
+    /// The network's coarse and final outputs against `depth` (the image's, as given); nothing carved.
+    pub fn new(
+        scene: &SceneDescription,
+        prediction: &Prediction,
+        depth: &ssc_core::depth::DepthMap,
+    ) -> Self {
+        Self {
+            coarse: depth_agreement(scene, &prediction.coarse_labels, depth),
+            r#final: depth_agreement(scene, &prediction.final_labels, depth),
+            carved: None,
+            carved_voxels: 0,
+        }
+    }
+
+    /// Empties the voxels of `labels` (the final output) that `depth` sees as free, and scores the result.
+    fn carve(
+        &mut self,
+        scene: &SceneDescription,
+        labels: &mut [u8],
+        depth: &ssc_core::depth::DepthMap,
+    ) {
+        self.carved_voxels = carve_free_space(labels, &seen_free(scene, depth));
+        self.carved = Some(depth_agreement(scene, labels, depth));
+    }
+}
+
+/// Prints how the outputs agree with the depth map.
+pub fn print_agreement(a: &AgreementReport) {
+    println!(
+        "depth agreement ({} voxels seen free, {} depth pixels in the grid):",
+        a.r#final.seen_free_voxels, a.r#final.surface_pixels
+    );
+    let carved = a.carved.as_ref().map(|c| ("carved", c));
+    for (name, x) in [("coarse y0", &a.coarse), ("final", &a.r#final)]
+        .into_iter()
+        .chain(carved)
+    {
+        println!(
+            "  {name:<10} free-space violations {:>6.2}%  surface hits {:>6.2}%",
+            100.0 * x.free_space_violations,
+            100.0 * x.surface_hits
+        );
+    }
+    if a.carved.is_some() {
+        println!(
+            "  carving the seen free space emptied {} voxels of the final output (--free-space keep: none)",
+            a.carved_voxels
+        );
+    }
 }
 
 /// Decodes an image as RGB8, naming the file on failure.
@@ -298,6 +431,7 @@ pub fn write_outputs(
     dir: &Path,
     config: &MonoMrnConfig,
     input: &PreparedInput,
+    scene: &SceneDescription,
     prediction: &Prediction,
     ground_truth: Option<&[u8]>,
     title: &str,
@@ -328,6 +462,10 @@ pub fn write_outputs(
             .collect();
         ssc_core::kitti::write_label(&stage.join(PREDICTION_LABEL), &raw)?;
     }
+    let mut json = serde_json::to_string_pretty(scene).context("serialising scene.json")?;
+    json.push('\n');
+    std::fs::write(stage.join(SCENE_JSON), json)
+        .with_context(|| format!("writing {}", stage.join(SCENE_JSON).display()))?;
     let png_path = stage.join(INPUT_PNG);
     input
         .image_rgb
@@ -369,7 +507,7 @@ pub fn write_outputs(
         }
         set_dir_mode(dir);
     } else {
-        let owned = [PREDICTION_NPY, PREDICTION_LABEL, INPUT_PNG];
+        let owned = [PREDICTION_NPY, PREDICTION_LABEL, INPUT_PNG, SCENE_JSON];
         let owned: Vec<&str> = owned.into_iter().chain(ssc_export::SCENE_FILES).collect();
         crate::output::replace_file_set(stage, dir, &names, &owned)?;
     }
@@ -399,7 +537,7 @@ pub fn print_masks(
     config: &MonoMrnConfig,
     prediction: &Prediction,
     gt: Option<&[u8]>,
-) -> anyhow::Result<()> {
+) -> anyhow::Result<monomrn::mask_stats::MaskReport> {
     let truth = match gt {
         Some(gt) => {
             let f = config.grid.eval_upsample;
@@ -408,11 +546,9 @@ pub fn print_masks(
         }
         None => None,
     };
-    print!(
-        "{}",
-        mask_report_text(&prediction.mask_report(truth.as_ref()))
-    );
-    Ok(())
+    let report = prediction.mask_report(truth.as_ref());
+    print!("{}", mask_report_text(&report));
+    Ok(report)
 }
 
 /// Prints the scores of the coarse and final outputs.
@@ -420,7 +556,7 @@ pub fn print_scores(
     config: &MonoMrnConfig,
     prediction: &Prediction,
     gt: &[u8],
-) -> anyhow::Result<MetricReport> {
+) -> anyhow::Result<Outputs<MetricReport>> {
     let coarse = score(config, &prediction.coarse_labels, gt)?;
     let final_ = score(config, &prediction.final_labels, gt)?;
     for (name, r) in [("coarse y0", &coarse), ("final", &final_)] {
@@ -432,7 +568,10 @@ pub fn print_scores(
             100.0 * r.ssc.miou
         );
     }
-    Ok(final_)
+    Ok(Outputs {
+        coarse,
+        r#final: final_,
+    })
 }
 
 /// Prints the latency of every stage and the peak memory.

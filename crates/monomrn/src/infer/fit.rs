@@ -12,6 +12,10 @@ use super::{InferError, KITTI_CROP_SLACK};
 /// How the input image maps onto the model's input (module docs).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImageFit {
+    /// `[width, height]` of the input image as given.
+    pub image_size: [usize; 2],
+    /// Its intrinsics as given.
+    pub image_intrinsics: Intrinsics,
     /// Top-left corner `[u0, v0]` of the crop in the input image, pixels.
     pub crop_origin: [usize; 2],
     /// `[width, height]` of the crop.
@@ -67,6 +71,8 @@ pub fn fit_image(
     };
     if slack(w, mw) && slack(h, mh) {
         return Ok(ImageFit {
+            image_size,
+            image_intrinsics: k,
             crop_origin: [0, 0],
             crop_size: model_size,
             model_size,
@@ -88,6 +94,8 @@ pub fn fit_image(
     let cropped = Intrinsics { cx, cy, ..k };
     let intrinsics = cropped.scaled(mw as f64 / cw as f64, mh as f64 / ch as f64);
     Ok(ImageFit {
+        image_size,
+        image_intrinsics: k,
         crop_origin: [u0, v0],
         crop_size: [cw, ch],
         model_size,
@@ -222,6 +230,8 @@ mod tests {
             depth_m: vec![1., 2., 3., 4., 5., 6., 7., 8.],
         };
         let fit = ImageFit {
+            image_size: [4, 2],
+            image_intrinsics: K,
             crop_origin: [0, 0],
             crop_size: [4, 2],
             model_size: [2, 1],
@@ -229,6 +239,8 @@ mod tests {
         };
         assert_eq!(apply_fit_depth(&d, &fit), vec![6., 8.]);
         let crop = ImageFit {
+            image_size: [4, 2],
+            image_intrinsics: K,
             crop_origin: [1, 0],
             crop_size: [2, 2],
             model_size: [2, 2],
