@@ -45,6 +45,8 @@ enum Command {
     Ablate(cmd::ablate::Args),
     /// Run a checkpoint on your own image and camera; write the label grid, meshes, renders and a viewer.
     Infer(cmd::infer::Args),
+    /// Run a checkpoint over a whole split; keep the predictions (SemanticKITTI's submission layout).
+    Predict(cmd::predict::Args),
     /// The embedded default: synthesize a scene, run the shipped model, write outputs, print metrics.
     Demo(cmd::demo::Args),
     /// Run the performance suite and print machine-readable timings.
@@ -56,6 +58,9 @@ impl Command {
     fn usage_error(&self) -> Option<String> {
         match self {
             Command::Corrupt(args) => args.usage_error(),
+            Command::Eval(args) => args.input.split.scoring_error(),
+            Command::Robustness(args) => args.input.split.scoring_error(),
+            Command::Ablate(args) => args.split.scoring_error(),
             _ => None,
         }
     }
@@ -73,6 +78,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Eval(args) => cmd::eval::run(args),
         Command::Ablate(args) => cmd::ablate::run(args),
         Command::Infer(args) => cmd::infer::run(args),
+        Command::Predict(args) => cmd::predict::run(args),
         Command::Demo(args) => cmd::demo::run(args),
         Command::Bench(args) => cmd::bench::run(args),
     }

@@ -66,6 +66,20 @@ fn bad_values_exit_2_naming_the_flag() {
             "--angle",
         ),
         (
+            [
+                "eval",
+                "--checkpoint",
+                &none,
+                "--data",
+                &none,
+                "--split",
+                "benchmark",
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--split benchmark",
+        ),
+        (
             ["bench", "sparse", "--threads", "100000"]
                 .map(String::from)
                 .to_vec(),

@@ -16,5 +16,7 @@ pub use augment::{
     COLOR_JITTER_STRENGTH, IMAGENET_MEAN, IMAGENET_STD, color_jitter, flip_horizontally,
     normalize_chw,
 };
-pub use dataset::{DataError, ImageTransform, ImageTransformFn, Sample, Split, SscDataset};
+pub use dataset::{
+    DataError, ImageTransform, ImageTransformFn, Sample, SampleCamera, Split, SscDataset,
+};
 pub use loader::{HostBatch, Prefetcher, epoch_order, sample_rng};

@@ -8,4 +8,5 @@ pub mod infer;
 pub mod loss;
 pub mod mask_stats;
 pub mod model;
+pub mod predict;
 pub mod train;

@@ -20,6 +20,19 @@ pub enum SplitArg {
     Val,
     /// Test scenes (NYU: NYUtest; KITTI: sequence 08, the official test sequences have no labels).
     Test,
+    /// `predict` only: what a benchmark server scores (KITTI: sequences 11-21, labels withheld; NYU: NYUtest).
+    Benchmark,
+}
+
+impl SplitArg {
+    /// The refusal of `--split benchmark` by a command that scores (its labels are withheld).
+    pub fn scoring_error(self) -> Option<String> {
+        (self == SplitArg::Benchmark).then(|| {
+            "--split benchmark has no labels to score (its predictions are for the benchmark's server: \
+             monomrn predict)"
+                .to_string()
+        })
+    }
 }
 
 /// Flags of `monomrn eval`.
@@ -114,6 +127,7 @@ pub(crate) fn split_of(arg: SplitArg) -> Split {
         SplitArg::Train => Split::Train,
         SplitArg::Val => Split::Val,
         SplitArg::Test => Split::Test,
+        SplitArg::Benchmark => Split::Benchmark,
     }
 }
 

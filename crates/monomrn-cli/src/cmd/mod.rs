@@ -9,6 +9,7 @@ pub mod corrupt;
 pub mod demo;
 pub mod eval;
 pub mod infer;
+pub mod predict;
 pub mod robustness;
 pub mod score;
 pub mod stats;

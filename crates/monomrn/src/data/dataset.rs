@@ -169,6 +169,9 @@ pub enum Split {
     Val,
     /// Test (NYU `NYUtest`; KITTI: sequence 08 too, as the official test sequences 11-21 have no labels).
     Test,
+    /// What a benchmark's server scores, labels withheld: KITTI sequences 11-21, every frame with an image
+    /// (its samples' labels are all 255); NYU has no hidden split, so `NYUtest`.
+    Benchmark,
 }
 
 /// SemanticKITTI's split by sequence (MonoScene `KittiDataset`).
@@ -178,6 +181,10 @@ const KITTI_TRAIN_SEQUENCES: [&str; 10] =
 const KITTI_DEPTH_DIR: &str = "image_2_depth";
 /// The labelled validation sequence.
 const KITTI_VAL_SEQUENCES: [&str; 1] = ["08"];
+/// SemanticKITTI's test sequences, whose voxel labels only the benchmark server holds.
+const KITTI_BENCHMARK_SEQUENCES: [&str; 11] = [
+    "11", "12", "13", "14", "15", "16", "17", "18", "19", "20", "21",
+];
 
 #[derive(Debug, Clone)]
 enum Item {
@@ -201,10 +208,28 @@ pub struct Sample {
     pub labels: Vec<u8>,
     /// Camera geometry on the model grid (with the flip applied to the pixel lookup).
     pub geometry: SceneGeometry,
+    /// The camera and grid the sample was seen with, before resizing (what `scene.json` records).
+    pub camera: SampleCamera,
     /// Camera geometry on the evaluation grid, never flipped: what the frustum masks are built from
     /// (MonoScene builds them from the 1:1 target before the flip, docs/data-formats.md §1a). Only for augmented
     /// (training) samples when `train.frustum_loss` is on.
     pub frustum_geometry: Option<SceneGeometry>,
+}
+
+/// Where a sample's camera and grid are: the image file's size and intrinsics, those of the resized model
+/// input, the pose and the evaluation grid.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SampleCamera {
+    /// `[width, height]` of the image as read (KITTI: after the top-left crop).
+    pub image_size: [usize; 2],
+    /// Its intrinsics.
+    pub image_intrinsics: Intrinsics,
+    /// Intrinsics of the model-size image.
+    pub model_intrinsics: Intrinsics,
+    /// World (grid) to camera.
+    pub cam_from_world: [[f64; 4]; 4],
+    /// The grid the labels live on.
+    pub eval_grid: VoxelGrid,
 }
 
 /// One split of a dataset folder, configured for one model config.
@@ -230,7 +255,7 @@ impl SscDataset {
             DatasetKind::Nyu => {
                 let nyu_split = match split {
                     Split::Train => nyu::NyuSplit::Train,
-                    Split::Val | Split::Test => nyu::NyuSplit::Test,
+                    Split::Val | Split::Test | Split::Benchmark => nyu::NyuSplit::Test,
                 };
                 if !root.join(nyu_split.dir_name()).is_dir() {
                     let expected = nyu_split.dir_name();
@@ -258,14 +283,25 @@ impl SscDataset {
                 let names: &[&str] = match split {
                     Split::Train => &KITTI_TRAIN_SEQUENCES,
                     Split::Val | Split::Test => &KITTI_VAL_SEQUENCES,
+                    Split::Benchmark => &KITTI_BENCHMARK_SEQUENCES,
                 };
                 let mut items = Vec::new();
                 for seq in names {
                     let sequence_dir = sequences.join(seq);
-                    if !sequence_dir.join("voxels").is_dir() {
+                    let listed = if split == Split::Benchmark {
+                        sequence_dir.join("image_2")
+                    } else {
+                        sequence_dir.join("voxels")
+                    };
+                    if !listed.is_dir() {
                         continue;
                     }
-                    for frame in kitti::frames(&sequence_dir)? {
+                    let frames = if split == Split::Benchmark {
+                        image_frames(&listed)?
+                    } else {
+                        kitti::frames(&sequence_dir)?
+                    };
+                    for frame in frames {
                         items.push(Item::Kitti {
                             sequence_dir: sequence_dir.clone(),
                             frame,
@@ -314,6 +350,20 @@ impl SscDataset {
     pub fn with_image_transform(mut self, transform: ImageTransform) -> Self {
         self.image_transform = Some(transform);
         self
+    }
+
+    /// The name of sample `index` (NYU `NYU0001_0000`, KITTI `08/000000`), known without loading it.
+    ///
+    /// # Panics
+    /// If `index >= self.len()`.
+    pub fn sample_name(&self, index: usize) -> String {
+        match &self.items[index] {
+            Item::Nyu(scene) => scene.name.clone(),
+            Item::Kitti {
+                sequence_dir,
+                frame,
+            } => kitti_name(sequence_dir, frame),
+        }
     }
 
     /// Keeps only the first `n` samples (quick runs and tests).
@@ -381,7 +431,11 @@ impl SscDataset {
 
     fn load_kitti(&self, sequence_dir: &Path, frame: &str) -> Result<RawSample, DataError> {
         let label_path = sequence_dir.join("voxels").join(format!("{frame}.label"));
-        let target = kitti::read_target(&label_path)?;
+        let target = if self.split == Split::Benchmark && !label_path.exists() {
+            vec![255; ssc_core::kitti::KITTI_VOXELS]
+        } else {
+            kitti::read_target(&label_path)?
+        };
         let calib = kitti::Calib::read(&sequence_dir.join("calib.txt"))?;
         let image_path = sequence_dir.join("image_2").join(format!("{frame}.png"));
         let rgb = read_rgb(
@@ -399,13 +453,7 @@ impl SscDataset {
             None
         };
         Ok(RawSample {
-            name: format!(
-                "{}/{frame}",
-                sequence_dir
-                    .file_name()
-                    .and_then(|s| s.to_str())
-                    .unwrap_or("")
-            ),
+            name: kitti_name(sequence_dir, frame),
             label_path,
             image_path,
             depth_path,
@@ -492,8 +540,18 @@ impl SscDataset {
                 geometry = geometry.flipped_horizontally();
             }
         }
+        let camera = SampleCamera {
+            image_size: [src_w, src_h],
+            image_intrinsics: raw
+                .intrinsics
+                .scaled(src_w as f64 / kw as f64, src_h as f64 / kh as f64),
+            model_intrinsics: intrinsics,
+            cam_from_world: raw.cam_from_world,
+            eval_grid,
+        };
         Ok(Sample {
             name: raw.name,
+            camera,
             image_chw: normalize_chw(&rgb),
             depth_m: depth,
             labels,
@@ -533,6 +591,26 @@ impl SscDataset {
             })?;
         Ok((pooled, grid.downsampled(factor)))
     }
+}
+
+/// `XX/NNNNNN`: a KITTI frame by its sequence folder and stem.
+fn kitti_name(sequence_dir: &Path, frame: &str) -> String {
+    let sequence = sequence_dir
+        .file_name()
+        .and_then(|s| s.to_str())
+        .unwrap_or("");
+    format!("{sequence}/{frame}")
+}
+
+/// The stems of the `.png` images in a KITTI `image_2` folder, sorted.
+fn image_frames(dir: &Path) -> Result<Vec<String>, DataError> {
+    let pngs = ssc_core::npy::files_with_extensions(dir, &["png"]).map_err(|source| {
+        kitti::KittiError::Io {
+            path: dir.to_path_buf(),
+            source,
+        }
+    })?;
+    Ok(pngs.into_iter().map(|(stem, _)| stem).collect())
 }
 
 /// What a reader produces before resizing and augmentation.

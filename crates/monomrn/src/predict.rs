@@ -1,0 +1,238 @@
+//! A trained model over a whole dataset split, its predictions kept in the layout benchmarks expect.
+//!
+//! * **SemanticKITTI**: `sequences/XX/predictions/NNNNNN.label`, the submission layout: one uint16 raw label id
+//!   per voxel of the 256x256x32 grid (classes mapped back through `learning_map_inv`), 4,194,304 bytes, for
+//!   every frame of the split, the hidden test sequences 11-21 included ([`Split::Benchmark`]). The frame's
+//!   `scene.json` goes to `sequences/XX/scenes/NNNNNN.json`, outside the folder the server reads.
+//! * **NYUv2**: `NYUxxxx_0000.npy` (uint8, 60x36x60, MonoScene's target grid) and `NYUxxxx_0000.scene.json`.
+//!
+//! Every file is written atomically; a frame whose files both exist is done, so a rerun (after a kill, or
+//! with more frames) skips it. A frame that cannot be read is reported by name and the others go on.
+
+use std::path::{Path, PathBuf};
+
+use burn::prelude::*;
+use serde::Serialize;
+use ssc_core::grid::KITTI_DIMS;
+use ssc_core::labels::{LabelSet, kitti_learning_map_inv};
+
+use crate::config::DatasetKind;
+use crate::data::{HostBatch, Sample, SscDataset};
+use crate::infer::{CameraPlacement, ImageFit, PlacementSource, SceneDescription};
+use crate::model::MonoMrn;
+use crate::train::{RunLock, TrainError, argmax_labels};
+
+/// Errors that stop a whole run (a bad frame does not: it is a [`FailedFrame`]).
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PredictError {
+    /// The output folder could not be created or claimed.
+    #[error(transparent)]
+    Claim(#[from] TrainError),
+    /// The dataset's frames do not fit the model.
+    #[error("batch starting at {first_sample}")]
+    Batch {
+        /// The first frame of the batch.
+        first_sample: String,
+        /// What does not fit.
+        #[source]
+        source: crate::model::BatchError,
+    },
+}
+
+/// A frame that could not be predicted, and why.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FailedFrame {
+    /// The frame (`NYU0001_0000`, `08/000000`).
+    pub name: String,
+    /// The error, one line.
+    pub error: String,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct PredictSummary {
+    /// Frames predicted and written by this run.
+    pub written: usize,
+    /// Frames whose files were already there.
+    pub skipped: usize,
+    /// Frames that failed.
+    pub failed: Vec<FailedFrame>,
+}
+
+/// The two files of a frame's prediction under the output folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PredictionFiles {
+    /// The labels (`.label` or `.npy`).
+    pub labels: PathBuf,
+    /// Its `scene.json`.
+    pub scene: PathBuf,
+}
+
+impl PredictionFiles {
+    /// Where frame `name` of a `kind` dataset goes under `out` (module docs).
+    pub fn of(out: &Path, kind: DatasetKind, name: &str) -> Self {
+        match (kind, name.split_once('/')) {
+            (DatasetKind::Kitti, Some((sequence, frame))) => {
+                let seq = out.join("sequences").join(sequence);
+                Self {
+                    labels: seq.join("predictions").join(format!("{frame}.label")),
+                    scene: seq.join("scenes").join(format!("{frame}.json")),
+                }
+            }
+            _ => Self {
+                labels: out.join(format!("{name}.npy")),
+                scene: out.join(format!("{name}.scene.json")),
+            },
+        }
+    }
+
+    fn done(&self) -> bool {
+        self.labels.is_file() && self.scene.is_file()
+    }
+}
+
+/// Runs `model` (in validation mode, on a device without autodiff) over every frame of `dataset` whose files
+/// are not in `out` yet, `batch_size` frames at a time; `progress(done, total)` after each batch.
+///
+/// # Errors
+/// [`PredictError::Claim`] when `out` cannot be created or another process holds it; [`PredictError::Batch`]
+/// when the dataset's frames do not fit the model. Unreadable frames and failed writes are
+/// [`PredictSummary::failed`].
+pub fn predict(
+    model: &MonoMrn,
+    dataset: &SscDataset,
+    out: &Path,
+    batch_size: usize,
+    device: &Device,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<PredictSummary, PredictError> {
+    let config = model.config();
+    let kind = config.dataset.kind;
+    std::fs::create_dir_all(out).map_err(|e| TrainError::Io {
+        path: out.to_path_buf(),
+        source: e,
+    })?;
+    let _claim = RunLock::acquire(out)?;
+    let labels = match kind {
+        DatasetKind::Nyu => LabelSet::nyu(),
+        DatasetKind::Kitti => LabelSet::semantic_kitti(),
+    };
+    let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
+    let mut summary = PredictSummary::default();
+    let todo: Vec<usize> = (0..dataset.len())
+        .filter(|&i| {
+            let done = PredictionFiles::of(out, kind, &dataset.sample_name(i)).done();
+            summary.skipped += usize::from(done);
+            !done
+        })
+        .collect();
+    let total = dataset.len();
+    progress(summary.skipped, total);
+    for chunk in todo.chunks(batch_size.max(1)) {
+        let mut samples: Vec<Sample> = Vec::with_capacity(chunk.len());
+        for &i in chunk {
+            match dataset.load(i, None) {
+                Ok(s) => samples.push(s),
+                Err(e) => summary.failed.push(FailedFrame {
+                    name: dataset.sample_name(i),
+                    error: anyhow_chain(&e),
+                }),
+            }
+        }
+        if !samples.is_empty() {
+            let cameras: Vec<(String, crate::data::SampleCamera)> =
+                samples.iter().map(|s| (s.name.clone(), s.camera)).collect();
+            let batch = HostBatch::collate(samples, eval_dims);
+            let input = batch.to_scene_batch(device);
+            model
+                .check_batch(&input)
+                .map_err(|source| PredictError::Batch {
+                    first_sample: batch.names[0].clone(),
+                    source,
+                })?;
+            let (output, _) = model.forward_with(&input, None);
+            let predicted = argmax_labels(output.final_logits().clone());
+            let per_frame = predicted.len() / cameras.len();
+            for ((name, camera), frame_labels) in cameras.iter().zip(predicted.chunks(per_frame)) {
+                let files = PredictionFiles::of(out, kind, name);
+                match write_frame(&files, kind, camera, frame_labels, &labels, config) {
+                    Ok(()) => summary.written += 1,
+                    Err(e) => summary.failed.push(FailedFrame {
+                        name: name.clone(),
+                        error: e,
+                    }),
+                }
+            }
+        }
+        progress(
+            summary.skipped + summary.written + summary.failed.len(),
+            total,
+        );
+    }
+    Ok(summary)
+}
+
+/// An error and its causes on one line (`a: b: c`), as the command line prints them.
+fn anyhow_chain(e: &dyn std::error::Error) -> String {
+    let mut text = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        text.push_str(": ");
+        text.push_str(&c.to_string());
+        cause = c.source();
+    }
+    text
+}
+
+/// Writes a frame's labels and `scene.json`, each atomically, the labels last (so that a frame with its
+/// labels has its description too).
+fn write_frame(
+    files: &PredictionFiles,
+    kind: DatasetKind,
+    camera: &crate::data::SampleCamera,
+    predicted: &[u8],
+    label_set: &LabelSet,
+    config: &crate::config::MonoMrnConfig,
+) -> Result<(), String> {
+    let placement = CameraPlacement {
+        cam_from_world: camera.cam_from_world,
+        eval_grid: camera.eval_grid,
+        source: PlacementSource::Scene,
+    };
+    let fit = ImageFit {
+        image_size: camera.image_size,
+        image_intrinsics: camera.image_intrinsics,
+        crop_origin: [0, 0],
+        crop_size: camera.image_size,
+        model_size: config.dataset.image_size,
+        intrinsics: camera.model_intrinsics,
+    };
+    let scene = SceneDescription::new(&placement, &fit, label_set);
+    let mut json = serde_json::to_string_pretty(&scene).map_err(|e| e.to_string())?;
+    json.push('\n');
+    for dir in [&files.scene, &files.labels].map(|p| p.parent().unwrap_or(Path::new("."))) {
+        std::fs::create_dir_all(dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
+    }
+    ssc_core::npy::write_atomic(&files.scene, json.as_bytes())
+        .map_err(|e| format!("writing {}: {e}", files.scene.display()))?;
+    match kind {
+        DatasetKind::Kitti => {
+            if camera.eval_grid.dims != KITTI_DIMS {
+                return Err(format!(
+                    "the model's grid {:?} is not SemanticKITTI's {KITTI_DIMS:?}",
+                    camera.eval_grid.dims
+                ));
+            }
+            let raw: Vec<u16> = predicted
+                .iter()
+                .map(|&c| kitti_learning_map_inv(c).unwrap_or(0))
+                .collect();
+            ssc_core::kitti::write_label(&files.labels, &raw).map_err(|e| anyhow_chain(&e))
+        }
+        DatasetKind::Nyu => {
+            ssc_core::npy::write_npy(&files.labels, &camera.eval_grid.dims, predicted)
+                .map_err(|e| anyhow_chain(&e))
+        }
+    }
+}
