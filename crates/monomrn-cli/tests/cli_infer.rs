@@ -521,7 +521,7 @@ fn infer_runs_on_the_real_middlebury_photo() {
     );
 }
 
-/// A KITTI-kind model (synth-tiny's architecture on a 64x64x8 grid of 0.8 m, upsampled 4x to SemanticKITTI's
+/// A KITTI-kind model (`configs/synth-tiny-kitti.toml`: a 64x64x8 grid of 0.8 m, upsampled 4x to SemanticKITTI's
 /// 256x256x32) on a synthetic 1241x376 KITTI frame with its calib.txt: the image is cropped top-left to
 /// 1220x370 with unchanged intrinsics, the camera placed by calib.txt's Tr, and `prediction.label` holds
 /// 256*256*32 raw SemanticKITTI ids (learning_map_inv of the predicted classes).
@@ -529,17 +529,12 @@ fn infer_runs_on_the_real_middlebury_photo() {
 fn infer_kitti_writes_a_submission_label() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/synth-tiny-kitti.toml"
+    );
     let mut c = MonoMrnConfig::load(Path::new(p)).unwrap();
-    c.dataset.kind = monomrn::config::DatasetKind::Kitti;
-    c.dataset.num_classes = 20;
-    c.dataset.image_size = [1220, 370];
-    c.grid.dims = [64, 64, 8];
-    c.grid.voxel_size_m = 0.8;
-    c.grid.eval_upsample = 4;
-    c.encoder.input_downsample = 8;
-    c.depth.max_depth_m = 80.0;
-    c.depth.rms_error_m = 0.8;
+    c.encoder.input_downsample = 8; // a faster untrained model: only the plumbing is checked
     c.validate().unwrap();
     inference_checkpoint(&MonoMrn::init(&c, &Device::flex()))
         .unwrap()

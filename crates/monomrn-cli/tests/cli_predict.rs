@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 use burn::prelude::Device;
 use common::{assert_success, monomrn, tiny_nyu_setup};
-use monomrn::config::{DatasetKind, MonoMrnConfig};
+use monomrn::config::MonoMrnConfig;
 use monomrn::infer::inference_checkpoint;
 use monomrn::model::MonoMrn;
 
@@ -151,17 +151,12 @@ fn kitti_predictions_are_a_submission() {
     )
     .unwrap();
 
-    let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/synth-tiny-kitti.toml"
+    );
     let mut c = MonoMrnConfig::load(Path::new(p)).unwrap();
-    c.dataset.kind = DatasetKind::Kitti;
-    c.dataset.num_classes = 20;
-    c.dataset.image_size = [1220, 370];
-    c.grid.dims = [64, 64, 8];
-    c.grid.voxel_size_m = 0.8;
-    c.grid.eval_upsample = 4;
-    c.encoder.input_downsample = 8;
-    c.depth.max_depth_m = 80.0;
-    c.depth.rms_error_m = 0.8;
+    c.encoder.input_downsample = 8; // a faster untrained model: only the plumbing is checked
     c.validate().unwrap();
     let ckpt = dir.path().join("kitti.ckpt");
     inference_checkpoint(&MonoMrn::init(&c, &Device::flex()))

@@ -693,7 +693,12 @@ mod tests {
     /// Every shipped preset parses and validates.
     #[test]
     fn shipped_presets_load() {
-        for name in ["nyu.toml", "kitti.toml", "synth-tiny.toml"] {
+        for name in [
+            "nyu.toml",
+            "kitti.toml",
+            "synth-tiny.toml",
+            "synth-tiny-kitti.toml",
+        ] {
             let path = configs_dir().join(name);
             let c = MonoMrnConfig::load(&path).unwrap_or_else(|e| panic!("{e}"));
             assert_eq!(
