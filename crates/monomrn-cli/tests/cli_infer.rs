@@ -44,8 +44,9 @@ impl Inputs {
     fn new() -> Self {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path();
-        let model = MonoMrn::init(&tiny_config(), &Device::flex());
-        let ckpt = inference_checkpoint(&model).unwrap();
+        let config = tiny_config();
+        let model = MonoMrn::init(&config, &Device::flex());
+        let ckpt = inference_checkpoint(&model, &config).unwrap();
         ckpt.write(&d.join("untrained.ckpt")).unwrap();
         let bytes = std::fs::read(d.join("untrained.ckpt")).unwrap();
         std::fs::write(d.join("truncated.ckpt"), &bytes[..bytes.len() / 2]).unwrap();
@@ -536,7 +537,7 @@ fn infer_kitti_writes_a_submission_label() {
     let mut c = MonoMrnConfig::load(Path::new(p)).unwrap();
     c.encoder.input_downsample = 8; // a faster untrained model: only the plumbing is checked
     c.validate().unwrap();
-    inference_checkpoint(&MonoMrn::init(&c, &Device::flex()))
+    inference_checkpoint(&MonoMrn::init(&c, &Device::flex()), &c)
         .unwrap()
         .write(&d.join("kitti.ckpt"))
         .unwrap();

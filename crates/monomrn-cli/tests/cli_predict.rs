@@ -77,8 +77,12 @@ fn nyu_predictions_score_as_eval_does() {
     let dir = tempfile::tempdir().unwrap();
     let (data, config) = tiny_nyu_setup(dir.path(), 10, 1);
     let ckpt = dir.path().join("model.ckpt");
-    let model = MonoMrn::init(&MonoMrnConfig::load(&config).unwrap(), &Device::flex());
-    inference_checkpoint(&model).unwrap().write(&ckpt).unwrap();
+    let config = MonoMrnConfig::load(&config).unwrap();
+    let model = MonoMrn::init(&config, &Device::flex());
+    inference_checkpoint(&model, &config)
+        .unwrap()
+        .write(&ckpt)
+        .unwrap();
     let out = dir.path().join("preds");
     let o = predict(&ckpt, &data, "test", &out);
     assert_success(&o);
@@ -159,7 +163,7 @@ fn kitti_predictions_are_a_submission() {
     c.encoder.input_downsample = 8; // a faster untrained model: only the plumbing is checked
     c.validate().unwrap();
     let ckpt = dir.path().join("kitti.ckpt");
-    inference_checkpoint(&MonoMrn::init(&c, &Device::flex()))
+    inference_checkpoint(&MonoMrn::init(&c, &Device::flex()), &c)
         .unwrap()
         .write(&ckpt)
         .unwrap();

@@ -34,9 +34,10 @@ impl Campaign {
     fn new() -> Self {
         let dir = tempfile::tempdir().unwrap();
         let (data, config) = tiny_nyu_setup(dir.path(), 5, 1);
-        let model = MonoMrn::init(&MonoMrnConfig::load(&config).unwrap(), &Device::flex());
+        let loaded = MonoMrnConfig::load(&config).unwrap();
+        let model = MonoMrn::init(&loaded, &Device::flex());
         let checkpoint = dir.path().join("model.ckpt");
-        inference_checkpoint(&model)
+        inference_checkpoint(&model, &loaded)
             .unwrap()
             .write(&checkpoint)
             .unwrap();

@@ -109,6 +109,44 @@ pub struct MonoMrnConfig {
     pub train: TrainConfig,
 }
 
+/// What a built model reads of its config: every section but `[train]`. A [`crate::model::MonoMrn`] keeps
+/// this, not the whole [`MonoMrnConfig`], so that the optimiser's settings do not travel inside the network;
+/// the checkpoint stores the whole config beside it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ModelConfig {
+    /// As [`MonoMrnConfig::dataset`].
+    pub dataset: DatasetConfig,
+    /// As [`MonoMrnConfig::grid`].
+    pub grid: GridConfig,
+    /// As [`MonoMrnConfig::encoder`].
+    pub encoder: EncoderConfig,
+    /// As [`MonoMrnConfig::depth`].
+    pub depth: DepthConfig,
+    /// As [`MonoMrnConfig::projection`].
+    pub projection: ProjectionConfig,
+    /// As [`MonoMrnConfig::coarse`].
+    pub coarse: CoarseConfig,
+    /// As [`MonoMrnConfig::mrn`].
+    pub mrn: MrnConfig,
+    /// As [`MonoMrnConfig::mask`].
+    pub mask: MaskConfig,
+}
+
+impl From<&MonoMrnConfig> for ModelConfig {
+    fn from(c: &MonoMrnConfig) -> Self {
+        Self {
+            dataset: c.dataset.clone(),
+            grid: c.grid.clone(),
+            encoder: c.encoder.clone(),
+            depth: c.depth.clone(),
+            projection: c.projection.clone(),
+            coarse: c.coarse.clone(),
+            mrn: c.mrn.clone(),
+            mask: c.mask.clone(),
+        }
+    }
+}
+
 /// Which dataset convention the config is for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]

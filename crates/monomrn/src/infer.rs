@@ -278,18 +278,21 @@ pub fn read_depth(
     })
 }
 
-/// An inference-only checkpoint of `model` (its weights and config, an empty optimizer record, `finished`): what
-/// shipping a model needs. `train --resume` cannot continue from it.
+/// An inference-only checkpoint of `model`, built from `config` (its weights and config, an empty optimizer
+/// record, `finished`): what shipping a model needs. `train --resume` cannot continue from it.
 ///
 /// # Errors
 /// [`CheckpointError::Record`] if Burn cannot encode the record.
-pub fn inference_checkpoint(model: &MonoMrn) -> Result<Checkpoint, InferError> {
+pub fn inference_checkpoint(
+    model: &MonoMrn,
+    config: &MonoMrnConfig,
+) -> Result<Checkpoint, InferError> {
     let record = model.clone().into_record();
     let bytes = record
         .into_bytes()
         .map_err(|e| CheckpointError::record(Path::new("<memory>"), "model", e))?;
     let header = CheckpointHeader {
-        config_toml: model.config().to_toml_string(),
+        config_toml: config.to_toml_string(),
         finished: true,
         ..CheckpointHeader::default()
     };

@@ -2,7 +2,7 @@
 //!
 //! * **SemanticKITTI**: `sequences/XX/predictions/NNNNNN.label`, the submission layout: one uint16 raw label id
 //!   per voxel of the 256x256x32 grid (classes mapped back through `learning_map_inv`), 4,194,304 bytes, for
-//!   every frame of the split, the hidden test sequences 11-21 included ([`Split::Benchmark`]). The frame's
+//!   every frame of the split, the hidden test sequences 11-21 included ([`crate::data::Split::Benchmark`]). The frame's
 //!   `scene.json` goes to `sequences/XX/scenes/NNNNNN.json`, outside the folder the server reads.
 //! * **NYUv2**: `NYUxxxx_0000.npy` (uint8, 60x36x60, MonoScene's target grid) and `NYUxxxx_0000.scene.json`.
 //!
@@ -193,7 +193,7 @@ fn write_frame(
     camera: &crate::data::SampleCamera,
     predicted: &[u8],
     label_set: &LabelSet,
-    config: &crate::config::MonoMrnConfig,
+    config: &crate::config::ModelConfig,
 ) -> Result<(), String> {
     let placement = CameraPlacement {
         cam_from_world: camera.cam_from_world,

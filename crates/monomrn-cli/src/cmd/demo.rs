@@ -75,9 +75,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     };
     let device = super::device();
     let t = Instant::now();
-    let (model, ckpt_path) = load_checkpoint(&ckpt, &device)?;
+    let (model, config, ckpt_path) = load_checkpoint(&ckpt, &device)?;
     let load_s = t.elapsed().as_secs_f64();
-    let config = model.config().clone();
     if config.dataset.kind != DatasetKind::Nyu {
         anyhow::bail!(
             "checkpoint {} is a {:?} model; the demo scene is indoor (NYU)",

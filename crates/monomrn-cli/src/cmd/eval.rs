@@ -104,8 +104,7 @@ impl EvalInput {
 
     /// Loads the checkpoint and opens the split, so that `eval` and `robustness` read them the same way.
     pub fn open(&self, device: &burn::prelude::Device) -> anyhow::Result<OpenedEval> {
-        let (model, path) = load_checkpoint(&self.checkpoint, device)?;
-        let config = model.config().clone();
+        let (model, config, path) = load_checkpoint(&self.checkpoint, device)?;
         let mut dataset = SscDataset::open(&self.data, &config, split_of(self.split))?;
         if let Some(n) = self.max_samples {
             dataset.truncate(n);

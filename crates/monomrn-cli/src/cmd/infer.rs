@@ -160,9 +160,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let device = super::device();
     let t = Instant::now();
-    let (model, ckpt_path) = load_checkpoint(&args.checkpoint, &device)?;
+    let (model, config, ckpt_path) = load_checkpoint(&args.checkpoint, &device)?;
     let load_s = t.elapsed().as_secs_f64();
-    let config = model.config().clone();
 
     let t = Instant::now();
     let image = read_image(&args.image)?;

@@ -9,7 +9,11 @@
 //!
 //! The two gates are one fused conv with `2 * hidden` outputs; the weights are plain Burn `Conv3d`s
 //! (`[cout, cin, 3, 3, 3]`), so the dense and sparse paths share them exactly. The sparse path runs on
-//! `ssc_sparse` (fast CPU kernels on Flex, composed Burn ops elsewhere). Paper size: hidden 64, input 192:
+//! `ssc_sparse` (fast CPU kernels on Flex, composed Burn ops elsewhere) through its functional
+//! [`sparse_conv3d`], the op that `ssc_sparse::SubmConv3d` and `SparseConv3d` also wrap. Those modules are not
+//! used here because each fixes its rulebook kind, while one candidate weight must serve the dense
+//! convolution, the regular rulebook (`conv = mixed`) and the submanifold one (`conv = submanifold-only`), with
+//! the rulebooks of a step built once and shared by both convolutions. Paper size: hidden 64, input 192:
 //! `27 * 256 * (128 + 64) = 1,327,104` weights.
 
 use std::sync::Arc;

@@ -13,7 +13,7 @@ use super::ms_gru::GruStepStats;
 use super::projection::surface_projection;
 use super::resample::upsample_trilinear;
 use super::weights::{LoadReport, WeightsError, load_torchvision_resnet};
-use crate::config::{DepthSource, GruKind, MonoMrnConfig};
+use crate::config::{DepthSource, GruKind, ModelConfig, MonoMrnConfig};
 
 /// Errors of checking a batch against the model.
 #[derive(Debug, thiserror::Error)]
@@ -37,13 +37,6 @@ pub enum BatchError {
     },
 }
 
-/// The config values `forward` needs (kept with the module, not a parameter).
-#[derive(Debug, Clone)]
-pub struct ModelSettings {
-    /// The whole config the model was built from.
-    pub config: MonoMrnConfig,
-}
-
 /// The MonoMRN network.
 #[derive(Module, Debug)]
 pub struct MonoMrn {
@@ -57,9 +50,9 @@ pub struct MonoMrn {
     pub head: MsscHead,
     /// The Masked Recurrent Network (absent with 0 iterations: the coarse baseline).
     pub mrn: Option<Mrn>,
-    /// Settings.
+    /// The config sections the model was built from (not `[train]`; not parameters).
     #[module(skip)]
-    pub settings: ModelSettings,
+    pub settings: ModelConfig,
 }
 
 impl MonoMrn {
@@ -79,15 +72,13 @@ impl MonoMrn {
             .init(device),
             head: MsscHeadConfig::new(hidden, config.dataset.num_classes).init(device),
             mrn: MrnSettings::from_config(config).map(|m| m.init(device)),
-            settings: ModelSettings {
-                config: config.clone(),
-            },
+            settings: ModelConfig::from(config),
         }
     }
 
     /// Switches the GRU between dense and masked-sparse on the same weights (the benchmarks compare the two).
     pub fn set_gru(&mut self, gru: GruKind) {
-        self.settings.config.mrn.gru = gru;
+        self.settings.mrn.gru = gru;
         if let Some(mrn) = &mut self.mrn {
             mrn.settings.mrn.gru = gru;
         }
@@ -99,15 +90,15 @@ impl MonoMrn {
     /// # Errors
     /// [`WeightsError`] naming the file (unreadable, unknown format, keys or shapes that do not match).
     pub fn load_pretrained_encoder(&mut self) -> Result<Option<LoadReport>, WeightsError> {
-        let Some(path) = self.settings.config.encoder.pretrained.clone() else {
+        let Some(path) = self.settings.encoder.pretrained.clone() else {
             return Ok(None);
         };
         load_torchvision_resnet(&mut self.encoder.backbone, &path).map(Some)
     }
 
-    /// The config the model was built from.
-    pub fn config(&self) -> &MonoMrnConfig {
-        &self.settings.config
+    /// The config sections the model was built from.
+    pub fn config(&self) -> &ModelConfig {
+        &self.settings
     }
 
     /// Checks a batch before [`Self::forward`] (which panics on what this reports).

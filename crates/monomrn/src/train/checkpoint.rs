@@ -396,8 +396,8 @@ pub fn load_model(
         .map_err(record_error)
 }
 
-/// Parses, verifies and loads a checkpoint held in memory (`name` labels errors): its config, checked, and the
-/// model built from it with the checkpoint's weights.
+/// Parses, verifies and loads a checkpoint held in memory (`name` labels errors): the model built from its
+/// config (checked) with the checkpoint's weights, and that whole config (the model keeps only its sections).
 ///
 /// # Errors
 /// Checkpoint, config or record errors naming `name`.
@@ -405,7 +405,7 @@ pub fn load_checkpoint_bytes(
     name: &Path,
     bytes: &[u8],
     device: &Device,
-) -> Result<MonoMrn, CheckpointError> {
+) -> Result<(MonoMrn, MonoMrnConfig), CheckpointError> {
     let ckpt = Checkpoint::from_bytes(name, bytes)?;
     let config = MonoMrnConfig::from_toml_str(&ckpt.header.config_toml).map_err(|source| {
         CheckpointError::ConfigParse {
@@ -419,18 +419,19 @@ pub fn load_checkpoint_bytes(
             path: name.to_path_buf(),
             source,
         })?;
-    load_model(&config, &ckpt, name, device)
+    Ok((load_model(&config, &ckpt, name, device)?, config))
 }
 
 /// The one loader of `eval`, `infer`, `demo` and `robustness`: reads the checkpoint a `--checkpoint` argument
-/// names ([`resolve_checkpoint`]) and loads its model; returns the model and the file it came from.
+/// names ([`resolve_checkpoint`]) and loads its model; returns the model, its whole config and the file it
+/// came from.
 ///
 /// # Errors
 /// As [`load_checkpoint_bytes`], plus I/O errors naming the file.
 pub fn load_checkpoint(
     path: &Path,
     device: &Device,
-) -> Result<(MonoMrn, PathBuf), CheckpointError> {
+) -> Result<(MonoMrn, MonoMrnConfig, PathBuf), CheckpointError> {
     let file = resolve_checkpoint(path)?;
     let bytes = ssc_core::files::read_capped(&file, ssc_core::files::MAX_ARRAY_BYTES).map_err(
         |source| CheckpointError::Io {
@@ -438,7 +439,8 @@ pub fn load_checkpoint(
             source,
         },
     )?;
-    Ok((load_checkpoint_bytes(&file, &bytes, device)?, file))
+    let (model, config) = load_checkpoint_bytes(&file, &bytes, device)?;
+    Ok((model, config, file))
 }
 
 #[cfg(test)]

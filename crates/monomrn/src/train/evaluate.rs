@@ -104,7 +104,7 @@ pub fn evaluate_with(
         events.on_validation_progress(done, n);
     }
     let seconds = start.elapsed().as_secs_f64();
-    let names = class_names(&config);
+    let names = class_names(&config.dataset);
     Ok(EvalScores {
         coarse: coarse.report(&names),
         r#final: final_.report(&names),
@@ -114,13 +114,13 @@ pub fn evaluate_with(
     })
 }
 
-/// Class names of the config's dataset (docs/data-formats.md §1g).
-pub fn class_names(config: &crate::config::MonoMrnConfig) -> Vec<String> {
-    let names: &[&str] = match config.dataset.kind {
+/// Class names of a dataset config (docs/data-formats.md §1g).
+pub fn class_names(dataset: &crate::config::DatasetConfig) -> Vec<String> {
+    let names: &[&str] = match dataset.kind {
         crate::config::DatasetKind::Nyu => &ssc_core::labels::NYU_CLASS_NAMES,
         crate::config::DatasetKind::Kitti => &ssc_core::labels::KITTI_CLASS_NAMES,
     };
-    (0..config.dataset.num_classes)
+    (0..dataset.num_classes)
         .map(|i| {
             names
                 .get(i)
