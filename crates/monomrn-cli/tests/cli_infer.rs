@@ -3,6 +3,8 @@
 //! `monomrn::infer::inference_checkpoint`. These are plumbing tests (files exist and parse, errors are one line
 //! naming the file, nothing is left behind), not accuracy tests.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
 use assert_cmd::Command;
@@ -530,13 +532,7 @@ fn infer_runs_on_the_real_middlebury_photo() {
 fn infer_kitti_writes_a_submission_label() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let p = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../configs/synth-tiny-kitti.toml"
-    );
-    let mut c = MonoMrnConfig::load(Path::new(p)).unwrap();
-    c.encoder.input_downsample = 8; // a faster untrained model: only the plumbing is checked
-    c.validate().unwrap();
+    let c = common::tiny_kitti_config();
     inference_checkpoint(&MonoMrn::init(&c, &Device::flex()), &c)
         .unwrap()
         .write(&d.join("kitti.ckpt"))

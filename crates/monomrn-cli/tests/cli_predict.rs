@@ -155,13 +155,7 @@ fn kitti_predictions_are_a_submission() {
     )
     .unwrap();
 
-    let p = concat!(
-        env!("CARGO_MANIFEST_DIR"),
-        "/../../configs/synth-tiny-kitti.toml"
-    );
-    let mut c = MonoMrnConfig::load(Path::new(p)).unwrap();
-    c.encoder.input_downsample = 8; // a faster untrained model: only the plumbing is checked
-    c.validate().unwrap();
+    let c = common::tiny_kitti_config();
     let ckpt = dir.path().join("kitti.ckpt");
     inference_checkpoint(&MonoMrn::init(&c, &Device::flex()), &c)
         .unwrap()

@@ -533,13 +533,10 @@ fn every_bad_input_fails_with_one_line_and_leaves_nothing() {
     }
 }
 
-/// A `.npy` header of unsigned bytes and the shape given, with no data after it.
+/// A `.npy` header of unsigned bytes and the shape given, with no data after it (unpadded: readers do not
+/// need numpy's 64-byte alignment).
 fn npy_header(shape: &str) -> Vec<u8> {
-    let mut header = format!("{{'descr': '|u1', 'fortran_order': False, 'shape': {shape}, }}");
-    while (10 + header.len() + 1) % 64 != 0 {
-        header.push(' ');
-    }
-    header.push('\n');
+    let header = format!("{{'descr': '|u1', 'fortran_order': False, 'shape': {shape}, }}\n");
     let mut out = b"\x93NUMPY\x01\x00".to_vec();
     out.extend_from_slice(&(header.len() as u16).to_le_bytes());
     out.extend_from_slice(header.as_bytes());

@@ -89,6 +89,8 @@ pub struct OpenedEval {
     pub dataset: SscDataset,
     /// Samples per forward pass.
     pub batch: usize,
+    /// The device the model is on.
+    pub device: burn::prelude::Device,
 }
 
 impl EvalInput {
@@ -102,9 +104,12 @@ impl EvalInput {
         crate::output::refuse_overwriting_inputs(flag, output, &[("the checkpoint", &checkpoint)])
     }
 
-    /// Loads the checkpoint and opens the split, so that `eval` and `robustness` read them the same way.
-    pub fn open(&self, device: &burn::prelude::Device) -> anyhow::Result<OpenedEval> {
-        let (model, config, path) = load_checkpoint(&self.checkpoint, device)?;
+    /// Refuses a `--json` output that names the checkpoint, then loads the checkpoint and opens the split, so
+    /// that `eval`, `robustness` and `predict` read them the same way.
+    pub fn open(&self, json: Option<&std::path::Path>) -> anyhow::Result<OpenedEval> {
+        self.refuse_as_output("--json", json)?;
+        let device = super::device();
+        let (model, config, path) = load_checkpoint(&self.checkpoint, &device)?;
         let mut dataset = SscDataset::open(&self.data, &config, split_of(self.split))?;
         if let Some(n) = self.max_samples {
             dataset.truncate(n);
@@ -116,6 +121,7 @@ impl EvalInput {
             model,
             dataset,
             batch,
+            device,
         })
     }
 }
@@ -132,16 +138,14 @@ pub(crate) fn split_of(arg: SplitArg) -> Split {
 
 /// Runs `monomrn eval`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    args.input
-        .refuse_as_output("--json", args.json.as_deref())?;
-    let device = super::device();
     let OpenedEval {
         path,
         model,
         dataset,
         batch,
+        device,
         ..
-    } = args.input.open(&device)?;
+    } = args.input.open(args.json.as_deref())?;
     let initial_mask = if args.oracle_mask {
         InitialMask::Oracle
     } else {

@@ -37,16 +37,14 @@ pub struct Args {
 
 /// Runs `monomrn predict`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    args.input
-        .refuse_as_output("--json", args.json.as_deref())?;
-    let device = super::device();
     let OpenedEval {
         path,
         model,
         dataset,
         batch,
+        device,
         ..
-    } = args.input.open(&device)?;
+    } = args.input.open(args.json.as_deref())?;
     let bar = if args.quiet || !std::io::stderr().is_terminal() {
         ProgressBar::hidden()
     } else {

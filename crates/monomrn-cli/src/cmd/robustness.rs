@@ -111,8 +111,6 @@ fn corruption_transform(kind: Corruption, severity: Severity, seed: u64) -> Imag
 
 /// Runs `monomrn robustness`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    args.input
-        .refuse_as_output("--json", args.json.as_deref())?;
     let mut kinds = Vec::new();
     for &kind in &args.kinds {
         if !kinds.contains(&kind) {
@@ -120,14 +118,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         }
     }
     let levels = args.levels.resolve()?;
-    let device = super::device();
     let OpenedEval {
         path,
         config,
         model,
         dataset,
         batch,
-    } = args.input.open(&device)?;
+        device,
+    } = args.input.open(args.json.as_deref())?;
     if kinds.is_empty() {
         kinds = match config.dataset.kind {
             DatasetKind::Nyu => NYU_DEFAULT_KINDS.to_vec(),

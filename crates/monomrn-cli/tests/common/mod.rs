@@ -44,3 +44,16 @@ pub fn tiny_nyu_setup(dir: &Path, scenes: usize, epochs: usize) -> (PathBuf, Pat
     std::fs::write(&config, c.to_toml_string()).unwrap();
     (data, config)
 }
+
+/// `configs/synth-tiny-kitti.toml` with the image pooled 8x instead of 4x: a faster untrained KITTI-kind model
+/// for the tests that check plumbing only.
+pub fn tiny_kitti_config() -> MonoMrnConfig {
+    let p = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../configs/synth-tiny-kitti.toml"
+    );
+    let mut c = MonoMrnConfig::load(Path::new(p)).unwrap();
+    c.encoder.input_downsample = 8;
+    c.validate().unwrap();
+    c
+}
