@@ -37,14 +37,8 @@ pub struct Args {
 
 /// Runs `monomrn predict`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let OpenedEval {
-        path,
-        model,
-        dataset,
-        batch,
-        device,
-        ..
-    } = args.input.open(args.json.as_deref())?;
+    let opened: OpenedEval = args.input.open(args.json.as_deref())?;
+    let dataset = &opened.dataset;
     let bar = if args.quiet || !std::io::stderr().is_terminal() {
         ProgressBar::hidden()
     } else {
@@ -57,11 +51,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     let summary = predict(
-        &model,
-        &dataset,
+        &opened.model,
+        dataset,
         &args.out,
-        batch,
-        &device,
+        opened.batch,
+        &opened.device,
         &mut |done, _| bar.set_position(done as u64),
     )?;
     bar.finish_and_clear();
@@ -73,7 +67,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     println!(
         "{}: {} frames written, {} already there, {} failed; predictions in {}",
-        path.display(),
+        opened.path.display(),
         summary.written,
         summary.skipped,
         summary.failed.len(),
