@@ -23,6 +23,8 @@ fn bad_values_exit_2_naming_the_flag() {
         (train(&["--max-minutes", "0"]), "--max-minutes"),
         (train(&["--max-minutes=-1"]), "--max-minutes"),
         (train(&["--max-train-samples", "0"]), "--max-train-samples"),
+        (train(&["--epochs", "4611686018427387904"]), "--epochs"),
+        (train(&["--epochs", "0"]), "--epochs"),
         (train(&["--set", "mrn.no_such_field=1"]), "--set"),
         (train(&["--set", "mrn.iterations=two"]), "--set"),
         (train(&["--set", "iterations"]), "--set"),

@@ -12,6 +12,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 mod validate;
+pub use validate::MAX_EPOCHS;
 
 /// Errors of loading or validating a config.
 #[derive(Debug, thiserror::Error)]

@@ -44,7 +44,7 @@ pub struct Args {
     #[arg(long, value_delimiter = ',', value_name = "IDS", value_parser = variant_ids())]
     pub only: Vec<String>,
     /// Override train.epochs of the base config (the same for every variant).
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::epochs)]
     pub epochs: Option<usize>,
     /// Train every variant once per seed (comma-separated), into OUT/seed-<S>/<variant>; the tables show
     /// mean ± std over the seeds. Default: the config's train.seed, into OUT/<variant>.

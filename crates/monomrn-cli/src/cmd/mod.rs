@@ -35,6 +35,17 @@ pub mod parse {
         }
     }
 
+    /// An epoch count: 1 to [`monomrn::config::MAX_EPOCHS`].
+    pub fn epochs(s: &str) -> Result<usize, String> {
+        match at_least_one(s) {
+            Ok(n) if n <= monomrn::config::MAX_EPOCHS => Ok(n),
+            _ => Err(format!(
+                "expected 1 to {} epochs, got {s}",
+                monomrn::config::MAX_EPOCHS
+            )),
+        }
+    }
+
     /// A positive, finite number of minutes.
     pub fn minutes(s: &str) -> Result<f64, String> {
         match s.parse::<f64>() {

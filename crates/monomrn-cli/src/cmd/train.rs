@@ -42,7 +42,7 @@ pub struct Args {
     #[arg(long, value_parser = super::parse::minutes)]
     pub max_minutes: Option<f64>,
     /// Override train.epochs of the config.
-    #[arg(long)]
+    #[arg(long, value_parser = super::parse::epochs)]
     pub epochs: Option<usize>,
     /// Override train.seed of the config.
     #[arg(long)]

@@ -34,6 +34,8 @@ fn at_most(
 
 /// The most memory one 3D feature map of a batch may take (the network holds a few dozen of them).
 const MAX_FEATURE_MAP_BYTES: usize = 4 << 30;
+/// Most epochs a run may have (the step count must stay far from `u64`'s end, where the LR schedule wraps).
+pub const MAX_EPOCHS: usize = 1_000_000;
 
 fn in_range(
     field: &'static str,
@@ -338,7 +340,7 @@ impl MonoMrnConfig {
             "non-negative",
         )?;
         positive("train.epochs", tr.epochs)?;
-        at_most("train.epochs", tr.epochs, 1_000_000, "at most 1,000,000")?;
+        at_most("train.epochs", tr.epochs, MAX_EPOCHS, "at most 1,000,000")?;
         positive("train.batch_size", tr.batch_size)?;
         at_most("train.batch_size", tr.batch_size, 1024, "at most 1024")?;
         in_range(
