@@ -1,7 +1,8 @@
 //! The `monomrn` command line: parses arguments, runs one subcommand, maps the outcome to an exit code.
 //!
 //! Exit codes: 0 success, 1 a runtime or input failure (printed as one line `error: ...` naming the file and
-//! the problem), 2 bad arguments (clap's own). A closed stdout (`monomrn score ... | head`) is not a failure.
+//! the problem), 2 bad arguments (clap's own). A closed stdout (`monomrn demo | head`) ends the process quietly,
+//! as it ends any Unix tool, instead of a panic in the next `println!`.
 
 mod cmd;
 mod output;
@@ -85,6 +86,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 }
 
 fn main() -> ExitCode {
+    restore_default_sigpipe();
     let cli = Cli::parse();
     if let Some(message) = cli.command.usage_error() {
         Cli::command()
@@ -99,5 +101,15 @@ fn main() -> ExitCode {
             eprintln!("error: {err:#}");
             ExitCode::from(1)
         }
+    }
+}
+
+/// Rust ignores SIGPIPE, so a write to a closed pipe returns an error, and `println!` panics on it. The default
+/// action ends the process quietly instead, as for other command-line tools.
+fn restore_default_sigpipe() {
+    #[cfg(unix)]
+    // SAFETY: called first in `main`, before any other thread exists; SIG_DFL is a valid handler.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }

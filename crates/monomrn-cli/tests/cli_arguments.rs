@@ -111,3 +111,38 @@ fn bad_values_exit_2_naming_the_flag() {
         assert!(!dir.path().join("out").exists(), "{args:?} wrote output");
     }
 }
+
+/// A reader that closes the pipe early (`monomrn demo | head -1`) ends the process quietly, by SIGPIPE as for
+/// any Unix tool, instead of a panic in the next `println!` (Rust ignores SIGPIPE; the binary restores the
+/// default action). The pipe is closed before the demo prints anything, so its first line meets it closed.
+#[cfg(unix)]
+#[test]
+fn a_closed_stdout_ends_quietly() {
+    use std::os::unix::process::ExitStatusExt;
+    use std::process::Stdio;
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = std::process::Command::new(assert_cmd::cargo::cargo_bin("monomrn"))
+        .arg("demo")
+        .arg("--out")
+        .arg(dir.path().join("demo"))
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(
+        out.status.signal(),
+        Some(libc_sigpipe()),
+        "{:?}",
+        out.status
+    );
+}
+
+/// SIGPIPE's number on Linux and the BSDs.
+#[cfg(unix)]
+fn libc_sigpipe() -> i32 {
+    13
+}
