@@ -480,6 +480,19 @@ fn every_bad_input_fails_with_one_line_and_leaves_nothing() {
             ),
             names: ".bin".into(),
         },
+        Case {
+            what: "predict into a file",
+            args: strings(&[
+                "predict",
+                "--checkpoint",
+                &ckpt,
+                "--data",
+                &data,
+                "--out",
+                &c.file("not-a-folder", "x"),
+            ]),
+            names: "not-a-folder exists and is not a folder".into(),
+        },
         // Arrays.
         Case {
             what: "a .npy whose shape overflows",

@@ -26,6 +26,12 @@ use crate::train::{RunLock, TrainError, argmax_labels};
 #[derive(Debug, thiserror::Error)]
 #[non_exhaustive]
 pub enum PredictError {
+    /// The output path names something other than a folder.
+    #[error("--out {} exists and is not a folder", path.display())]
+    NotAFolder {
+        /// The output path.
+        path: PathBuf,
+    },
     /// The output folder could not be created or claimed.
     #[error(transparent)]
     Claim(#[from] TrainError),
@@ -96,7 +102,7 @@ impl PredictionFiles {
 /// are not in `out` yet, `batch_size` frames at a time; `progress(done, total)` after each batch.
 ///
 /// # Errors
-/// [`PredictError::Claim`] when `out` cannot be created or another process holds it; [`PredictError::Batch`]
+/// [`PredictError::NotAFolder`]; [`PredictError::Claim`] when `out` cannot be created or another process holds it; [`PredictError::Batch`]
 /// when the dataset's frames do not fit the model. Unreadable frames and failed writes are
 /// [`PredictSummary::failed`].
 pub fn predict(
@@ -109,6 +115,11 @@ pub fn predict(
 ) -> Result<PredictSummary, PredictError> {
     let config = model.config();
     let kind = config.dataset.kind;
+    if out.exists() && !out.is_dir() {
+        return Err(PredictError::NotAFolder {
+            path: out.to_path_buf(),
+        });
+    }
     std::fs::create_dir_all(out).map_err(|e| TrainError::Io {
         path: out.to_path_buf(),
         source: e,
