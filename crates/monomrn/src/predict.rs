@@ -102,9 +102,9 @@ impl PredictionFiles {
 /// are not in `out` yet, `batch_size` frames at a time; `progress(done, total)` after each batch.
 ///
 /// # Errors
-/// [`PredictError::NotAFolder`]; [`PredictError::Claim`] when `out` cannot be created or another process holds it; [`PredictError::Batch`]
-/// when the dataset's frames do not fit the model. Unreadable frames and failed writes are
-/// [`PredictSummary::failed`].
+/// [`PredictError::NotAFolder`]; [`PredictError::Claim`] when `out` cannot be created or another process
+/// holds it; [`PredictError::Batch`] when the dataset's frames do not fit the model. Unreadable frames and
+/// failed writes are [`PredictSummary::failed`].
 pub fn predict(
     model: &MonoMrn,
     dataset: &SscDataset,
@@ -147,7 +147,7 @@ pub fn predict(
                 Ok(s) => samples.push(s),
                 Err(e) => summary.failed.push(FailedFrame {
                     name: dataset.sample_name(i),
-                    error: anyhow_chain(&e),
+                    error: one_line(&e),
                 }),
             }
         }
@@ -185,7 +185,7 @@ pub fn predict(
 }
 
 /// An error and its causes on one line (`a: b: c`), as the command line prints them.
-fn anyhow_chain(e: &dyn std::error::Error) -> String {
+fn one_line(e: &dyn std::error::Error) -> String {
     let mut text = e.to_string();
     let mut cause = e.source();
     while let Some(c) = cause {
@@ -239,11 +239,11 @@ fn write_frame(
                 .iter()
                 .map(|&c| kitti_learning_map_inv(c).unwrap_or(0))
                 .collect();
-            ssc_core::kitti::write_label(&files.labels, &raw).map_err(|e| anyhow_chain(&e))
+            ssc_core::kitti::write_label(&files.labels, &raw).map_err(|e| one_line(&e))
         }
         DatasetKind::Nyu => {
             ssc_core::npy::write_npy(&files.labels, &camera.eval_grid.dims, predicted)
-                .map_err(|e| anyhow_chain(&e))
+                .map_err(|e| one_line(&e))
         }
     }
 }
