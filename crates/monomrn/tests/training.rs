@@ -336,6 +336,23 @@ fn a_run_that_fails_before_its_first_checkpoint_leaves_nothing() {
     assert!(err.to_string().contains(".bin"), "{err}");
     let left: Vec<_> = std::fs::read_dir(root.path()).unwrap().collect();
     assert!(left.is_empty(), "{left:?}");
+    // A config kept in the run directory (`--config RUN/config.toml`) is the user's file: it stays.
+    std::fs::write(
+        root.path().join(RUN_CONFIG),
+        tiny_config(1).to_toml_string(),
+    )
+    .unwrap();
+    train(
+        &tiny_config(1),
+        &options(data.path(), root.path()),
+        &mut NoEvents,
+    )
+    .unwrap_err();
+    let left: Vec<_> = std::fs::read_dir(root.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(left, vec![std::ffi::OsString::from(RUN_CONFIG)]);
 }
 
 /// A wall-time budget too short for any step still makes one, so that the run ends with a checkpoint to

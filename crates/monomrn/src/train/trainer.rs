@@ -316,12 +316,25 @@ pub struct Trainer<'a> {
     fresh: Option<FreshRun>,
 }
 
-/// What a fresh start created in the run directory, besides its files.
-#[derive(Debug, Clone, Copy)]
+/// What a fresh start created in the run directory.
+#[derive(Debug, Clone)]
 struct FreshRun {
     /// The run directory itself did not exist before.
     created_dir: bool,
+    /// The run files that were not there before the start (a file that was, such as a `config.toml` passed
+    /// as `--config` from inside `--out`, is never removed).
+    new_files: Vec<&'static str>,
 }
+
+/// Every file a run writes into its directory, the lock aside.
+const RUN_FILES: [&str; 6] = [
+    RUN_CONFIG,
+    RUN_INFO,
+    METRICS_LOG,
+    PLOT_FILE,
+    BEST_CHECKPOINT,
+    LATEST_CHECKPOINT,
+];
 
 /// What `start` and `resume` establish differently: the claim on the directory, the weights, the optimizer,
 /// the position and the log.
@@ -401,6 +414,10 @@ impl<'a> Trainer<'a> {
         if latest_path.exists() {
             return Err(TrainError::RunExists { path: latest_path });
         }
+        let new_files = RUN_FILES
+            .into_iter()
+            .filter(|name| !run_dir.join(name).exists())
+            .collect();
         let config_toml = config.to_toml_string();
         write_run_files(run_dir, config, &config_toml, options)?;
         let header = CheckpointHeader {
@@ -409,7 +426,10 @@ impl<'a> Trainer<'a> {
             ..CheckpointHeader::default()
         };
         let state = RunState {
-            fresh: Some(FreshRun { created_dir }),
+            fresh: Some(FreshRun {
+                created_dir,
+                new_files,
+            }),
             lock,
             model,
             optim: build_optimizer(config),
@@ -696,21 +716,18 @@ impl<'a> Trainer<'a> {
     }
 
     /// After a failure: a fresh run that never wrote a checkpoint cannot be resumed, so the files its start
-    /// wrote are removed, and the run directory too when the start created it (and nothing else is in it).
+    /// created are removed (not one that was there before), and the run directory too when the start created
+    /// it (and nothing else is in it).
     /// A run with a checkpoint is left as it is, for `--resume`.
     pub fn abandon(self) {
-        let Some(fresh) = self.fresh else { return };
+        let Some(fresh) = self.fresh.clone() else {
+            return;
+        };
         let run_dir = self.options.run_dir.clone();
         if run_dir.join(LATEST_CHECKPOINT).exists() {
             return;
         }
-        for name in [
-            RUN_CONFIG,
-            RUN_INFO,
-            METRICS_LOG,
-            PLOT_FILE,
-            BEST_CHECKPOINT,
-        ] {
+        for name in &fresh.new_files {
             let _ = std::fs::remove_file(run_dir.join(name));
         }
         drop(self); // releases the claim on the directory
