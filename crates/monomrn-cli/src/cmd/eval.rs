@@ -57,7 +57,7 @@ pub struct Args {
     pub oracle_mask: bool,
 }
 
-/// What `eval` and `robustness` score: a checkpoint on one split of a dataset.
+/// What `eval`, `robustness` and `predict` run: a checkpoint on one split of a dataset.
 #[derive(clap::Args)]
 pub struct EvalInput {
     /// A run directory or a .ckpt file.
@@ -66,13 +66,13 @@ pub struct EvalInput {
     /// Dataset root.
     #[arg(long)]
     pub data: PathBuf,
-    /// Split to score.
+    /// Split to run on.
     #[arg(long, value_enum, default_value_t = SplitArg::Test)]
     pub split: SplitArg,
     /// Samples per forward pass (default: the config's train.batch_size).
     #[arg(long, value_parser = super::parse::at_least_one)]
     pub batch_size: Option<usize>,
-    /// Score only the first N scenes.
+    /// Use only the first N scenes of the split.
     #[arg(long, value_parser = super::parse::at_least_one)]
     pub max_samples: Option<usize>,
 }
