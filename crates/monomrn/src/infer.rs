@@ -43,7 +43,7 @@ mod scene;
 pub use fit::{ImageFit, apply_fit_depth, apply_fit_rgb, fit_image, median_depth_m};
 pub use scene::{
     CameraModel, DepthAgreement, FREE_SPACE_MARGIN_VOXELS, PlacementSource, SCENE_FORMAT,
-    SceneDescription, carve_free_space, depth_agreement, seen_free,
+    SceneDescription, SensorView,
 };
 
 use crate::train::{Checkpoint, CheckpointError, CheckpointHeader, argmax_labels};

@@ -14,7 +14,7 @@ use std::path::{Path, PathBuf};
 use burn::prelude::*;
 use serde::Serialize;
 use ssc_core::grid::KITTI_DIMS;
-use ssc_core::labels::{LabelSet, kitti_learning_map_inv};
+use ssc_core::labels::LabelSet;
 
 use crate::config::DatasetKind;
 use crate::data::{HostBatch, Sample, SscDataset};
@@ -220,12 +220,11 @@ fn write_frame(
         intrinsics: camera.model_intrinsics,
     };
     let scene = SceneDescription::new(&placement, &fit, label_set);
-    let mut json = serde_json::to_string_pretty(&scene).map_err(|e| e.to_string())?;
-    json.push('\n');
     for dir in [&files.scene, &files.labels].map(|p| p.parent().unwrap_or(Path::new("."))) {
         std::fs::create_dir_all(dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
     }
-    ssc_core::npy::write_atomic(&files.scene, json.as_bytes())
+    scene
+        .write(&files.scene)
         .map_err(|e| format!("writing {}: {e}", files.scene.display()))?;
     match kind {
         DatasetKind::Kitti => {
@@ -235,11 +234,8 @@ fn write_frame(
                     camera.eval_grid.dims
                 ));
             }
-            let raw: Vec<u16> = predicted
-                .iter()
-                .map(|&c| kitti_learning_map_inv(c).unwrap_or(0))
-                .collect();
-            ssc_core::kitti::write_label(&files.labels, &raw).map_err(|e| one_line(&e))
+            ssc_core::kitti::write_prediction_label(&files.labels, predicted)
+                .map_err(|e| one_line(&e))
         }
         DatasetKind::Nyu => {
             ssc_core::npy::write_npy(&files.labels, &camera.eval_grid.dims, predicted)

@@ -27,7 +27,8 @@ pub use plot::write_plot;
 pub use schedule::PolyLr;
 pub use trainer::{
     BEST_CHECKPOINT, BURN_VERSION, EpochEnd, LATEST_CHECKPOINT, METRICS_LOG, PLOT_FILE, RUN_CONFIG,
-    RUN_INFO, RunInfo, TimeBudget, TrainOptions, TrainSummary, Trainer, parameter_values, train,
+    RUN_FILES, RUN_INFO, RunInfo, TimeBudget, TrainOptions, TrainSummary, Trainer,
+    parameter_values, train,
 };
 
 use std::path::PathBuf;

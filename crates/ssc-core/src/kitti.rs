@@ -28,7 +28,7 @@
 use std::path::{Path, PathBuf};
 
 use crate::camera::{Intrinsics, matmul_4x4};
-use crate::labels::{kitti_remap_id, kitti_remap_lut};
+use crate::labels::{kitti_learning_map_inv, kitti_remap_id, kitti_remap_lut};
 use crate::npy::{files_with_extensions, write_atomic};
 
 /// MonoScene's image crop `[:370, :1220]`, as (width, height).
@@ -169,6 +169,19 @@ pub fn read_label(path: &Path, voxels: usize) -> Result<Vec<u16>, KittiError> {
         .collect())
 }
 
+/// Writes predicted class ids (`0..20`) as a SemanticKITTI submission `.label`: each mapped back to its raw id
+/// through `learning_map_inv` (an id outside the classes becomes 0, unlabeled), u16 LE, atomically.
+///
+/// # Errors
+/// I/O.
+pub fn write_prediction_label(path: &Path, classes: &[u8]) -> Result<(), KittiError> {
+    let raw: Vec<u16> = classes
+        .iter()
+        .map(|&c| kitti_learning_map_inv(c).unwrap_or(0))
+        .collect();
+    write_label(path, &raw)
+}
+
 /// Writes a `.label` file (u16 LE) atomically.
 ///
 /// # Errors
@@ -217,12 +230,25 @@ pub fn read_target(label_path: &Path) -> Result<Vec<u8>, KittiError> {
 /// # Errors
 /// [`KittiError::Io`] naming the `voxels` folder.
 pub fn frames(sequence_dir: &Path) -> Result<Vec<String>, KittiError> {
-    let dir = sequence_dir.join("voxels");
-    let bins = files_with_extensions(&dir, &["bin"]).map_err(|source| KittiError::Io {
-        path: dir.clone(),
+    stems(&sequence_dir.join("voxels"), "bin")
+}
+
+/// The frame ids of `sequence_dir/image_2/*.png`, sorted: every frame of a sequence, the test sequences
+/// 11-21 (which have no voxel labels) included.
+///
+/// # Errors
+/// [`KittiError::Io`] naming the `image_2` folder.
+pub fn image_frames(sequence_dir: &Path) -> Result<Vec<String>, KittiError> {
+    stems(&sequence_dir.join("image_2"), "png")
+}
+
+/// The stems of the `.extension` files in `dir`, sorted.
+fn stems(dir: &Path, extension: &str) -> Result<Vec<String>, KittiError> {
+    let files = files_with_extensions(dir, &[extension]).map_err(|source| KittiError::Io {
+        path: dir.to_path_buf(),
         source,
     })?;
-    Ok(bins.into_iter().map(|(stem, _)| stem).collect())
+    Ok(files.into_iter().map(|(stem, _)| stem).collect())
 }
 
 /// The two matrices of `calib.txt` that MonoScene uses.

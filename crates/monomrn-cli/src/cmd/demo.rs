@@ -13,7 +13,7 @@ use std::time::Instant;
 use anyhow::Context;
 use monomrn::config::DatasetKind;
 use monomrn::infer::{
-    CameraPlacement, PlacementSource, SceneDescription, prepare_input, run_inference,
+    CameraPlacement, PlacementSource, SceneDescription, SensorView, prepare_input, run_inference,
 };
 use monomrn::train::load_checkpoint;
 use ssc_core::depth::DepthMap;
@@ -147,7 +147,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.out.join(INPUT_PNG).display()
     );
     print_scores(&config, &prediction, &target)?;
-    print_agreement(&AgreementReport::new(&scene, &prediction, &depth));
+    print_agreement(&AgreementReport::new(
+        &SensorView::new(&scene, &depth),
+        &prediction,
+    ));
     print_masks(&config, &prediction, Some(&target))?;
     print_report(
         &[

@@ -13,13 +13,12 @@ use monomrn::config::{DatasetKind, MonoMrnConfig};
 use monomrn::infer::DepthAgreement;
 use monomrn::infer::{
     CameraPlacement, DepthFormat, PlacementSource, Prediction, PreparedInput, SceneDescription,
-    carve_free_space, default_placement, depth_agreement, prepare_input, read_depth, read_pose,
-    run_inference, seen_free,
+    SensorView, default_placement, prepare_input, read_depth, read_pose, run_inference,
 };
 use monomrn::loss::GridOccupancy;
 use monomrn::train::load_checkpoint;
 use ssc_core::camera::Intrinsics;
-use ssc_core::labels::{LabelSet, kitti_learning_map_inv};
+use ssc_core::labels::LabelSet;
 use ssc_core::metrics::{MetricReport, SscMetrics};
 use ssc_export::{ExportCamera, SceneExport, write_scene};
 
@@ -205,9 +204,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let title = format!("monomrn infer: {}", args.image.display());
     let scene = SceneDescription::new(&input.placement, &input.fit, &label_set(&config));
     let agreement = depth.as_ref().map(|d| {
-        let mut a = AgreementReport::new(&scene, &prediction, d);
+        let view = SensorView::new(&scene, d);
+        let mut a = AgreementReport::new(&view, &prediction);
         if args.free_space == FreeSpace::Carve {
-            a.carve(&scene, &mut prediction.final_labels, d);
+            a.carve(&view, &mut prediction.final_labels);
         }
         a
     });
@@ -275,29 +275,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 impl AgreementReport {
-    /// The network's coarse and final outputs against `depth` (the image's, as given); nothing carved.
-    pub fn new(
-        scene: &SceneDescription,
-        prediction: &Prediction,
-        depth: &ssc_core::depth::DepthMap,
-    ) -> Self {
+    /// The network's coarse and final outputs against the depth map's `view`; nothing carved.
+    pub fn new(view: &SensorView, prediction: &Prediction) -> Self {
         Self {
-            coarse: depth_agreement(scene, &prediction.coarse_labels, depth),
-            r#final: depth_agreement(scene, &prediction.final_labels, depth),
+            coarse: view.agreement(&prediction.coarse_labels),
+            r#final: view.agreement(&prediction.final_labels),
             carved: None,
             carved_voxels: 0,
         }
     }
 
-    /// Empties the voxels of `labels` (the final output) that `depth` sees as free, and scores the result.
-    fn carve(
-        &mut self,
-        scene: &SceneDescription,
-        labels: &mut [u8],
-        depth: &ssc_core::depth::DepthMap,
-    ) {
-        self.carved_voxels = carve_free_space(labels, &seen_free(scene, depth));
-        self.carved = Some(depth_agreement(scene, labels, depth));
+    /// Empties the voxels of `labels` (the final output) that the depth map sees as free, and scores the
+    /// result.
+    fn carve(&mut self, view: &SensorView, labels: &mut [u8]) {
+        self.carved_voxels = view.carve(labels);
+        self.carved = Some(view.agreement(labels));
     }
 }
 
@@ -454,17 +446,15 @@ pub fn write_outputs(
     let npy = ssc_core::npy::encode_npy(&npy_path, &grid.dims, &prediction.final_labels)?;
     std::fs::write(&npy_path, npy).with_context(|| format!("writing {}", npy_path.display()))?;
     if config.dataset.kind == DatasetKind::Kitti && grid.dims == ssc_core::grid::KITTI_DIMS {
-        let raw: Vec<u16> = prediction
-            .final_labels
-            .iter()
-            .map(|&c| kitti_learning_map_inv(c).unwrap_or(0))
-            .collect();
-        ssc_core::kitti::write_label(&stage.join(PREDICTION_LABEL), &raw)?;
+        ssc_core::kitti::write_prediction_label(
+            &stage.join(PREDICTION_LABEL),
+            &prediction.final_labels,
+        )?;
     }
-    let mut json = serde_json::to_string_pretty(scene).context("serialising scene.json")?;
-    json.push('\n');
-    std::fs::write(stage.join(SCENE_JSON), json)
-        .with_context(|| format!("writing {}", stage.join(SCENE_JSON).display()))?;
+    let scene_path = stage.join(SCENE_JSON);
+    scene
+        .write(&scene_path)
+        .with_context(|| format!("writing {}", scene_path.display()))?;
     let png_path = stage.join(INPUT_PNG);
     input
         .image_rgb

@@ -27,23 +27,22 @@ pub mod parse {
         }
     }
 
+    /// A count of 1 to `max` `unit`s.
+    fn one_to(s: &str, max: usize, unit: &str) -> Result<usize, String> {
+        match at_least_one(s) {
+            Ok(n) if n <= max => Ok(n),
+            _ => Err(format!("expected 1 to {max} {unit}, got {s}")),
+        }
+    }
+
     /// A thread count: 1 to 1024 (more would spend seconds creating threads before failing).
     pub fn threads(s: &str) -> Result<usize, String> {
-        match at_least_one(s) {
-            Ok(n) if n <= 1024 => Ok(n),
-            _ => Err(format!("expected 1 to 1024 threads, got {s}")),
-        }
+        one_to(s, 1024, "threads")
     }
 
     /// An epoch count: 1 to [`monomrn::config::MAX_EPOCHS`].
     pub fn epochs(s: &str) -> Result<usize, String> {
-        match at_least_one(s) {
-            Ok(n) if n <= monomrn::config::MAX_EPOCHS => Ok(n),
-            _ => Err(format!(
-                "expected 1 to {} epochs, got {s}",
-                monomrn::config::MAX_EPOCHS
-            )),
-        }
+        one_to(s, monomrn::config::MAX_EPOCHS, "epochs")
     }
 
     /// A positive, finite number of minutes.

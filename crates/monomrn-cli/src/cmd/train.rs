@@ -69,15 +69,7 @@ pub struct Args {
 
 /// Runs `monomrn train`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let run_files = [
-        monomrn::train::LATEST_CHECKPOINT,
-        monomrn::train::BEST_CHECKPOINT,
-        monomrn::train::METRICS_LOG,
-        monomrn::train::RUN_CONFIG,
-        monomrn::train::RUN_INFO,
-        monomrn::train::PLOT_FILE,
-    ]
-    .map(|name| args.out.join(name));
+    let run_files = monomrn::train::RUN_FILES.map(|name| args.out.join(name));
     let mut inputs: Vec<(&str, &Path)> = vec![("the config", &args.config)];
     inputs.extend(run_files.iter().map(|p| ("a file of the run", p.as_path())));
     crate::output::refuse_overwriting_inputs("--json", args.json.as_deref(), &inputs)?;

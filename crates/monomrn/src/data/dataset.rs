@@ -286,22 +286,17 @@ impl SscDataset {
                     Split::Benchmark => &KITTI_BENCHMARK_SEQUENCES,
                 };
                 let mut items = Vec::new();
+                // The benchmark's sequences have images but no voxel labels to list frames by.
+                let (listed, frames): (&str, fn(&Path) -> Result<_, _>) = match split {
+                    Split::Benchmark => ("image_2", kitti::image_frames),
+                    _ => ("voxels", kitti::frames),
+                };
                 for seq in names {
                     let sequence_dir = sequences.join(seq);
-                    let listed = if split == Split::Benchmark {
-                        sequence_dir.join("image_2")
-                    } else {
-                        sequence_dir.join("voxels")
-                    };
-                    if !listed.is_dir() {
+                    if !sequence_dir.join(listed).is_dir() {
                         continue;
                     }
-                    let frames = if split == Split::Benchmark {
-                        image_frames(&listed)?
-                    } else {
-                        kitti::frames(&sequence_dir)?
-                    };
-                    for frame in frames {
+                    for frame in frames(&sequence_dir)? {
                         items.push(Item::Kitti {
                             sequence_dir: sequence_dir.clone(),
                             frame,
@@ -600,17 +595,6 @@ fn kitti_name(sequence_dir: &Path, frame: &str) -> String {
         .and_then(|s| s.to_str())
         .unwrap_or("");
     format!("{sequence}/{frame}")
-}
-
-/// The stems of the `.png` images in a KITTI `image_2` folder, sorted.
-fn image_frames(dir: &Path) -> Result<Vec<String>, DataError> {
-    let pngs = ssc_core::npy::files_with_extensions(dir, &["png"]).map_err(|source| {
-        kitti::KittiError::Io {
-            path: dir.to_path_buf(),
-            source,
-        }
-    })?;
-    Ok(pngs.into_iter().map(|(stem, _)| stem).collect())
 }
 
 /// What a reader produces before resizing and augmentation.

@@ -1,12 +1,14 @@
 //! Where a predicted grid sits, and how well it agrees with a depth sensor.
 //!
 //! [`SceneDescription`] is `scene.json`, written beside every `prediction.npy`: a user can put the labels back
-//! into the camera frame (or a point cloud, or a robot's map) from it alone. [`depth_agreement`] scores a label
-//! grid against a depth map of the same camera: a prediction that fills space the sensor sees through, or
+//! into the camera frame (or a point cloud, or a robot's map) from it alone. [`SensorView`] scores a label grid
+//! against a depth map of the same camera: a prediction that fills space the sensor sees through, or
 //! leaves empty the surfaces it sees, is wrong there whatever the ground truth says.
 
+use std::path::Path;
+
 use serde::{Deserialize, Serialize};
-use ssc_core::camera::Intrinsics;
+use ssc_core::camera::{Intrinsics, matmul_4x4, transform_point};
 use ssc_core::depth::DepthMap;
 use ssc_core::labels::LabelSet;
 
@@ -59,13 +61,14 @@ impl CameraModel {
         }
     }
 
-    /// `(u, v, z)`: the pixel coordinates of a camera-frame point and its depth along the optical axis.
-    pub fn project(&self, p: [f64; 3]) -> (f64, f64, f64) {
-        (
-            self.fx * p[0] / p[2] + self.cx,
-            self.fy * p[1] / p[2] + self.cy,
-            p[2],
-        )
+    /// Its focal lengths and principal point as [`Intrinsics`].
+    pub fn intrinsics(&self) -> Intrinsics {
+        Intrinsics {
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+        }
     }
 }
 
@@ -120,7 +123,7 @@ impl SceneDescription {
             format: SCENE_FORMAT.to_string(),
             dims: grid.dims,
             voxel_size_m: s,
-            camera_from_voxel: matmul(&placement.cam_from_world, &world_from_voxel),
+            camera_from_voxel: matmul_4x4(&placement.cam_from_world, &world_from_voxel),
             world_from_voxel,
             world_from_camera,
             camera_placement: placement.source,
@@ -139,8 +142,17 @@ impl SceneDescription {
 
     /// The camera-frame centre of voxel `idx`.
     pub fn voxel_center_in_camera(&self, idx: [usize; 3]) -> [f64; 3] {
-        let m = &self.camera_from_voxel;
-        std::array::from_fn(|r| m[r][3] + (0..3).map(|c| m[r][c] * idx[c] as f64).sum::<f64>())
+        transform_point(&self.camera_from_voxel, idx.map(|i| i as f64))
+    }
+
+    /// Writes the description as pretty JSON to `path`, atomically.
+    ///
+    /// # Errors
+    /// The I/O error.
+    pub fn write(&self, path: &Path) -> std::io::Result<()> {
+        let mut json = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
+        json.push('\n');
+        ssc_core::npy::write_atomic(path, json.as_bytes())
     }
 }
 
@@ -148,10 +160,6 @@ impl SceneDescription {
 /// and file headers as decimals.
 fn decimal(x: f32) -> f64 {
     x.to_string().parse().unwrap_or(f64::from(x))
-}
-
-fn matmul(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> [[f64; 4]; 4] {
-    std::array::from_fn(|r| std::array::from_fn(|c| (0..4).map(|k| a[r][k] * b[k][c]).sum()))
 }
 
 /// How a label grid agrees with a depth map of the input image's camera.
@@ -168,117 +176,123 @@ pub struct DepthAgreement {
     pub surface_hits: f64,
 }
 
-/// Which voxels of `scene`'s grid `depth` (a depth map of the input image as given: z-depth in metres, 0 =
-/// none) sees as free: the centre projects onto a pixel with a depth and lies more than
-/// [`FREE_SPACE_MARGIN_VOXELS`] in front of it. Pixel `(u, v)` is centred on those integer coordinates
-/// (OpenCV's convention, and vox2pix's rounding). C order, like the labels.
-///
-/// # Panics
-/// If `depth` is not the image camera's size.
-pub fn seen_free(scene: &SceneDescription, depth: &DepthMap) -> Vec<bool> {
-    let cam = &scene.image_camera;
-    assert_eq!([depth.width, depth.height], cam.size, "depth map size");
-    let [d0, d1, d2] = scene.dims;
-    let margin = FREE_SPACE_MARGIN_VOXELS * scene.voxel_size_m;
-    let mut free = vec![false; d0 * d1 * d2];
-    for i in 0..d0 {
-        for j in 0..d1 {
-            for k in 0..d2 {
-                let p = scene.voxel_center_in_camera([i, j, k]);
-                if p[2] <= 0.0 {
-                    continue;
-                }
-                let (u, v, z) = cam.project(p);
-                let (u, v) = (u.round(), v.round());
-                if !(u >= 0.0 && v >= 0.0 && u < cam.size[0] as f64 && v < cam.size[1] as f64) {
-                    continue;
-                }
-                let d = f64::from(depth.depth_m[v as usize * depth.width + u as usize]);
-                free[(i * d1 + j) * d2 + k] = d > 0.0 && z < d - margin;
-            }
-        }
-    }
-    free
+/// What a depth map of the input image (as given: z-depth in metres, 0 = none) says about `scene`'s grid,
+/// worked out once and then applied to any label grid: the voxels it sees as free, and the voxel each of its
+/// pixels lands in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SensorView {
+    /// Per voxel (C order, like the labels): the centre projects onto a pixel with a depth and lies more than
+    /// [`FREE_SPACE_MARGIN_VOXELS`] in front of it.
+    free: Vec<bool>,
+    /// For every depth pixel whose back-projected point falls inside the grid, the flat index of the voxel
+    /// it lies in.
+    surface: Vec<usize>,
 }
 
-/// Sets every voxel in `free` to empty (label 0): what a depth sensor sees through holds nothing, whatever
-/// the network guessed. Returns how many voxels changed.
-///
-/// # Panics
-/// If the lengths differ.
-pub fn carve_free_space(labels: &mut [u8], free: &[bool]) -> usize {
-    assert_eq!(labels.len(), free.len(), "labels and free-space mask");
-    let mut carved = 0;
-    for (l, &f) in labels.iter_mut().zip(free) {
-        if f && *l != 0 {
-            *l = 0;
-            carved += 1;
+impl SensorView {
+    /// The view of `depth` on `scene`'s grid. Pixel `(u, v)` is centred on those integer coordinates
+    /// (OpenCV's convention, and vox2pix's rounding).
+    ///
+    /// # Panics
+    /// If `depth` is not the image camera's size.
+    pub fn new(scene: &SceneDescription, depth: &DepthMap) -> Self {
+        let cam = &scene.image_camera;
+        assert_eq!([depth.width, depth.height], cam.size, "depth map size");
+        let k = cam.intrinsics();
+        let [d0, d1, d2] = scene.dims;
+        let flat = |idx: [usize; 3]| (idx[0] * d1 + idx[1]) * d2 + idx[2];
+        let margin = FREE_SPACE_MARGIN_VOXELS * scene.voxel_size_m;
+        let depth_at = |u: f64, v: f64| {
+            let (u, v) = (u.round(), v.round());
+            (u >= 0.0 && v >= 0.0 && u < cam.size[0] as f64 && v < cam.size[1] as f64)
+                .then(|| f64::from(depth.depth_m[v as usize * depth.width + u as usize]))
+        };
+        let mut free = vec![false; d0 * d1 * d2];
+        for i in 0..d0 {
+            for j in 0..d1 {
+                for k2 in 0..d2 {
+                    let p = scene.voxel_center_in_camera([i, j, k2]);
+                    let Some([u, v]) = k.project(p) else { continue };
+                    if let Some(d) = depth_at(u, v) {
+                        free[flat([i, j, k2])] = d > 0.0 && p[2] < d - margin;
+                    }
+                }
+            }
         }
+        let voxel_from_camera = ssc_core::camera::inverse_4x4(&scene.camera_from_voxel)
+            .expect("camera_from_voxel is a scaled rigid transform");
+        let mut surface = Vec::new();
+        for v in 0..depth.height {
+            for u in 0..depth.width {
+                let z = f64::from(depth.depth_m[v * depth.width + u]);
+                if z <= 0.0 {
+                    continue;
+                }
+                // Voxel coordinates of the point; the voxel whose centre is nearest is the one it lies in.
+                let q = transform_point(&voxel_from_camera, k.unproject([u as f64, v as f64], z));
+                let mut idx = [0; 3];
+                let inside = (0..3).all(|a| {
+                    let r = q[a].round();
+                    idx[a] = r as usize;
+                    r >= 0.0 && r < scene.dims[a] as f64
+                });
+                if inside {
+                    surface.push(flat(idx));
+                }
+            }
+        }
+        Self { free, surface }
     }
-    carved
-}
 
-/// Scores `labels` (on `scene`'s grid; 1..=254 occupied, 0 empty, 255 unknown) against `depth`, a depth map of
-/// the input image as given: the free space it sees ([`seen_free`]) and the surfaces it sees (each depth
-/// pixel's back-projected point).
-///
-/// # Panics
-/// If `depth` is not the image camera's size or `labels` not the grid's.
-pub fn depth_agreement(
-    scene: &SceneDescription,
-    labels: &[u8],
-    depth: &DepthMap,
-) -> DepthAgreement {
-    let cam = &scene.image_camera;
-    let [d0, d1, d2] = scene.dims;
-    assert_eq!(labels.len(), d0 * d1 * d2, "labels of the grid");
-    let occupied = |l: u8| l != 0 && l != 255;
-    let free_mask = seen_free(scene, depth);
-    let free = free_mask.iter().filter(|&&f| f).count();
-    let violations = free_mask
-        .iter()
-        .zip(labels)
-        .filter(|&(&f, &l)| f && occupied(l))
-        .count();
-    let voxel_from_camera = ssc_core::camera::inverse_4x4(&scene.camera_from_voxel)
-        .expect("camera_from_voxel is a scaled rigid transform");
-    let (mut pixels, mut hits) = (0usize, 0usize);
-    for v in 0..depth.height {
-        for u in 0..depth.width {
-            let z = f64::from(depth.depth_m[v * depth.width + u]);
-            if z <= 0.0 {
-                continue;
-            }
-            let p = [
-                (u as f64 - cam.cx) * z / cam.fx,
-                (v as f64 - cam.cy) * z / cam.fy,
-                z,
-            ];
-            // Voxel coordinates of the point; the voxel whose centre is nearest is the one it lies in.
-            let q: [f64; 3] = std::array::from_fn(|r| {
-                let m = &voxel_from_camera[r];
-                m[3] + m[0] * p[0] + m[1] * p[1] + m[2] * p[2]
-            });
-            let idx: Option<Vec<usize>> = q
-                .iter()
-                .zip(scene.dims)
-                .map(|(&c, n)| {
-                    let r = c.round();
-                    (r >= 0.0 && r < n as f64).then_some(r as usize)
-                })
-                .collect();
-            if let Some(idx) = idx {
-                pixels += 1;
-                hits += usize::from(occupied(labels[(idx[0] * d1 + idx[1]) * d2 + idx[2]]));
-            }
+    /// Which voxels the depth map sees as free (C order).
+    pub fn seen_free(&self) -> &[bool] {
+        &self.free
+    }
+
+    /// Scores `labels` (1..=254 occupied, 0 empty, 255 unknown): the free space the depth map sees and the
+    /// surfaces it sees.
+    ///
+    /// # Panics
+    /// If `labels` is not the grid's size.
+    pub fn agreement(&self, labels: &[u8]) -> DepthAgreement {
+        assert_eq!(labels.len(), self.free.len(), "labels of the grid");
+        let occupied = |l: u8| l != 0 && l != 255;
+        let free = self.free.iter().filter(|&&f| f).count();
+        let violations = self
+            .free
+            .iter()
+            .zip(labels)
+            .filter(|&(&f, &l)| f && occupied(l))
+            .count();
+        let hits = self
+            .surface
+            .iter()
+            .filter(|&&i| occupied(labels[i]))
+            .count();
+        let share = |n: usize, of: usize| if of == 0 { 0.0 } else { n as f64 / of as f64 };
+        DepthAgreement {
+            seen_free_voxels: free,
+            free_space_violations: share(violations, free),
+            surface_pixels: self.surface.len(),
+            surface_hits: share(hits, self.surface.len()),
         }
     }
-    let share = |n: usize, of: usize| if of == 0 { 0.0 } else { n as f64 / of as f64 };
-    DepthAgreement {
-        seen_free_voxels: free,
-        free_space_violations: share(violations, free),
-        surface_pixels: pixels,
-        surface_hits: share(hits, pixels),
+
+    /// Sets every voxel the depth map sees as free to empty (label 0): what a depth sensor sees through holds
+    /// nothing, whatever the network guessed. Returns how many voxels changed.
+    ///
+    /// # Panics
+    /// If `labels` is not the grid's size.
+    pub fn carve(&self, labels: &mut [u8]) -> usize {
+        assert_eq!(labels.len(), self.free.len(), "labels and free-space mask");
+        let mut carved = 0;
+        for (l, &f) in labels.iter_mut().zip(&self.free) {
+            if f && *l != 0 {
+                *l = 0;
+                carved += 1;
+            }
+        }
+        carved
     }
 }
 
@@ -369,11 +383,11 @@ mod tests {
         let sample = ssc_synth::dataset::nyu_sample(5, 0, 0.25);
         let (target, _) = ssc_core::nyu::targets(&sample.volume).unwrap();
         let depth = DepthMap::new(160, 120, sample.view.depth_m.clone()).unwrap();
-        let synth = depth_agreement(
+        let synth = SensorView::new(
             &nyu_scene(&sample.volume, [160, 120], AxisOrder::XZY),
-            &target,
             &depth,
-        );
+        )
+        .agreement(&target);
         assert!(synth.seen_free_voxels > 1000, "{synth:?}");
         assert!(synth.free_space_violations < 0.05, "{synth:?}");
         assert!(synth.surface_hits > 0.9, "{synth:?}");
@@ -383,18 +397,12 @@ mod tests {
             ssc_core::nyu::read_bin(Path::new(&format!("{dir}/NYU0001_0000.bin"))).unwrap();
         let (target, _) = ssc_core::nyu::targets(&volume).unwrap();
         let depth = DepthMap::read_nyu_png(Path::new(&format!("{dir}/NYU0001_0000.png"))).unwrap();
-        let real = depth_agreement(
-            &nyu_scene(&volume, NYU_SIZE, AxisOrder::XZY),
-            &target,
-            &depth,
-        );
+        let real = SensorView::new(&nyu_scene(&volume, NYU_SIZE, AxisOrder::XZY), &depth)
+            .agreement(&target);
         assert!(real.free_space_violations < 0.05, "{real:?}");
         assert!(real.surface_hits > 0.6, "{real:?}");
-        let swapped = depth_agreement(
-            &nyu_scene(&volume, NYU_SIZE, AxisOrder::XYZ),
-            &target,
-            &depth,
-        );
+        let swapped = SensorView::new(&nyu_scene(&volume, NYU_SIZE, AxisOrder::XYZ), &depth)
+            .agreement(&target);
         assert!(
             swapped.surface_hits < real.surface_hits / 2.0,
             "{swapped:?} vs {real:?}"
@@ -407,12 +415,13 @@ mod tests {
         let sample = ssc_synth::dataset::nyu_sample(5, 1, 0.25);
         let scene = nyu_scene(&sample.volume, [160, 120], AxisOrder::XZY);
         let depth = DepthMap::new(160, 120, sample.view.depth_m.clone()).unwrap();
-        let free = seen_free(&scene, &depth);
+        let view = SensorView::new(&scene, &depth);
+        let free = view.seen_free();
         let mut all_wall = vec![3u8; free.len()];
-        let carved = carve_free_space(&mut all_wall, &free);
+        let carved = view.carve(&mut all_wall);
         assert_eq!(carved, free.iter().filter(|&&f| f).count());
         assert!(carved > 1000);
-        let after = depth_agreement(&scene, &all_wall, &depth);
+        let after = view.agreement(&all_wall);
         assert_eq!(after.free_space_violations, 0.0);
         assert!(after.surface_hits > 0.9, "{after:?}");
     }

@@ -38,6 +38,15 @@ pub const PLOT_FILE: &str = "plot.png";
 pub const RUN_CONFIG: &str = "config.toml";
 /// Seed, git revision, versions.
 pub const RUN_INFO: &str = "run.json";
+/// Every file a run writes into its directory, the lock aside.
+pub const RUN_FILES: [&str; 6] = [
+    RUN_CONFIG,
+    RUN_INFO,
+    METRICS_LOG,
+    PLOT_FILE,
+    BEST_CHECKPOINT,
+    LATEST_CHECKPOINT,
+];
 /// The Burn version this crate is pinned to (`burn = "=0.22.1"` in the workspace `Cargo.toml`).
 pub const BURN_VERSION: &str = "0.22.1";
 
@@ -317,7 +326,7 @@ pub struct Trainer<'a> {
 }
 
 /// What a fresh start created in the run directory.
-#[derive(Debug, Clone)]
+#[derive(Debug)]
 struct FreshRun {
     /// The run directory itself did not exist before.
     created_dir: bool,
@@ -325,16 +334,6 @@ struct FreshRun {
     /// as `--config` from inside `--out`, is never removed).
     new_files: Vec<&'static str>,
 }
-
-/// Every file a run writes into its directory, the lock aside.
-const RUN_FILES: [&str; 6] = [
-    RUN_CONFIG,
-    RUN_INFO,
-    METRICS_LOG,
-    PLOT_FILE,
-    BEST_CHECKPOINT,
-    LATEST_CHECKPOINT,
-];
 
 /// What `start` and `resume` establish differently: the claim on the directory, the weights, the optimizer,
 /// the position and the log.
@@ -719,8 +718,8 @@ impl<'a> Trainer<'a> {
     /// created are removed (not one that was there before), and the run directory too when the start created
     /// it (and nothing else is in it).
     /// A run with a checkpoint is left as it is, for `--resume`.
-    pub fn abandon(self) {
-        let Some(fresh) = self.fresh.clone() else {
+    pub fn abandon(mut self) {
+        let Some(fresh) = self.fresh.take() else {
             return;
         };
         let run_dir = self.options.run_dir.clone();
