@@ -62,6 +62,7 @@ impl Command {
             Command::Eval(args) => args.input.split.scoring_error(),
             Command::Robustness(args) => args.input.split.scoring_error(),
             Command::Ablate(args) => args.split.scoring_error(),
+            Command::Synth(args) => args.usage_error(),
             _ => None,
         }
     }

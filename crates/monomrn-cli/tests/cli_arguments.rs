@@ -99,6 +99,20 @@ fn bad_values_exit_2_naming_the_flag() {
                 .to_vec(),
             "--scenes",
         ),
+        (
+            [
+                "synth",
+                "--kind",
+                "nyu",
+                "--test-scenes",
+                "2",
+                "--out",
+                &out,
+            ]
+            .map(String::from)
+            .to_vec(),
+            "--test-scenes",
+        ),
     ];
     for (args, flag) in cases {
         let o = monomrn().args(&args).output().unwrap();

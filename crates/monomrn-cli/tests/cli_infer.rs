@@ -344,36 +344,33 @@ fn demo_runs_with_a_given_checkpoint() {
     );
 }
 
-/// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room,
-/// writes every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the
-/// printed scores pin the shipped model: its final SC IoU was 63.94 % and mIoU 17.74 % when it was committed,
-/// and the MRN must stay above the coarse stage. Its m0 is a real mask: it covers 72.6 % of the grid, and the
-/// first MRN step runs on fewer voxels than the grid holds.
-#[test]
-fn demo_runs_the_shipped_checkpoint() {
+/// A shipped demo's printed figures, in %.
+struct DemoFigures {
+    stdout: String,
+    coarse: [f64; 2],
+    fin: [f64; 2],
+    m0_coverage: f64,
+}
+
+/// Runs `monomrn demo ARGS --out DIR/d`, checks every output file is there, and reads the printed
+/// "coarse/final  SC IoU x%  ...  SSC mIoU y%" rows and m0's coverage.
+fn run_shipped_demo(args: &[&str], files: &[&str]) -> DemoFigures {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("d");
     let assert = monomrn()
         .arg("demo")
+        .args(args)
         .arg("--out")
         .arg(&out)
         .assert()
         .success();
     let stdout = String::from_utf8_lossy(&assert.get_output().stdout).into_owned();
-    for file in [
-        "input.png",
-        "prediction.npy",
-        "render.png",
-        "scene.glb",
-        "scene.ply",
-        "viewer.html",
-    ] {
+    for file in files {
         assert!(
             out.join(file).is_file(),
             "{file} missing; stdout:\n{stdout}"
         );
     }
-    // "final        SC IoU 63.94%  precision ...  SSC mIoU 17.74%"
     let percent_after = |line: &str, key: &str| -> f64 {
         let rest = &line[line.find(key).unwrap() + key.len()..];
         rest.trim_start()
@@ -387,23 +384,102 @@ fn demo_runs_the_shipped_checkpoint() {
     let row = |name: &str| {
         stdout
             .lines()
-            .find(|l| l.starts_with(name))
+            .find(|l| l.trim_start().starts_with(name))
             .unwrap_or_else(|| panic!("{stdout}"))
     };
-    let (coarse, fin) = (row("coarse"), row("final"));
-    let (final_iou, final_miou) = (percent_after(fin, "SC IoU"), percent_after(fin, "mIoU"));
+    let scores = |name: &str| {
+        let line = row(name);
+        [percent_after(line, "SC IoU"), percent_after(line, "mIoU")]
+    };
+    DemoFigures {
+        coarse: scores("coarse"),
+        fin: scores("final"),
+        m0_coverage: percent_after(row("m0 "), "coverage"),
+        stdout,
+    }
+}
+
+const DEMO_FILES: [&str; 7] = [
+    "input.png",
+    "prediction.npy",
+    "scene.json",
+    "render.png",
+    "scene.glb",
+    "scene.ply",
+    "viewer.html",
+];
+
+/// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room,
+/// writes every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the
+/// printed scores pin the shipped model: its final SC IoU was 63.94 % and mIoU 17.74 % when it was committed,
+/// and the MRN must stay above the coarse stage. Its m0 is a real mask: it covers 72.6 % of the grid, and the
+/// first MRN step runs on fewer voxels than the grid holds.
+#[test]
+fn demo_runs_the_shipped_checkpoint() {
+    let d = run_shipped_demo(&[], &DEMO_FILES);
+    let [final_iou, final_miou] = d.fin;
     assert!(
         (final_iou - 63.94).abs() < 0.5 && (final_miou - 17.74).abs() < 0.5,
-        "{stdout}"
+        "{}",
+        d.stdout
     );
-    assert!(final_miou > percent_after(coarse, "mIoU"), "{stdout}");
-    let m0 = stdout
-        .lines()
-        .find(|l| l.trim_start().starts_with("m0 "))
-        .unwrap_or_else(|| panic!("{stdout}"));
-    let coverage = percent_after(m0, "coverage");
-    assert!((coverage - 72.58).abs() < 0.5, "{m0}");
-    assert!(stdout.contains("step 1   on m0: 11758 active"), "{stdout}");
+    assert!(final_miou > d.coarse[1], "{}", d.stdout);
+    assert!((d.m0_coverage - 72.58).abs() < 0.5, "{}", d.stdout);
+    assert!(
+        d.stdout.contains("step 1   on m0: 11758 active"),
+        "{}",
+        d.stdout
+    );
+}
+
+/// `monomrn demo --dataset kitti` runs the shipped `assets/demo-kitti.ckpt` on an unseen synthetic street and
+/// writes the SemanticKITTI prediction beside the other outputs. The printed scores pin the shipped outdoor
+/// model (final SC IoU 66.18 %, mIoU 4.02 % when it was committed), and its final output beats its own
+/// coarse output (15.79 %, 0.84 %). Its m0 covers 8.1 % of the model grid.
+#[test]
+fn demo_runs_the_shipped_outdoor_checkpoint() {
+    let mut files = DEMO_FILES.to_vec();
+    files.push("prediction.label");
+    let d = run_shipped_demo(&["--dataset", "kitti"], &files);
+    assert!(
+        d.stdout
+            .contains("SemanticKITTI-style street, seed 20261214"),
+        "{}",
+        d.stdout
+    );
+    let [final_iou, final_miou] = d.fin;
+    assert!(
+        (final_iou - 66.18).abs() < 0.5 && (final_miou - 4.02).abs() < 0.5,
+        "{}",
+        d.stdout
+    );
+    assert!(
+        final_miou > d.coarse[1] && final_iou >= d.coarse[0],
+        "{}",
+        d.stdout
+    );
+    assert!((d.m0_coverage - 8.14).abs() < 0.5, "{}", d.stdout);
+}
+
+/// A checkpoint of the other kind than `--dataset` asks for is refused in one line naming it.
+#[test]
+fn demo_refuses_a_checkpoint_of_the_other_kind() {
+    let inputs = Inputs::new();
+    let out = inputs.path("demo");
+    let assert = monomrn()
+        .args(["demo", "--dataset", "kitti", "--checkpoint"])
+        .arg(inputs.path("untrained.ckpt"))
+        .arg("--out")
+        .arg(&out)
+        .assert()
+        .code(1);
+    let stderr = String::from_utf8_lossy(&assert.get_output().stderr).into_owned();
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("untrained.ckpt") && stderr.contains("NYU model"),
+        "{stderr}"
+    );
+    assert!(!out.exists());
 }
 
 /// A missing checkpoint is refused in one line naming it (never a fake result), and nothing is written.

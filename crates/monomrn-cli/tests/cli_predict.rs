@@ -124,7 +124,7 @@ fn nyu_predictions_score_as_eval_does() {
     assert!(!fresh.join("NYU0005_0000.npy").exists());
 }
 
-/// SemanticKITTI: the hidden test sequence (here a sequence 11 made of sequence 08's images, calibration and
+/// SemanticKITTI: the hidden test sequence (`synth --test-scenes`: sequence 11 with images, calibration and
 /// depth, without voxel labels) gets `sequences/11/predictions/NNNNNN.label` of exactly 256x256x32 uint16 for
 /// every image, and the scene descriptions beside, not inside, the submission folders; on the labelled
 /// validation sequence `score` equals `eval`.
@@ -134,26 +134,26 @@ fn kitti_predictions_are_a_submission() {
     let data = dir.path().join("kitti");
     let o = monomrn()
         .args([
-            "synth", "--kind", "kitti", "--scenes", "5", "--seed", "3", "--out",
+            "synth",
+            "--kind",
+            "kitti",
+            "--scenes",
+            "5",
+            "--test-scenes",
+            "2",
+            "--seed",
+            "3",
+            "--out",
         ])
         .arg(&data)
         .output()
         .unwrap();
     assert_success(&o);
     let sequences = data.join("dataset/sequences");
-    for folder in ["image_2", "image_2_depth"] {
-        let to = sequences.join("11").join(folder);
-        std::fs::create_dir_all(&to).unwrap();
-        for e in std::fs::read_dir(sequences.join("08").join(folder)).unwrap() {
-            let e = e.unwrap();
-            std::fs::copy(e.path(), to.join(e.file_name())).unwrap();
-        }
-    }
-    std::fs::copy(
-        sequences.join("08/calib.txt"),
-        sequences.join("11/calib.txt"),
-    )
-    .unwrap();
+    assert!(
+        !sequences.join("11/voxels").exists(),
+        "test frames have no labels"
+    );
 
     let c = common::tiny_kitti_config();
     let ckpt = dir.path().join("kitti.ckpt");
@@ -168,7 +168,7 @@ fn kitti_predictions_are_a_submission() {
         .unwrap()
         .map(|e| e.unwrap().path())
         .collect();
-    assert!(!frames.is_empty());
+    assert_eq!(frames.len(), 2);
     let predictions = out.join("sequences/11/predictions");
     let written: Vec<_> = std::fs::read_dir(&predictions).unwrap().collect();
     assert_eq!(

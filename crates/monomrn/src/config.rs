@@ -158,6 +158,15 @@ pub enum DatasetKind {
     Kitti,
 }
 
+impl std::fmt::Display for DatasetKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Self::Nyu => "NYU",
+            Self::Kitti => "KITTI",
+        })
+    }
+}
+
 /// `[dataset]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -4,20 +4,24 @@
 //! Every formula follows docs/data-formats.md §1c (MonoScene `ssc_loss.py`, `MonoScene.step`, commit f52bbb18) and is
 //! checked against the reference vectors `fixtures/reference/loss_*.json` and `kitti_frustum_loss.json`.
 //!
-//! Labels are prepared once per batch on the host ([`SscTarget`]): the one-hot encoding, the validity mask
-//! (label != 255) and the per-class voxel counts. The counts are constants of the loss (they carry no gradient),
-//! so the guards of the reference code ("only classes present in the batch") are decided on the host.
+//! Labels are prepared once per batch on the host ([`SscTarget`]): the checked labels and the per-class voxel
+//! counts. The CE and the scene-class affinity losses are functions of three per-class sums of each prediction
+//! ([`ClassStats`]), which a fused op computes on the evaluation grid from the model-grid logits. The counts
+//! are constants of the loss (they carry no gradient), so the guards of the reference code ("only classes
+//! present in the batch") are decided on the host.
 
 mod affinity;
 mod ce;
+mod class_stats;
 mod frustum;
 mod sequence;
 mod target;
 #[cfg(test)]
 mod testutil;
 
-pub use affinity::{geo_scal_loss, sem_scal_loss};
-pub use ce::ce_ssc_loss;
+pub use affinity::{geo_scal_from_stats, geo_scal_loss, sem_scal_from_stats, sem_scal_loss};
+pub use ce::{ce_from_stats, ce_ssc_loss};
+pub use class_stats::{ClassStats, LabelGrid};
 pub use frustum::{FrustumSample, FrustumTarget, frustum_proportion_loss};
 pub use sequence::{
     MaskTarget, SequenceLossConfig, SequenceLosses, mask_wbce_loss, monomrn_loss, sequence_ce_loss,

@@ -216,6 +216,21 @@ pub struct KittiSample {
     pub camera: PinholeCamera,
 }
 
+impl KittiSample {
+    /// MonoScene's target of this frame: what [`ssc_core::kitti::read_target`] reads back from the files
+    /// [`write_kitti`] writes (raw ids remapped to the 20 classes, voxels no viewpoint observed set to 255).
+    pub fn target(&self) -> Vec<u8> {
+        let lut = ssc_core::labels::kitti_remap_lut();
+        let mut target = ssc_core::labels::kitti_remap(&self.labels, &lut);
+        for (t, &invalid) in target.iter_mut().zip(&self.masks.invalid) {
+            if invalid {
+                *t = ssc_core::labels::IGNORE_LABEL;
+            }
+        }
+        target
+    }
+}
+
 /// The fixed velodyne → camera rotation of the synthetic rig: cam x = −velo y, cam y = −velo z, cam z = velo x.
 fn cam_from_velo_rotation() -> Mat3 {
     Mat3::from_cols(
@@ -280,24 +295,50 @@ pub fn kitti_location(index: u64) -> (&'static str, u64) {
     (if index % 5 == 4 { "08" } else { "00" }, 5 * index)
 }
 
+/// The sequence that test scenes go to: the first of SemanticKITTI's hidden test sequences (11-21).
+pub const KITTI_TEST_SEQUENCE: &str = "11";
+/// Test scene `j` of a seed is scene `KITTI_TEST_STREAM + j` of its streams: never one of the labelled scenes,
+/// whatever their number.
+pub const KITTI_TEST_STREAM: u64 = 1 << 32;
+
+/// Writes the camera files of a frame (`calib.txt`, `image_2/NAME.png`, `image_2_depth/NAME.png`) into
+/// `seq_dir`; returns the image path.
+fn write_kitti_camera(
+    seq_dir: &Path,
+    name: &str,
+    sample: &KittiSample,
+) -> Result<PathBuf, SynthError> {
+    for sub in ["image_2", "image_2_depth"] {
+        let d = seq_dir.join(sub);
+        std::fs::create_dir_all(&d).map_err(io_err(&d))?;
+    }
+    sample.calib.write(&seq_dir.join("calib.txt"))?;
+    let image = seq_dir.join("image_2").join(format!("{name}.png"));
+    write_image(&image, &sample.view.rgb)?;
+    depth_map(&sample.view)?
+        .write_kitti_png(&seq_dir.join("image_2_depth").join(format!("{name}.png")))?;
+    Ok(image)
+}
+
+/// Writes test scene `j` (generate it with `kitti_sample(seed, KITTI_TEST_STREAM + j, scale)`) as frame `5·j`
+/// of sequence [`KITTI_TEST_SEQUENCE`], as SemanticKITTI ships its test split: images, depth and calibration,
+/// no voxels. Returns the image path.
+pub fn write_kitti_test(root: &Path, j: u64, sample: &KittiSample) -> Result<PathBuf, SynthError> {
+    let seq_dir = root
+        .join("dataset")
+        .join("sequences")
+        .join(KITTI_TEST_SEQUENCE);
+    write_kitti_camera(&seq_dir, &format!("{:06}", 5 * j), sample)
+}
+
 /// Writes KITTI frame `index` under `root` (`dataset/sequences/XX/...`); returns the `.label` path.
 pub fn write_kitti(root: &Path, index: u64, sample: &KittiSample) -> Result<PathBuf, SynthError> {
     let (seq, frame) = kitti_location(index);
     let seq_dir = root.join("dataset").join("sequences").join(seq);
-    for sub in ["image_2", "image_2_depth", "voxels"] {
-        let d = seq_dir.join(sub);
-        std::fs::create_dir_all(&d).map_err(io_err(&d))?;
-    }
     let name = format!("{frame:06}");
-    let calib_path = seq_dir.join("calib.txt");
-    sample.calib.write(&calib_path)?;
-    write_image(
-        &seq_dir.join("image_2").join(format!("{name}.png")),
-        &sample.view.rgb,
-    )?;
-    depth_map(&sample.view)?
-        .write_kitti_png(&seq_dir.join("image_2_depth").join(format!("{name}.png")))?;
+    write_kitti_camera(&seq_dir, &name, sample)?;
     let vox = seq_dir.join("voxels");
+    std::fs::create_dir_all(&vox).map_err(io_err(&vox))?;
     let label = vox.join(format!("{name}.label"));
     write_label(&label, &sample.labels)?;
     write_bits(&vox.join(format!("{name}.invalid")), &sample.masks.invalid)?;
@@ -319,6 +360,20 @@ mod tests {
             .num_threads(threads)
             .build()
             .unwrap()
+    }
+
+    /// The in-memory target equals the one read back from the written files.
+    #[test]
+    fn kitti_target_matches_the_written_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let sample = kitti_sample(3, 0, 0.1);
+        let label = write_kitti(dir.path(), 0, &sample).unwrap();
+        let target = sample.target();
+        assert_eq!(target, ssc_core::kitti::read_target(&label).unwrap());
+        assert!(
+            target.contains(&ssc_core::labels::IGNORE_LABEL)
+                && target.iter().any(|&t| t > 0 && t < 20)
+        );
     }
 
     /// The same (seed, index) gives identical volumes, images and masks on 1 and 2 threads; another index differs.

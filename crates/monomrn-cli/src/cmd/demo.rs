@@ -1,58 +1,192 @@
-//! `monomrn demo`: the whole system on a fresh machine, no downloads. Synthesizes an indoor (NYU-style) scene
-//! with a seed that no shipped model was trained on, runs the shipped checkpoint on its rendered image and depth,
-//! writes every `monomrn infer` output plus the ground truth panels, and prints SC IoU / mIoU against the
-//! scene's own ground truth (MonoScene's protocol, [`ssc_core::metrics`]).
+//! `monomrn demo`: the whole system on a fresh machine, no downloads. Synthesizes a scene with a seed that no
+//! shipped model was trained on (an NYU-style room, or with `--dataset kitti` a SemanticKITTI-style street),
+//! runs the shipped checkpoint of that kind on its rendered image and depth, writes every `monomrn infer`
+//! output plus the ground truth panels, and prints SC IoU / mIoU against the scene's own ground truth
+//! (MonoScene's protocol, [`ssc_core::metrics`]).
 //!
-//! The shipped checkpoint is `assets/demo.ckpt` of the source tree (a few MB; it is read from the path the binary
-//! was built from, so `cargo run --release -- demo` works from any folder of the checkout). Until it exists the
-//! demo stops with a one-line error naming the missing file; it never shows an untrained result as a demo.
+//! The shipped checkpoints are `assets/demo.ckpt` (indoor) and `assets/demo-kitti.ckpt` (outdoor) of the source
+//! tree (a few MB each; read from the path the binary was built from, so `cargo run --release -- demo` works
+//! from any folder of the checkout). A missing one stops the demo with a one-line error naming the file; it
+//! never shows an untrained result as a demo.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use anyhow::Context;
-use monomrn::config::DatasetKind;
+use image::RgbImage;
+use monomrn::config::{DatasetKind, MonoMrnConfig};
 use monomrn::infer::{
     CameraPlacement, PlacementSource, SceneDescription, SensorView, prepare_input, run_inference,
 };
 use monomrn::train::load_checkpoint;
+use ssc_core::camera::Intrinsics;
 use ssc_core::depth::DepthMap;
 use ssc_core::grid::VoxelGrid;
-use ssc_synth::dataset::nyu_sample;
+use ssc_synth::dataset::{kitti_sample, nyu_sample};
 
 use super::infer::{
     AgreementReport, INPUT_PNG, label_set, print_agreement, print_files, print_masks, print_report,
     print_scores, write_outputs,
 };
 
-/// The shipped demo checkpoint, relative to the workspace root.
+/// The shipped indoor demo checkpoint, relative to the workspace root.
 pub const DEMO_CHECKPOINT: &str = "assets/demo.ckpt";
+/// The shipped outdoor demo checkpoint, relative to the workspace root.
+pub const DEMO_KITTI_CHECKPOINT: &str = "assets/demo-kitti.ckpt";
 /// The workspace root this binary was built from.
 const WORKSPACE_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
 
 /// Seed of the demo scene. Synthetic training sets come from `monomrn synth --seed S` (default 42; the docs'
-/// examples use 1); 20261214 is neither, so the demo scene is one the shipped model has never seen (scene
+/// examples use 1); 20261214 is neither, so the demo scene is one the shipped models have never seen (scene
 /// index 0 of this seed's streams; `synth::dataset::scene_rng`).
 pub const DEMO_SEED: u64 = 20_261_214;
+
+/// The kind of scene the demo synthesizes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DemoDataset {
+    /// An NYU-style room, run through `assets/demo.ckpt`.
+    Nyu,
+    /// A SemanticKITTI-style street, run through `assets/demo-kitti.ckpt`.
+    Kitti,
+}
+
+impl DemoDataset {
+    fn kind(self) -> DatasetKind {
+        match self {
+            Self::Nyu => DatasetKind::Nyu,
+            Self::Kitti => DatasetKind::Kitti,
+        }
+    }
+
+    fn of(kind: DatasetKind) -> Self {
+        match kind {
+            DatasetKind::Nyu => Self::Nyu,
+            DatasetKind::Kitti => Self::Kitti,
+        }
+    }
+
+    fn shipped_checkpoint(self) -> &'static str {
+        match self {
+            Self::Nyu => DEMO_CHECKPOINT,
+            Self::Kitti => DEMO_KITTI_CHECKPOINT,
+        }
+    }
+
+    fn default_out(self) -> &'static str {
+        match self {
+            Self::Nyu => "monomrn-demo",
+            Self::Kitti => "monomrn-demo-kitti",
+        }
+    }
+
+    fn scene_name(self) -> &'static str {
+        match self {
+            Self::Nyu => "synthetic NYU-style room",
+            Self::Kitti => "synthetic SemanticKITTI-style street",
+        }
+    }
+}
 
 /// Flags of `monomrn demo`.
 #[derive(clap::Args)]
 #[command(after_help = "Examples:\n  \
     monomrn demo\n  \
+    monomrn demo --dataset kitti\n  \
     monomrn demo --out /tmp/demo --seed 7\n\n\
-    Synthesizes an NYU-style room (seed 20261214 by default, not a training seed), runs the shipped checkpoint\n\
-    assets/demo.ckpt on its image and depth, writes prediction.npy, input.png, scene.ply, scene.glb, render.png\n\
-    (GT | prediction | difference) and viewer.html, and prints SC IoU / mIoU against the scene's ground truth.")]
+    Synthesizes an NYU-style room or, with --dataset kitti, a SemanticKITTI-style street (seed 20261214 by\n\
+    default, not a training seed), runs the shipped checkpoint assets/demo.ckpt or assets/demo-kitti.ckpt on\n\
+    its image and depth, writes prediction.npy (and prediction.label for a street), scene.json, input.png,\n\
+    scene.ply, scene.glb, render.png (GT | prediction | difference) and viewer.html, and prints SC IoU / mIoU\n\
+    against the scene's ground truth.")]
 pub struct Args {
-    /// Output folder.
-    #[arg(long, value_name = "DIR", default_value = "monomrn-demo")]
-    pub out: PathBuf,
+    /// Output folder [default: monomrn-demo, or monomrn-demo-kitti for a street].
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
     /// Seed of the synthesized scene.
     #[arg(long, default_value_t = DEMO_SEED)]
     pub seed: u64,
-    /// Use this checkpoint (file or run directory; an NYU-kind model) instead of the shipped one.
+    /// The scene to synthesize [default: nyu, or the kind of the --checkpoint given].
+    #[arg(long, value_enum)]
+    pub dataset: Option<DemoDataset>,
+    /// Use this checkpoint (file or run directory, of the --dataset's kind) instead of the shipped one.
     #[arg(long, value_name = "RUN")]
     pub checkpoint: Option<PathBuf>,
+}
+
+/// A synthesized scene as `infer` would receive it, with its ground truth on the evaluation grid.
+struct DemoScene {
+    rgb: RgbImage,
+    depth: DepthMap,
+    intrinsics: Intrinsics,
+    placement: CameraPlacement,
+    target: Vec<u8>,
+}
+
+impl DemoScene {
+    /// Scene 0 of `seed`, rendered at the size the synthetic datasets are (NYU at the model's input width).
+    fn synthesize(dataset: DemoDataset, seed: u64, config: &MonoMrnConfig) -> anyhow::Result<Self> {
+        match dataset {
+            DemoDataset::Nyu => {
+                let scale =
+                    config.dataset.image_size[0] as f32 / ssc_core::nyu::NYU_IMAGE_WIDTH as f32;
+                let sample = nyu_sample(seed, 0, scale);
+                let (target, _) = ssc_core::nyu::targets(&sample.volume)?;
+                let cam_from_world = sample
+                    .volume
+                    .cam_from_world()
+                    .context("the synthesized camera pose is singular")?
+                    .map(|r| r.map(f64::from));
+                let rgb = sample.view.rgb;
+                let (iw, ih) = (rgb.width() as usize, rgb.height() as usize);
+                Ok(Self {
+                    depth: DepthMap::new(iw, ih, sample.view.depth_m)?,
+                    intrinsics: ssc_core::nyu::NYU_INTRINSICS.scaled(
+                        iw as f64 / ssc_core::nyu::NYU_IMAGE_WIDTH as f64,
+                        ih as f64 / ssc_core::nyu::NYU_IMAGE_HEIGHT as f64,
+                    ),
+                    placement: CameraPlacement {
+                        cam_from_world,
+                        eval_grid: VoxelGrid::nyu_target(sample.volume.vox_origin_m),
+                        source: PlacementSource::Scene,
+                    },
+                    rgb,
+                    target,
+                })
+            }
+            DemoDataset::Kitti => {
+                // Full size, as `synth --kind kitti` writes it; `prepare_input` crops it like the dataset.
+                let sample = kitti_sample(seed, 0, 1.0);
+                let target = sample.target();
+                let rgb = sample.view.rgb;
+                let (iw, ih) = (rgb.width() as usize, rgb.height() as usize);
+                Ok(Self {
+                    depth: DepthMap::new(iw, ih, sample.view.depth_m)?,
+                    intrinsics: sample.calib.intrinsics(),
+                    placement: CameraPlacement {
+                        cam_from_world: sample.calib.tr,
+                        eval_grid: VoxelGrid::semantic_kitti(),
+                        source: PlacementSource::Scene,
+                    },
+                    rgb,
+                    target,
+                })
+            }
+        }
+    }
+}
+
+/// The shipped checkpoint of `dataset`, or an error naming the missing file.
+fn shipped_checkpoint(dataset: DemoDataset) -> anyhow::Result<PathBuf> {
+    let root =
+        std::fs::canonicalize(WORKSPACE_ROOT).unwrap_or_else(|_| PathBuf::from(WORKSPACE_ROOT));
+    let p = root.join(dataset.shipped_checkpoint());
+    if !p.is_file() {
+        anyhow::bail!(
+            "the shipped demo checkpoint {} is missing (this build has no trained demo model; pass --checkpoint RUN)",
+            p.display()
+        );
+    }
+    Ok(p)
 }
 
 /// Runs `monomrn demo`.
@@ -60,98 +194,79 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
     let ckpt = match &args.checkpoint {
         Some(p) => p.clone(),
-        None => {
-            let root = std::fs::canonicalize(WORKSPACE_ROOT)
-                .unwrap_or_else(|_| PathBuf::from(WORKSPACE_ROOT));
-            let p = root.join(DEMO_CHECKPOINT);
-            if !p.is_file() {
-                anyhow::bail!(
-                    "the shipped demo checkpoint {} is missing (this build has no trained demo model; pass --checkpoint RUN)",
-                    p.display()
-                );
-            }
-            p
-        }
+        None => shipped_checkpoint(args.dataset.unwrap_or(DemoDataset::Nyu))?,
     };
     let device = super::device();
     let t = Instant::now();
     let (model, config, ckpt_path) = load_checkpoint(&ckpt, &device)?;
     let load_s = t.elapsed().as_secs_f64();
-    if config.dataset.kind != DatasetKind::Nyu {
+    let dataset = args
+        .dataset
+        .unwrap_or_else(|| DemoDataset::of(config.dataset.kind));
+    if config.dataset.kind != dataset.kind() {
         anyhow::bail!(
-            "checkpoint {} is a {:?} model; the demo scene is indoor (NYU)",
+            "checkpoint {} is a {} model; the {} needs a {} model",
             ckpt_path.display(),
-            config.dataset.kind
+            config.dataset.kind,
+            dataset.scene_name(),
+            dataset.kind()
         );
     }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(dataset.default_out()));
 
-    // Render at the model's input width (NYU intrinsics scaled with it, as the synthetic dataset does).
     let t = Instant::now();
-    let [w, h] = config.dataset.image_size;
-    let scale = w as f32 / ssc_core::nyu::NYU_IMAGE_WIDTH as f32;
-    let sample = nyu_sample(args.seed, 0, scale);
+    let scene_data = DemoScene::synthesize(dataset, args.seed, &config)?;
     let synth_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
-    let (target, _) = ssc_core::nyu::targets(&sample.volume)?;
-    let cam_from_world = sample
-        .volume
-        .cam_from_world()
-        .context("the synthesized camera pose is singular")?
-        .map(|r| r.map(f64::from));
-    let placement = CameraPlacement {
-        cam_from_world,
-        eval_grid: VoxelGrid::nyu_target(sample.volume.vox_origin_m),
-        source: PlacementSource::Scene,
-    };
-    let rgb = &sample.view.rgb;
-    let (iw, ih) = (rgb.width() as usize, rgb.height() as usize);
-    let depth = DepthMap::new(iw, ih, sample.view.depth_m.clone())?;
-    let intrinsics = ssc_core::nyu::NYU_INTRINSICS.scaled(
-        iw as f64 / ssc_core::nyu::NYU_IMAGE_WIDTH as f64,
-        ih as f64 / ssc_core::nyu::NYU_IMAGE_HEIGHT as f64,
-    );
+    let (iw, ih) = (scene_data.rgb.width(), scene_data.rgb.height());
     let name = PathBuf::from(format!("synthetic scene (seed {})", args.seed));
     let input = prepare_input(
         &config,
         &name,
-        rgb,
-        Some((&name, &depth)),
-        intrinsics,
-        placement,
+        &scene_data.rgb,
+        Some((&name, &scene_data.depth)),
+        scene_data.intrinsics,
+        scene_data.placement,
     )?;
     let prepare_s = t.elapsed().as_secs_f64();
-    if [iw, ih] != [w, h] {
+    let [w, h] = config.dataset.image_size;
+    if [iw as usize, ih as usize] != [w, h] {
         tracing::info!("rendered {iw}x{ih}, model input {w}x{h}");
     }
+    let (target, depth) = (&scene_data.target, &scene_data.depth);
 
     let prediction = run_inference(&model, &input, &device)?;
-    let title = format!("monomrn demo: synthetic room, seed {}", args.seed);
+    let title = format!("monomrn demo: {}, seed {}", dataset.scene_name(), args.seed);
     let scene = SceneDescription::new(&input.placement, &input.fit, &label_set(&config));
     let t = Instant::now();
     let files = write_outputs(
-        &args.out,
+        &out,
         &config,
         &input,
         &scene,
         &prediction,
-        Some(&target),
+        Some(target),
         &title,
     )?;
     let write_s = t.elapsed().as_secs_f64();
 
     println!("checkpoint   {}", ckpt_path.display());
     println!(
-        "scene        synthetic NYU-style room, seed {} (input image: {})",
+        "scene        {}, seed {} (input image: {})",
+        dataset.scene_name(),
         args.seed,
-        args.out.join(INPUT_PNG).display()
+        out.join(INPUT_PNG).display()
     );
-    print_scores(&config, &prediction, &target)?;
+    print_scores(&config, &prediction, target)?;
     print_agreement(&AgreementReport::new(
-        &SensorView::new(&scene, &depth),
+        &SensorView::new(&scene, depth),
         &prediction,
     ));
-    print_masks(&config, &prediction, Some(&target))?;
+    print_masks(&config, &prediction, Some(target))?;
     print_report(
         &[
             ("load checkpoint", load_s),
@@ -162,6 +277,6 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write_s,
         started,
     );
-    print_files(&args.out, &files);
+    print_files(&out, &files);
     Ok(())
 }

@@ -14,7 +14,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 use rayon::prelude::*;
 use ssc_core::labels::{KITTI_CLASS_NAMES, NYU_CLASS_NAMES};
 use ssc_synth::check::{SceneCheck, check_kitti, check_nyu};
-use ssc_synth::dataset::{kitti_sample, nyu_sample, write_image, write_kitti, write_nyu};
+use ssc_synth::dataset::{
+    KITTI_TEST_STREAM, kitti_sample, nyu_sample, write_image, write_kitti, write_kitti_test,
+    write_nyu,
+};
 use ssc_synth::preview::RgbImage;
 use ssc_synth::preview::{colorize_depth, contact_sheet};
 
@@ -37,7 +40,8 @@ pub enum Kind {
   monomrn synth --kind nyu --scenes 50 --out /tmp/s --scale 0.25 --stats --json stats.json
 
 Split rule: NYU scene i (1-based name NYU%04d_0000) goes to NYUtest/ when i is a multiple of 5, else NYUtrain/.
-KITTI scene i is frame 5*i (0-based) of sequence 08 (validation) when i % 5 == 4, else of sequence 00 (train).
+KITTI scene i is frame 5*i (0-based) of sequence 08 (validation) when i % 5 == 4, else of sequence 00 (train);
+--test-scenes N adds N unlabelled frames 5*j to sequence 11 (the benchmark split of `monomrn predict`).
 KITTI depth maps are written to image_2_depth/NNNNNN.png (uint16 depth*256, 0 = none).")]
 pub struct Args {
     /// Dataset format.
@@ -46,6 +50,10 @@ pub struct Args {
     /// Number of scenes.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub scenes: u64,
+    /// KITTI only: also write this many unlabelled test scenes into sequence 11 (images, depth and calib.txt,
+    /// no voxels, as SemanticKITTI's hidden test split), for `monomrn predict --split benchmark`.
+    #[arg(long, default_value_t = 0)]
+    pub test_scenes: u64,
     /// Random seed; the same seed gives the same files.
     #[arg(long, default_value_t = 42)]
     pub seed: u64,
@@ -96,11 +104,20 @@ struct StatsReport {
     seconds_per_scene: f64,
 }
 
-/// Runs `monomrn synth`.
+impl Args {
+    /// The flag combination clap's attributes cannot express.
+    pub fn usage_error(&self) -> Option<String> {
+        (self.test_scenes > 0 && self.kind != Kind::Kitti).then(|| {
+            "--test-scenes applies only to --kind kitti (NYU has no hidden test split)".to_string()
+        })
+    }
+}
+
+/// Runs `monomrn synth` (clap and [`Args::usage_error`] checked the flags).
 pub fn run(args: Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let bar = ProgressBar::new(args.scenes);
+    let bar = ProgressBar::new(args.scenes + args.test_scenes);
     bar.set_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scenes ({elapsed}, eta {eta})")
             .context("progress bar template")?
@@ -135,11 +152,19 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             Ok(path)
         })
         .collect::<anyhow::Result<_>>()?;
+    (0..args.test_scenes)
+        .into_par_iter()
+        .try_for_each(|j| -> anyhow::Result<()> {
+            let s = kitti_sample(args.seed, KITTI_TEST_STREAM + j, args.scale);
+            write_kitti_test(&args.out, j, &s)?;
+            bar.inc(1);
+            Ok(())
+        })?;
     let seconds = start.elapsed().as_secs_f64();
     bar.finish_and_clear();
     eprintln!(
         "wrote {} scenes to {} in {seconds:.1} s",
-        args.scenes,
+        args.scenes + args.test_scenes,
         args.out.display()
     );
     if args.preview {
@@ -243,6 +268,7 @@ mod tests {
         Args {
             kind,
             scenes,
+            test_scenes: 0,
             seed: 5,
             out: out.to_path_buf(),
             scale: 0.1,

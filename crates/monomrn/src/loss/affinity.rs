@@ -2,11 +2,9 @@
 //! `L_scal` of MonoMRN Eq. 9. Both optimise per-class precision, recall and specificity directly.
 
 use burn::prelude::*;
-use burn::tensor::activation::softmax;
 
-use super::SscTarget;
 use super::bce_against_one;
-use super::ce::class_sums;
+use super::{ClassStats, SscTarget};
 
 /// `sem_scal_loss`: for every class `c` present in the batch ground truth (**empty class included**),
 /// `L_c = BCE1(prec_c) + BCE1(rec_c) + BCE1(spec_c)` on the valid voxels V, and `L_sem = Σ_c L_c / K` with `K`
@@ -20,15 +18,16 @@ use super::ce::class_sums;
 /// # Shapes
 /// `logits`: `[batch, C, X, Y, Z]` -> `[1]`
 pub fn sem_scal_loss(logits: Tensor<5>, target: &SscTarget) -> Tensor<1> {
-    let device = logits.device();
-    let c = target.num_classes;
-    let p = softmax(logits, 1);
-    let p_valid = p.clone() * target.valid.clone();
-    let true_positive = class_sums(p.clone() * target.one_hot.clone());
-    let predicted = class_sums(p_valid.clone());
-    let negatives = target.valid.clone() - target.one_hot.clone();
-    let true_negative = class_sums((p.ones_like() - p) * negatives);
+    sem_scal_from_stats(&ClassStats::of_logits(logits, target), target)
+}
 
+/// [`sem_scal_loss`] from a prediction's class statistics; the true negatives are
+/// `#V − #c − predicted[c] + true_positive[c]`.
+pub fn sem_scal_from_stats(stats: &ClassStats, target: &SscTarget) -> Tensor<1> {
+    let true_positive = stats.true_positive.clone();
+    let predicted = stats.predicted.clone();
+    let device = predicted.device();
+    let c = target.num_classes;
     let present: Vec<bool> = target.class_counts.iter().map(|&n| n > 0).collect();
     let count_or_one: Vec<f32> = target
         .class_counts
@@ -55,6 +54,8 @@ pub fn sem_scal_loss(logits: Tensor<5>, target: &SscTarget) -> Tensor<1> {
     );
     let vec1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [c]), &device);
     let num_present = present.iter().filter(|&&b| b).count();
+    let true_negative = vec1(neg_counts.iter().map(|&n| n as f32).collect()) - predicted.clone()
+        + true_positive.clone();
 
     // Entries that the reference skips are replaced by 1 before the log (BCE1(1) = 0), so they add nothing
     // and pass no gradient (a 0 through the log would give 0·inf = NaN in the backward pass).
@@ -81,16 +82,21 @@ pub fn sem_scal_loss(logits: Tensor<5>, target: &SscTarget) -> Tensor<1> {
 /// # Shapes
 /// `logits`: `[batch, C, X, Y, Z]` -> `[1]`
 pub fn geo_scal_loss(logits: Tensor<5>, target: &SscTarget) -> Tensor<1> {
-    let p_empty = softmax(logits, 1).narrow(1, 0, 1);
-    let empty_target = target.one_hot.clone().narrow(1, 0, 1);
-    let occupied_target = target.valid.clone() - empty_target.clone();
-    let q = p_empty.ones_like() - p_empty.clone();
-    let intersection = (occupied_target * q.clone()).sum();
+    geo_scal_from_stats(&ClassStats::of_logits(logits, target), target)
+}
+
+/// [`geo_scal_loss`] from a prediction's class statistics: with class 0 = empty, `Σ_V q = #V − predicted[0]`,
+/// `Σ t·q = #occupied − predicted[0] + true_positive[0]` and `Σ (1−t)·p_empty = true_positive[0]`.
+pub fn geo_scal_from_stats(stats: &ClassStats, target: &SscTarget) -> Tensor<1> {
+    let predicted_empty = stats.predicted.clone().narrow(0, 0, 1);
+    let true_empty = stats.true_positive.clone().narrow(0, 0, 1);
     let n_empty = target.class_counts[0];
     let n_occupied = target.num_valid - n_empty;
-    let precision = intersection.clone() / (q * target.valid.clone()).sum();
+    let intersection = (true_empty.clone() - predicted_empty.clone()).add_scalar(n_occupied as f64);
+    let precision =
+        intersection.clone() / predicted_empty.neg().add_scalar(target.num_valid as f64);
     let recall = intersection.div_scalar(n_occupied as f64);
-    let specificity = (empty_target * p_empty).sum().div_scalar(n_empty as f64);
+    let specificity = true_empty.div_scalar(n_empty as f64);
     bce_against_one(precision) + bce_against_one(recall) + bce_against_one(specificity)
 }
 
@@ -106,7 +112,7 @@ mod tests {
             Tensor::<5>::from_data(TensorData::new(logits.to_vec(), [1, 2, 1, 1, 2]), device);
         (
             logits,
-            SscTarget::from_labels(&[0, 1], [1, 1, 1, 2], 2, device).unwrap(),
+            SscTarget::from_labels(&[0, 1], [1, 1, 1, 2], 2).unwrap(),
         )
     }
 
@@ -169,7 +175,7 @@ mod tests {
             &device,
         )
         .require_grad();
-        let target = SscTarget::from_labels(&[0, 1], [1, 1, 1, 2], 3, &device).unwrap();
+        let target = SscTarget::from_labels(&[0, 1], [1, 1, 1, 2], 3).unwrap();
         let loss = sem_scal_loss(logits.clone(), &target) + geo_scal_loss(logits.clone(), &target);
         let grads = loss.backward();
         let g = logits

@@ -1,21 +1,8 @@
 //! Weighted cross-entropy with ignore label 255 (MonoScene `CE_ssc_loss`, docs/data-formats.md §1c).
 
 use burn::prelude::*;
-use burn::tensor::activation::log_softmax;
 
-use super::{LossError, SscTarget};
-
-/// Sums a `[batch, C, X, Y, Z]` tensor over every axis but the class axis.
-///
-/// # Shapes
-/// `t`: `[batch, C, X, Y, Z]` -> `[C]`
-pub(crate) fn class_sums(t: Tensor<5>) -> Tensor<1> {
-    let [b, c, x, y, z] = t.dims();
-    t.reshape([b, c, x * y * z])
-        .sum_dim(2)
-        .sum_dim(0)
-        .reshape([c])
-}
+use super::{ClassStats, LossError, SscTarget};
 
 /// `L_ce = Σ_{v∈V} w_{y_v}·(−ln p_{v,y_v}) / Σ_{v∈V} w_{y_v}`: torch's `CrossEntropyLoss(weight, ignore_index=255,
 /// reduction="mean")`, which normalises by the **sum of the weights** of the counted voxels, not their number.
@@ -38,6 +25,22 @@ pub fn ce_ssc_loss(
     target: &SscTarget,
     class_weights: &[f32],
 ) -> Result<Tensor<1>, LossError> {
+    ce_from_stats(
+        &ClassStats::of_logits(logits, target),
+        target,
+        class_weights,
+    )
+}
+
+/// [`ce_ssc_loss`] from a prediction's class statistics: `−Σ_c w_c·log_likelihood[c] / Σ_c w_c·#c`.
+///
+/// # Errors
+/// [`LossError::WeightCount`] if `class_weights` does not have `C` entries.
+pub fn ce_from_stats(
+    stats: &ClassStats,
+    target: &SscTarget,
+    class_weights: &[f32],
+) -> Result<Tensor<1>, LossError> {
     let c = target.num_classes;
     if class_weights.len() != c {
         return Err(LossError::WeightCount {
@@ -45,16 +48,17 @@ pub fn ce_ssc_loss(
             actual: class_weights.len(),
         });
     }
-    let device = logits.device();
-    let log_p = log_softmax(logits, 1);
-    let nll_per_class = class_sums(log_p * target.one_hot.clone()).neg();
+    let device = stats.log_likelihood.device();
     let weights = Tensor::<1>::from_data(TensorData::new(class_weights.to_vec(), [c]), &device);
     let weight_sum: f64 = class_weights
         .iter()
         .zip(&target.class_counts)
         .map(|(&w, &n)| w as f64 * n as f64)
         .sum();
-    Ok((nll_per_class * weights).sum().div_scalar(weight_sum))
+    Ok((stats.log_likelihood.clone() * weights)
+        .sum()
+        .neg()
+        .div_scalar(weight_sum))
 }
 
 #[cfg(test)]
@@ -71,7 +75,7 @@ mod tests {
             TensorData::new(vec![0.0f32, 0.0, 50.0, 0.0, 0.0, -50.0], [1, 2, 1, 1, 3]),
             &device,
         );
-        let target = SscTarget::from_labels(&[1, 0, 255], [1, 1, 1, 3], 2, &device).unwrap();
+        let target = SscTarget::from_labels(&[1, 0, 255], [1, 1, 1, 3], 2).unwrap();
         let loss = ce_ssc_loss(logits, &target, &[0.05, 1.0])
             .unwrap()
             .into_scalar::<f32>();
@@ -102,7 +106,7 @@ mod tests {
     #[test]
     fn wrong_weight_count_is_an_error() {
         let device = Device::flex();
-        let target = SscTarget::from_labels(&[1], [1, 1, 1, 1], 2, &device).unwrap();
+        let target = SscTarget::from_labels(&[1], [1, 1, 1, 1], 2).unwrap();
         let logits = Tensor::<5>::zeros([1, 2, 1, 1, 1], &device);
         assert!(matches!(
             ce_ssc_loss(logits, &target, &[1.0]),

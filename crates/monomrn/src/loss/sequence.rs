@@ -21,10 +21,11 @@ use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 
 use super::{
-    FrustumTarget, GridOccupancy, LossError, SscTarget, ce_ssc_loss, frustum_proportion_loss,
-    geo_scal_loss, sem_scal_loss,
+    ClassStats, FrustumTarget, GridOccupancy, LossError, SscTarget, ce_from_stats,
+    frustum_proportion_loss, geo_scal_from_stats, sem_scal_from_stats,
 };
 use crate::config::{MonoMrnConfig, ScalOutputs, SequenceWeighting};
+use crate::model::resample::upsample_trilinear;
 use crate::model::{EMPTY_CHANNEL, MonoMrnOutput, OCCUPIED_CHANNEL};
 
 /// Weights of a sequence of `count` predictions (index 0 = first), `count = N + 1` for `y0..yN`.
@@ -41,28 +42,26 @@ pub fn step_weights(count: usize, gamma: f64, weighting: SequenceWeighting) -> V
         .collect()
 }
 
-/// `L_MSSC = Σ_i w_i L_ce(y^gt, ŷ^i)` over the predictions `y0..yN` (Eq. 7, weights of [`step_weights`]).
-///
-/// # Shapes
-/// each of `logits`: `[batch, C, X, Y, Z]` -> `[1]`
+/// `L_MSSC = Σ_i w_i L_ce(y^gt, ŷ^i)` over the predictions `y0..yN` (Eq. 7, weights of [`step_weights`]),
+/// from each prediction's class statistics.
 ///
 /// # Errors
 /// [`LossError::WeightCount`] if `class_weights` does not have `C` entries.
 ///
 /// # Panics
-/// If `logits` is empty.
+/// If `stats` is empty.
 pub fn sequence_ce_loss(
-    logits: &[Tensor<5>],
+    stats: &[ClassStats],
     target: &SscTarget,
     class_weights: &[f32],
     gamma: f64,
     weighting: SequenceWeighting,
 ) -> Result<Tensor<1>, LossError> {
-    assert!(!logits.is_empty(), "sequence_ce_loss needs at least y0");
-    let weights = step_weights(logits.len(), gamma, weighting);
+    assert!(!stats.is_empty(), "sequence_ce_loss needs at least y0");
+    let weights = step_weights(stats.len(), gamma, weighting);
     let mut total: Option<Tensor<1>> = None;
-    for (y, w) in logits.iter().zip(weights) {
-        let term = ce_ssc_loss(y.clone(), target, class_weights)?.mul_scalar(w);
+    for (s, w) in stats.iter().zip(weights) {
+        let term = ce_from_stats(s, target, class_weights)?.mul_scalar(w);
         total = Some(match total {
             Some(t) => t + term,
             None => term,
@@ -202,6 +201,9 @@ pub struct SequenceLossConfig {
     /// Whether `mask_logits` starts with the updater's output on `y0` (mask initialisation off); that entry
     /// produces `m0` and is not one of the `m_1..m_N` of Eq. 8.
     pub mask_logits_include_m0: bool,
+    /// How many times finer the labels' grid is than the logits' (`grid.eval_upsample`: training keeps the
+    /// logits at the model grid, and the losses upsample them as the evaluation does).
+    pub upsample: usize,
 }
 
 impl SequenceLossConfig {
@@ -220,6 +222,7 @@ impl SequenceLossConfig {
                 .frustum_loss
                 .then_some(config.train.frustum_size),
             mask_logits_include_m0: !config.mask.init,
+            upsample: config.grid.eval_upsample,
         }
     }
 }
@@ -250,8 +253,13 @@ pub fn monomrn_loss(
     frustum_target: Option<&FrustumTarget>,
     config: &SequenceLossConfig,
 ) -> Result<SequenceLosses, LossError> {
+    let stats: Vec<ClassStats> = output
+        .logits
+        .iter()
+        .map(|y| ClassStats::of_upsampled(y.clone(), config.upsample, target))
+        .collect();
     let mssc = sequence_ce_loss(
-        &output.logits,
+        &stats,
         target,
         &config.class_weights,
         config.gamma_ssc,
@@ -267,23 +275,24 @@ pub fn monomrn_loss(
         ),
         _ => None,
     };
-    let scal_of =
-        |y: &Tensor<5>| sem_scal_loss(y.clone(), target) + geo_scal_loss(y.clone(), target);
+    let scal_of = |s: &ClassStats| sem_scal_from_stats(s, target) + geo_scal_from_stats(s, target);
     let scal = config.scal_loss.then(|| match config.scal_outputs {
-        ScalOutputs::Final => scal_of(output.final_logits()),
+        ScalOutputs::Final => scal_of(stats.last().expect("forward always produces y0")),
         ScalOutputs::Sequence => {
-            let weights = step_weights(output.logits.len(), config.gamma_ssc, config.weighting);
-            output
-                .logits
+            let weights = step_weights(stats.len(), config.gamma_ssc, config.weighting);
+            stats
                 .iter()
                 .zip(weights)
-                .map(|(y, w)| scal_of(y).mul_scalar(w))
+                .map(|(s, w)| scal_of(s).mul_scalar(w))
                 .reduce(|a, b| a + b)
                 .expect("forward always produces y0")
         }
     });
     let frustum = match (config.frustum_size, frustum_target) {
-        (Some(_), Some(t)) => frustum_proportion_loss(output.final_logits().clone(), t),
+        (Some(_), Some(t)) => frustum_proportion_loss(
+            upsample_trilinear(output.final_logits().clone(), config.upsample),
+            t,
+        ),
         _ => None,
     };
     let mut total = mssc.clone();
@@ -302,6 +311,7 @@ pub fn monomrn_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::loss::{ce_ssc_loss, geo_scal_loss, sem_scal_loss};
 
     #[test]
     fn step_weights_both_conventions() {
@@ -321,7 +331,7 @@ mod tests {
     #[test]
     fn sequence_ce_weights_the_final_prediction_most() {
         let device = Device::flex();
-        let target = SscTarget::from_labels(&[1, 0], [1, 1, 1, 2], 2, &device).unwrap();
+        let target = SscTarget::from_labels(&[1, 0], [1, 1, 1, 2], 2).unwrap();
         let y0 = Tensor::<5>::zeros([1, 2, 1, 1, 2], &device);
         let y1 = Tensor::<5>::from_data(
             TensorData::new(vec![0.0f32, 2.0, 1.0, 0.0], [1, 2, 1, 1, 2]),
@@ -332,7 +342,10 @@ mod tests {
             .unwrap()
             .into_scalar::<f32>() as f64;
         let seq = sequence_ce_loss(
-            &[y0, y1],
+            &[
+                ClassStats::of_logits(y0, &target),
+                ClassStats::of_logits(y1, &target),
+            ],
             &target,
             &w,
             0.8,
@@ -384,7 +397,7 @@ mod tests {
     fn scal_on_every_output_uses_the_sequence_weights() {
         let device = Device::flex();
         let labels = [1u8, 0, 2, 255, 0, 1];
-        let target = SscTarget::from_labels(&labels, [1, 1, 2, 3], 3, &device).unwrap();
+        let target = SscTarget::from_labels(&labels, [1, 1, 2, 3], 3).unwrap();
         let logits = |v: [f32; 18]| {
             Tensor::<5>::from_data(TensorData::new(v.to_vec(), [1, 3, 1, 2, 3]), &device)
         };
@@ -413,6 +426,7 @@ mod tests {
             scal_outputs: ScalOutputs::Final,
             frustum_size: None,
             mask_logits_include_m0: false,
+            upsample: 1,
         };
         let value = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
         let scal = |y: &Tensor<5>| {

@@ -1,5 +1,7 @@
 //! [`SscTarget`]: a batch of label grids prepared for the losses (one-hot, validity mask, class counts).
 
+use std::sync::Arc;
+
 use burn::prelude::*;
 
 use super::LossError;
@@ -74,19 +76,18 @@ impl GridOccupancy {
 /// Labels of one batch, prepared on the host once and shared by every loss term.
 ///
 /// # Invariants
-/// `one_hot` is zero at ignored voxels, so `one_hot.sum_dim(1) == valid`; `class_counts[c]` is the number of
-/// voxels of the whole batch labelled `c` and `num_valid` their sum (docs/data-formats.md §1c: the batch is
-/// flattened, with no per-sample normalisation).
+/// `class_counts[c]` is the number of voxels of the whole batch labelled `c` and `num_valid` their sum
+/// (docs/data-formats.md §1c: the batch is flattened, with no per-sample normalisation). The one-hot and
+/// validity tensors are built only when a composed loss asks for them: the fused statistics
+/// ([`super::ClassStats::of_upsampled`]) read the labels directly.
 #[derive(Debug, Clone)]
 pub struct SscTarget {
     /// `[batch, X, Y, Z]`.
     pub dims: [usize; 4],
     /// Number of classes `C` (empty included).
     pub num_classes: usize,
-    /// One-hot labels `[batch, C, X, Y, Z]`, all zero where the label is 255.
-    pub one_hot: Tensor<5>,
-    /// `[batch, 1, X, Y, Z]`: 1 where the label is not 255.
-    pub valid: Tensor<5>,
+    /// C-order labels (`0..C` or 255).
+    pub labels: Arc<[u8]>,
     /// Voxels per class over the batch.
     pub class_counts: Vec<u64>,
     /// Voxels with a label other than 255 over the batch.
@@ -94,7 +95,7 @@ pub struct SscTarget {
 }
 
 impl SscTarget {
-    /// Prepares C-order labels `[batch, X, Y, Z]` (values `0..num_classes` or 255).
+    /// Checks C-order labels `[batch, X, Y, Z]` (values `0..num_classes` or 255) and counts them.
     ///
     /// # Errors
     /// [`LossError::LabelCount`] if `labels.len()` does not match `dims`, [`LossError::LabelOutOfRange`] for a
@@ -103,49 +104,66 @@ impl SscTarget {
         labels: &[u8],
         dims: [usize; 4],
         num_classes: usize,
-        device: &Device,
     ) -> Result<Self, LossError> {
         let [batch, x, y, z] = dims;
-        let per_sample = x * y * z;
-        if labels.len() != batch * per_sample {
+        if labels.len() != batch * x * y * z {
             return Err(LossError::LabelCount {
-                expected: batch * per_sample,
+                expected: batch * x * y * z,
                 actual: labels.len(),
                 dims,
             });
         }
-        let mut one_hot = vec![0.0f32; batch * num_classes * per_sample];
-        let mut valid = vec![0.0f32; batch * per_sample];
         let mut class_counts = vec![0u64; num_classes];
         for (i, &label) in labels.iter().enumerate() {
             if label == IGNORE_LABEL {
                 continue;
             }
-            let class = label as usize;
-            if class >= num_classes {
-                return Err(LossError::LabelOutOfRange {
-                    label,
-                    voxel: i,
-                    num_classes,
-                });
+            match class_counts.get_mut(usize::from(label)) {
+                Some(n) => *n += 1,
+                None => {
+                    return Err(LossError::LabelOutOfRange {
+                        label,
+                        voxel: i,
+                        num_classes,
+                    });
+                }
             }
-            let (b, v) = (i / per_sample, i % per_sample);
-            one_hot[(b * num_classes + class) * per_sample + v] = 1.0;
-            valid[i] = 1.0;
-            class_counts[class] += 1;
         }
         let num_valid = class_counts.iter().sum();
         Ok(Self {
             dims,
             num_classes,
-            one_hot: Tensor::from_data(
-                TensorData::new(one_hot, [batch, num_classes, x, y, z]),
-                device,
-            ),
-            valid: Tensor::from_data(TensorData::new(valid, [batch, 1, x, y, z]), device),
+            labels: labels.into(),
             class_counts,
             num_valid,
         })
+    }
+
+    /// One-hot labels `[batch, C, X, Y, Z]`, all zero where the label is 255 (so their sum over classes is
+    /// [`Self::valid`]).
+    pub fn one_hot(&self, device: &Device) -> Tensor<5> {
+        let [batch, x, y, z] = self.dims;
+        let per_sample = x * y * z;
+        let c = self.num_classes;
+        let mut one_hot = vec![0.0f32; batch * c * per_sample];
+        for (i, &label) in self.labels.iter().enumerate() {
+            if label != IGNORE_LABEL {
+                let (b, v) = (i / per_sample, i % per_sample);
+                one_hot[(b * c + usize::from(label)) * per_sample + v] = 1.0;
+            }
+        }
+        Tensor::from_data(TensorData::new(one_hot, [batch, c, x, y, z]), device)
+    }
+
+    /// `[batch, 1, X, Y, Z]`: 1 where the label is not 255.
+    pub fn valid(&self, device: &Device) -> Tensor<5> {
+        let [batch, x, y, z] = self.dims;
+        let valid: Vec<f32> = self
+            .labels
+            .iter()
+            .map(|&l| f32::from(u8::from(l != IGNORE_LABEL)))
+            .collect();
+        Tensor::from_data(TensorData::new(valid, [batch, 1, x, y, z]), device)
     }
 }
 
@@ -158,20 +176,19 @@ mod tests {
     #[test]
     fn counts_and_one_hot() {
         let device = Device::flex();
-        let t = SscTarget::from_labels(&[0, 255, 2, 2], [2, 1, 1, 2], 3, &device).unwrap();
+        let t = SscTarget::from_labels(&[0, 255, 2, 2], [2, 1, 1, 2], 3).unwrap();
         assert_eq!(t.class_counts, vec![1, 0, 2]);
         assert_eq!(t.num_valid, 3);
-        let oh = t.one_hot.into_data().try_to_vec::<f32>().unwrap();
+        let oh = t.one_hot(&device).into_data().try_to_vec::<f32>().unwrap();
         // sample 0: class 0 -> [1, 0], class 1 -> [0, 0], class 2 -> [0, 0]; sample 1: class 2 -> [1, 1].
         assert_eq!(oh, vec![1., 0., 0., 0., 0., 0., 0., 0., 0., 0., 1., 1.]);
-        let valid = t.valid.into_data().try_to_vec::<f32>().unwrap();
+        let valid = t.valid(&device).into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(valid, vec![1., 0., 1., 1.]);
     }
 
     #[test]
     fn rejects_bad_labels() {
-        let device = Device::flex();
-        let err = SscTarget::from_labels(&[0, 7], [1, 1, 1, 2], 3, &device).unwrap_err();
+        let err = SscTarget::from_labels(&[0, 7], [1, 1, 1, 2], 3).unwrap_err();
         assert!(
             matches!(
                 err,
@@ -183,7 +200,7 @@ mod tests {
             ),
             "{err}"
         );
-        let err = SscTarget::from_labels(&[0, 1, 2], [1, 1, 1, 2], 3, &device).unwrap_err();
+        let err = SscTarget::from_labels(&[0, 1, 2], [1, 1, 1, 2], 3).unwrap_err();
         assert!(
             matches!(
                 err,

@@ -95,7 +95,7 @@ impl Reference {
         let (labels, tshape) = self.i64_array("/inputs/target");
         let labels: Vec<u8> = labels.into_iter().map(|l| l as u8).collect();
         let tdims: [usize; 4] = tshape.try_into().unwrap();
-        let target = SscTarget::from_labels(&labels, tdims, dims[1], device).unwrap();
+        let target = SscTarget::from_labels(&labels, tdims, dims[1]).unwrap();
         (logits, target)
     }
 }

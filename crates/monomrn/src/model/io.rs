@@ -71,7 +71,8 @@ pub struct SceneBatch {
 #[derive(Debug, Clone)]
 pub struct MonoMrnOutput {
     /// Class logits `y0..yN`, each `[batch, classes, X, Y, Z]` at the **evaluation** resolution (the model grid
-    /// upsampled by `grid.eval_upsample`, e.g. KITTI 128x128x16 -> 256x256x32; identical for NYU).
+    /// upsampled by `grid.eval_upsample`, e.g. KITTI 128x128x16 -> 256x256x32; identical for NYU), or at the
+    /// model grid from [`crate::model::MonoMrn::forward_model_grid`].
     pub logits: Vec<Tensor<5>>,
     /// Mask updater logits, each `[batch, 2, X, Y, Z]` at the model grid resolution; channel
     /// [`OCCUPIED_CHANNEL`] = occupied, [`EMPTY_CHANNEL`] = empty (softmax over the two gives `m_o`, `m_e`).

@@ -175,6 +175,24 @@ impl MonoMrn {
         batch: &SceneBatch,
         given_mask: Option<Tensor<5, Bool>>,
     ) -> (MonoMrnOutput, Vec<GruStepStats>) {
+        self.forward_to(batch, given_mask, true)
+    }
+
+    /// [`Self::forward_with_stats`] with the logits left at the model grid, not upsampled to the evaluation
+    /// grid: what training with `train.loss_grid = "model"` computes its losses on.
+    ///
+    /// # Panics
+    /// As [`Self::forward`].
+    pub fn forward_model_grid(&self, batch: &SceneBatch) -> (MonoMrnOutput, Vec<GruStepStats>) {
+        self.forward_to(batch, None, false)
+    }
+
+    fn forward_to(
+        &self,
+        batch: &SceneBatch,
+        given_mask: Option<Tensor<5, Bool>>,
+        to_evaluation_grid: bool,
+    ) -> (MonoMrnOutput, Vec<GruStepStats>) {
         if let Err(e) = self.check_batch(batch) {
             panic!("invalid batch: {e}");
         }
@@ -224,7 +242,7 @@ impl MonoMrn {
         };
 
         let f = c.grid.eval_upsample;
-        let logits = if f > 1 {
+        let logits = if f > 1 && to_evaluation_grid {
             logits
                 .into_iter()
                 .map(|l| upsample_trilinear(l, f))

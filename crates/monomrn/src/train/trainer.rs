@@ -605,8 +605,10 @@ impl<'a> Trainer<'a> {
                 source,
             })?;
         device.seed(step_seed(config.train.seed, self.header.step));
-        let (output, gru) = self.model().forward_with_stats(&input);
-        let target = SscTarget::from_labels(&host.labels, host.label_dims, classes, device)?;
+        // Logits at the model grid: the losses upsample them to the labels' grid themselves
+        // (`ClassStats::of_upsampled`), without materialising evaluation-grid tensors.
+        let (output, gru) = self.model().forward_model_grid(&input);
+        let target = SscTarget::from_labels(&host.labels, host.label_dims, classes)?;
         let occupancy =
             GridOccupancy::from_labels(&host.labels, host.label_dims, config.grid.eval_upsample)?;
         let mut mask_stats = MaskStats::new();

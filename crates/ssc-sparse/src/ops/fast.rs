@@ -53,8 +53,9 @@ pub trait SparseConvGrad: Backend {
     fn sparse_conv3d_bias_grad(grad: FloatTensor<Self>) -> FloatTensor<Self>;
 }
 
-/// A contiguous `f32` view of a Flex tensor (copies only when the layout is strided).
-fn contiguous(t: &FlexTensor) -> FlexTensor {
+/// A contiguous `f32` view of a Flex tensor (copies only when the layout is strided); also serves the other
+/// Flex extensions of the workspace.
+pub fn contiguous(t: &FlexTensor) -> FlexTensor {
     if t.as_slice::<f32>().is_some() {
         t.clone()
     } else {
@@ -62,7 +63,11 @@ fn contiguous(t: &FlexTensor) -> FlexTensor {
     }
 }
 
-fn slice_f32(t: &FlexTensor) -> &[f32] {
+/// The `f32` values of a contiguous Flex tensor.
+///
+/// # Panics
+/// If the tensor is not `f32` or not contiguous (see [`contiguous`]).
+pub fn slice_f32(t: &FlexTensor) -> &[f32] {
     t.as_slice::<f32>()
         .expect("the router sends only f32 tensors to the fast path")
 }
