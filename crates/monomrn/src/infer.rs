@@ -37,7 +37,9 @@ use crate::loss::GridOccupancy;
 use crate::mask_stats::{MaskReport, MaskStats, host_masks};
 use crate::model::geometry::standard_geometry;
 use crate::model::ms_gru::GruStepStats;
-use crate::model::{BatchError, GeometryError, MonoMrn, SceneBatch, SceneGeometry, model_grid};
+use crate::model::{
+    BatchError, GeometryError, LogitGrid, MonoMrn, SceneBatch, SceneGeometry, model_grid,
+};
 mod fit;
 mod scene;
 pub use fit::{ImageFit, apply_fit_depth, apply_fit_rgb, fit_image, median_depth_m};
@@ -457,11 +459,12 @@ pub fn run_inference(
     model.check_batch(&batch)?;
     let upload_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let (out, stats) = model.forward_with_stats(&batch);
+    let (out, stats) = model.forward_at(&batch, None, LogitGrid::Model);
     let forward_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
-    let coarse_labels = argmax_labels(out.logits[0].clone());
-    let final_labels = argmax_labels(out.final_logits().clone());
+    let upsample = model.config().grid.eval_upsample;
+    let coarse_labels = argmax_labels(out.logits[0].clone(), upsample);
+    let final_labels = argmax_labels(out.final_logits().clone(), upsample);
     let argmax_s = t2.elapsed().as_secs_f64();
     let mrn_steps_s: Vec<f64> = stats.iter().map(|s| s.elapsed.as_secs_f64()).collect();
     let coarse_and_heads_s = (forward_s - mrn_steps_s.iter().sum::<f64>()).max(0.0);

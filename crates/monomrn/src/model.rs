@@ -23,5 +23,7 @@ pub mod stats;
 pub mod weights;
 
 pub use geometry::{GeometryError, model_grid};
-pub use io::{EMPTY_CHANNEL, MonoMrnOutput, OCCUPIED_CHANNEL, SceneBatch, SceneGeometry};
+pub use io::{
+    EMPTY_CHANNEL, LogitGrid, MonoMrnOutput, OCCUPIED_CHANNEL, SceneBatch, SceneGeometry,
+};
 pub use network::{BatchError, MonoMrn};

@@ -19,7 +19,7 @@ use ssc_core::labels::LabelSet;
 use crate::config::DatasetKind;
 use crate::data::{HostBatch, Sample, SscDataset};
 use crate::infer::{CameraPlacement, ImageFit, PlacementSource, SceneDescription};
-use crate::model::MonoMrn;
+use crate::model::{LogitGrid, MonoMrn};
 use crate::train::{RunLock, TrainError, argmax_labels};
 
 /// Errors that stop a whole run (a bad frame does not: it is a [`FailedFrame`]).
@@ -162,8 +162,8 @@ pub fn predict(
                     first_sample: batch.names[0].clone(),
                     source,
                 })?;
-            let (output, _) = model.forward_with(&input, None);
-            let predicted = argmax_labels(output.final_logits().clone());
+            let (output, _) = model.forward_at(&input, None, LogitGrid::Model);
+            let predicted = argmax_labels(output.final_logits().clone(), config.grid.eval_upsample);
             let per_frame = predicted.len() / cameras.len();
             for ((name, camera), frame_labels) in cameras.iter().zip(predicted.chunks(per_frame)) {
                 let files = PredictionFiles::of(out, kind, name);

@@ -3,7 +3,9 @@
 //!
 //! With random weights the predicted m0 would cover nearly the whole grid (random logits rarely make "empty"
 //! 40% likely), so the MS-GRU is given a realistic mask: the ground-truth occupancy of a synthetic scene of the
-//! config's dataset (what a trained model's mask approximates), through `MonoMrn::forward_with`. Memory is the
+//! config's dataset (what a trained model's mask approximates), through `MonoMrn::forward_at`. Inference is the
+//! forward pass at the model grid plus the arg-max of the final output on the evaluation grid, as `infer` runs
+//! it; `--backward` puts a mean-square loss on every model-grid output. Memory is the
 //! process's peak resident set (`VmHWM` of `/proc/self/status`), reset before each measurement by writing `5`
 //! to `/proc/self/clear_refs` (Linux); the figure includes the weights and everything else resident.
 
@@ -16,7 +18,8 @@ use burn::tensor::Distribution;
 use monomrn::config::{GruKind, MonoMrnConfig};
 use monomrn::model::geometry::standard_geometry;
 use monomrn::model::stats::occupancy_from_labels;
-use monomrn::model::{MonoMrn, SceneBatch};
+use monomrn::model::{LogitGrid, MonoMrn, SceneBatch};
+use monomrn::train::argmax_labels;
 use serde::Serialize;
 
 use super::stats::scene_labels;
@@ -44,7 +47,8 @@ pub struct Args {
     /// Override mrn.iterations.
     #[arg(long)]
     pub iterations: Option<usize>,
-    /// Time forward + backward (autodiff device, a mean-square loss on every output) instead of inference.
+    /// Time forward + backward (autodiff device, a mean-square loss on every model-grid output) instead of
+    /// inference.
     #[arg(long)]
     pub backward: bool,
     /// Seed of the weights, the input and the synthetic scene.
@@ -137,7 +141,8 @@ fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow:
         let mut last = None;
         for i in 0..=args.repeat {
             let t0 = Instant::now();
-            let (out, stats) = model.forward_with(&batch, Some(mask.clone()));
+            // The logits stay at the model grid, as in training and inference: both upsample as they read.
+            let (out, stats) = model.forward_at(&batch, Some(mask.clone()), LogitGrid::Model);
             if args.backward {
                 let loss = out
                     .logits
@@ -147,8 +152,7 @@ fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow:
                 let loss = loss.reduce(|a, b| a + b).expect("y0 always exists");
                 let _grads = loss.backward();
             } else {
-                // Read a value back so that any deferred work has finished.
-                let _ = out.final_logits().clone().sum().into_scalar::<f32>();
+                let _labels = argmax_labels(out.final_logits().clone(), config.grid.eval_upsample);
             }
             if i > 0 {
                 times.push(t0.elapsed().as_secs_f64());

@@ -43,7 +43,7 @@ use rayon::prelude::*;
 use super::{IGNORE_LABEL, SscTarget};
 use ssc_sparse::ops::fast::{contiguous, slice_f32};
 
-use crate::model::resample::upsample_trilinear;
+use crate::model::resample::{LineUpsampler, upsample_trilinear};
 
 /// Per-class sums over the valid voxels of a batch, each `[C]` and differentiable (see the module docs).
 #[derive(Debug, Clone)]
@@ -128,17 +128,13 @@ fn class_sums(t: Tensor<5>) -> Tensor<1> {
         .reshape([c])
 }
 
-/// The labels of the fused op with the interpolation taps of every axis.
+/// The labels of the fused op and the upsampling that takes the logits to their grid.
 #[derive(Debug)]
 pub struct LabelGrid {
     /// C-order `[batch, X, Y, Z]` of the evaluation grid.
     labels: Arc<[u8]>,
-    /// `[batch, C, X, Y, Z]` of the model grid.
-    coarse: [usize; 5],
-    /// `[X, Y, Z]` of the evaluation grid.
-    fine: [usize; 3],
-    /// Per axis and evaluation-grid index: the model-grid indices and weights it interpolates.
-    taps: [Vec<Vec<(usize, f32)>>; 3],
+    /// From the model grid (`[batch, C, Xc, Yc, Zc]`) to the labels' grid.
+    up: LineUpsampler,
 }
 
 impl LabelGrid {
@@ -147,39 +143,13 @@ impl LabelGrid {
         let coarse = [b, target.num_classes, x / factor, y / factor, z / factor];
         Self {
             labels: target.labels.clone(),
-            coarse,
-            fine: [x, y, z],
-            taps: std::array::from_fn(|axis| upsample_taps(coarse[2 + axis], factor)),
-        }
-    }
-
-    /// The logits of evaluation-grid line `(b, fx, fy, ·)` for every class, interpolated in x and y only:
-    /// `line[c * Zc + iz]`.
-    fn xy_line(&self, logits: &[f32], b: usize, fx: usize, fy: usize, line: &mut [f32]) {
-        let [_, classes, cx, cy, cz] = self.coarse;
-        line.fill(0.0);
-        for &(ix, wx) in &self.taps[0][fx] {
-            for &(iy, wy) in &self.taps[1][fy] {
-                let w = wx * wy;
-                for c in 0..classes {
-                    let src = &logits[(((b * classes + c) * cx + ix) * cy + iy) * cz..][..cz];
-                    for (l, &s) in line[c * cz..(c + 1) * cz].iter_mut().zip(src) {
-                        *l += w * s;
-                    }
-                }
-            }
+            up: LineUpsampler::new(coarse, factor),
         }
     }
 
     /// The softmax of voxel `fz` of an interpolated line into `p`; returns `ln p[label]`.
     fn softmax_at(&self, line: &[f32], fz: usize, label: usize, p: &mut [f32]) -> f32 {
-        let cz = self.coarse[4];
-        for (c, pc) in p.iter_mut().enumerate() {
-            *pc = self.taps[2][fz]
-                .iter()
-                .map(|&(iz, w)| w * line[c * cz + iz])
-                .sum();
-        }
+        self.up.voxel(line, fz, p);
         let max = p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
         let logit_label = p[label] - max;
         let mut sum = 0.0f32;
@@ -194,14 +164,14 @@ impl LabelGrid {
     }
 
     fn label(&self, b: usize, fx: usize, fy: usize, fz: usize) -> u8 {
-        let [x, y, z] = self.fine;
+        let [x, y, z] = self.up.fine;
         self.labels[((b * x + fx) * y + fy) * z + fz]
     }
 
     /// Forward: `[3 * C]` = log-likelihood, true-positive and predicted sums.
     fn stats(&self, logits: &[f32]) -> Vec<f32> {
-        let [batch, classes, _, _, cz] = self.coarse;
-        let [fxs, fys, fzs] = self.fine;
+        let [batch, classes, _, _, cz] = self.up.coarse;
+        let [fxs, fys, fzs] = self.up.fine;
         let slabs: Vec<Vec<f64>> = (0..batch * fxs)
             .into_par_iter()
             .map(|slab| {
@@ -210,7 +180,7 @@ impl LabelGrid {
                 let mut line = vec![0.0f32; classes * cz];
                 let mut p = vec![0.0f32; classes];
                 for fy in 0..fys {
-                    self.xy_line(logits, b, fx, fy, &mut line);
+                    self.up.xy_line(logits, b, fx, fy, &mut line);
                     for fz in 0..fzs {
                         let label = self.label(b, fx, fy, fz);
                         if label == IGNORE_LABEL {
@@ -243,8 +213,8 @@ impl LabelGrid {
     /// then takes it to the model grid: z first within each line, y within each x-slab, x last, each pass
     /// gathering into its own outputs.
     fn stats_backward(&self, logits: &[f32], grad: &[f32]) -> Vec<f32> {
-        let [batch, classes, cx, cy, cz] = self.coarse;
-        let [fxs, fys, fzs] = self.fine;
+        let [batch, classes, cx, cy, cz] = self.up.coarse;
+        let [fxs, fys, fzs] = self.up.fine;
         let (g_ll, rest) = grad.split_at(classes);
         let (g_tp, g_pred) = rest.split_at(classes);
         // Per evaluation-grid x-slab: the gradient reduced over its y and z taps, `[C, Yc, Zc]`.
@@ -257,7 +227,7 @@ impl LabelGrid {
                 let mut line_grad = vec![0.0f32; classes * cz];
                 let mut p = vec![0.0f32; classes];
                 for fy in 0..fys {
-                    self.xy_line(logits, b, fx, fy, &mut line);
+                    self.up.xy_line(logits, b, fx, fy, &mut line);
                     line_grad.fill(0.0);
                     let mut any = false;
                     for fz in 0..fzs {
@@ -272,7 +242,7 @@ impl LabelGrid {
                         let s: f32 = g_pred.iter().zip(&p).map(|(g, pc)| g * pc).sum();
                         for (c, &pc) in p.iter().enumerate() {
                             let g = pc * (g_pred[c] - s - a) + if c == y { a } else { 0.0 };
-                            for &(iz, wz) in &self.taps[2][fz] {
+                            for &(iz, wz) in &self.up.taps(2)[fz] {
                                 line_grad[c * cz + iz] += wz * g;
                             }
                         }
@@ -280,7 +250,7 @@ impl LabelGrid {
                     if !any {
                         continue;
                     }
-                    for &(iy, wy) in &self.taps[1][fy] {
+                    for &(iy, wy) in &self.up.taps(1)[fy] {
                         for c in 0..classes {
                             let dst = &mut out[(c * cy + iy) * cz..][..cz];
                             for (d, &g) in dst.iter_mut().zip(&line_grad[c * cz..(c + 1) * cz]) {
@@ -294,7 +264,7 @@ impl LabelGrid {
             .collect();
         // The x adjoint: model-grid slab (b, ix) gathers the evaluation-grid slabs that interpolate it.
         let mut gathers: Vec<Vec<(usize, f32)>> = vec![Vec::new(); cx];
-        for (fx, taps) in self.taps[0].iter().enumerate() {
+        for (fx, taps) in self.up.taps(0).iter().enumerate() {
             for &(ix, w) in taps {
                 gathers[ix].push((fx, w));
             }
@@ -325,47 +295,6 @@ impl LabelGrid {
     }
 }
 
-/// The linear map of [`upsample_trilinear`] along one axis of `n` voxels: for every upsampled index, the
-/// original indices and weights it interpolates. Built by applying the 2x step (`out[2i] = 0.25 x[i−1] +
-/// 0.75 x[i]`, `out[2i+1] = 0.75 x[i] + 0.25 x[i+1]`, clamped at the ends) to the identity, so that it is
-/// the composed op's own arithmetic.
-fn upsample_taps(n: usize, factor: usize) -> Vec<Vec<(usize, f32)>> {
-    fn mix(parts: [(&[(usize, f64)], f64); 2]) -> Vec<(usize, f64)> {
-        let mut out: Vec<(usize, f64)> = Vec::new();
-        for (row, w) in parts {
-            for &(i, v) in row {
-                match out.iter_mut().find(|(j, _)| *j == i) {
-                    Some((_, acc)) => *acc += w * v,
-                    None => out.push((i, w * v)),
-                }
-            }
-        }
-        out.sort_by_key(|&(i, _)| i);
-        out
-    }
-    let mut rows: Vec<Vec<(usize, f64)>> = (0..n).map(|i| vec![(i, 1.0)]).collect();
-    let mut f = factor;
-    while f > 1 {
-        let m = rows.len();
-        rows = (0..m)
-            .flat_map(|i| {
-                if m == 1 {
-                    return [rows[0].clone(), rows[0].clone()];
-                }
-                let (prev, next) = (&rows[i.saturating_sub(1)], &rows[(i + 1).min(m - 1)]);
-                [
-                    mix([(prev, 0.25), (&rows[i], 0.75)]),
-                    mix([(&rows[i], 0.75), (next, 0.25)]),
-                ]
-            })
-            .collect();
-        f /= 2;
-    }
-    rows.into_iter()
-        .map(|r| r.into_iter().map(|(i, w)| (i, w as f32)).collect())
-        .collect()
-}
-
 /// The fused forward as a backend operation.
 #[backend_extension(Flex, Autodiff)]
 pub trait UpsampledStatsBackend: Backend {
@@ -387,10 +316,10 @@ pub trait UpsampledStatsGrad: Backend {
 impl UpsampledStatsBackend for Flex {
     fn upsampled_class_stats(logits: FlexTensor, grid: Arc<LabelGrid>) -> FlexTensor {
         let shape: Vec<usize> = (0..5).map(|i| logits.shape()[i]).collect();
-        assert_eq!(shape, grid.coarse, "logits do not match the label grid");
+        assert_eq!(shape, grid.up.coarse, "logits do not match the label grid");
         let logits = contiguous(&logits);
         let stats = grid.stats(slice_f32(&logits));
-        FlexTensor::from_data(TensorData::new(stats, vec![3, grid.coarse[1]]))
+        FlexTensor::from_data(TensorData::new(stats, vec![3, grid.up.coarse[1]]))
     }
 }
 
@@ -402,7 +331,7 @@ impl UpsampledStatsGrad for Flex {
     ) -> FlexTensor {
         let (logits, grad) = (contiguous(&logits), contiguous(&grad));
         let g = grid.stats_backward(slice_f32(&logits), slice_f32(&grad));
-        FlexTensor::from_data(TensorData::new(g, grid.coarse.to_vec()))
+        FlexTensor::from_data(TensorData::new(g, grid.up.coarse.to_vec()))
     }
 }
 
@@ -456,37 +385,6 @@ mod tests {
     use burn::tensor::Distribution;
 
     use super::*;
-
-    /// The taps reproduce `upsample_trilinear` on a line: [1, 2, 3] -> [1, 1.25, 1.75, 2.25, 2.75, 3] (2x),
-    /// and the 4x map of a 3-long axis equals two 2x steps of the composed op.
-    #[test]
-    fn taps_match_the_composed_upsampling() {
-        let apply = |taps: &[Vec<(usize, f32)>], x: &[f32]| -> Vec<f32> {
-            taps.iter()
-                .map(|t| t.iter().map(|&(i, w)| w * x[i]).sum())
-                .collect()
-        };
-        assert_eq!(
-            apply(&upsample_taps(3, 2), &[1.0, 2.0, 3.0]),
-            [1.0, 1.25, 1.75, 2.25, 2.75, 3.0]
-        );
-        let device = Device::flex();
-        let x = [0.5f32, -1.0, 2.0];
-        let composed = upsample_trilinear(
-            Tensor::<5>::from_data(TensorData::new(x.to_vec(), [1, 1, 1, 1, 3]), &device),
-            4,
-        )
-        .narrow(2, 0, 1)
-        .narrow(3, 0, 1)
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap();
-        let fused = apply(&upsample_taps(3, 4), &x);
-        for (a, b) in fused.iter().zip(&composed) {
-            assert!((a - b).abs() < 1e-6, "{fused:?} vs {composed:?}");
-        }
-        assert_eq!(upsample_taps(1, 4), vec![vec![(0, 1.0)]; 4]);
-    }
 
     /// Random logits on a 3x2x4 model grid of 4 classes, upsampled 2x or 4x against random labels with some
     /// ignored voxels, batch 2.

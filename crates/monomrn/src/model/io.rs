@@ -72,7 +72,7 @@ pub struct SceneBatch {
 pub struct MonoMrnOutput {
     /// Class logits `y0..yN`, each `[batch, classes, X, Y, Z]` at the **evaluation** resolution (the model grid
     /// upsampled by `grid.eval_upsample`, e.g. KITTI 128x128x16 -> 256x256x32; identical for NYU), or at the
-    /// model grid from [`crate::model::MonoMrn::forward_model_grid`].
+    /// model grid when [`LogitGrid::Model`] was asked for.
     pub logits: Vec<Tensor<5>>,
     /// Mask updater logits, each `[batch, 2, X, Y, Z]` at the model grid resolution; channel
     /// [`OCCUPIED_CHANNEL`] = occupied, [`EMPTY_CHANNEL`] = empty (softmax over the two gives `m_o`, `m_e`).
@@ -84,6 +84,15 @@ pub struct MonoMrnOutput {
     pub depth_m: Tensor<3>,
     /// True when `depth_m` is the depth head's prediction (then [`crate::model::depth::depth_loss`] applies).
     pub depth_predicted: bool,
+}
+
+/// The grid of the class logits a forward pass returns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LogitGrid {
+    /// Upsampled by `grid.eval_upsample` (what the metrics score).
+    Evaluation,
+    /// The model grid, for consumers that upsample as they read (training's losses, the arg-max).
+    Model,
 }
 
 /// Channel of the mask updater's logits that scores "occupied".

@@ -6,7 +6,7 @@ use burn::prelude::*;
 use super::coarse::{CoarseMssc, CoarseMsscConfig, MsscHead, MsscHeadConfig};
 use super::depth::{DepthHead, DepthHeadConfig};
 use super::encoder::ImageEncoder;
-use super::io::{MonoMrnOutput, SceneBatch};
+use super::io::{LogitGrid, MonoMrnOutput, SceneBatch};
 use super::mask_updater::initial_mask;
 use super::mrn::{CoarseState, Mrn, MrnSettings};
 use super::ms_gru::GruStepStats;
@@ -175,23 +175,20 @@ impl MonoMrn {
         batch: &SceneBatch,
         given_mask: Option<Tensor<5, Bool>>,
     ) -> (MonoMrnOutput, Vec<GruStepStats>) {
-        self.forward_to(batch, given_mask, true)
+        self.forward_at(batch, given_mask, LogitGrid::Evaluation)
     }
 
-    /// [`Self::forward_with_stats`] with the logits left at the model grid, not upsampled to the evaluation
-    /// grid: what training with `train.loss_grid = "model"` computes its losses on.
+    /// [`Self::forward_with`] with the logits on the grid asked for: the evaluation grid, or the model grid,
+    /// from which the losses ([`crate::loss::ClassStats::of_upsampled`]) and the arg-max
+    /// ([`crate::train::argmax_labels`]) upsample them themselves, without an evaluation-grid tensor.
     ///
     /// # Panics
-    /// As [`Self::forward`].
-    pub fn forward_model_grid(&self, batch: &SceneBatch) -> (MonoMrnOutput, Vec<GruStepStats>) {
-        self.forward_to(batch, None, false)
-    }
-
-    fn forward_to(
+    /// As [`Self::forward_with`].
+    pub fn forward_at(
         &self,
         batch: &SceneBatch,
         given_mask: Option<Tensor<5, Bool>>,
-        to_evaluation_grid: bool,
+        grid: LogitGrid,
     ) -> (MonoMrnOutput, Vec<GruStepStats>) {
         if let Err(e) = self.check_batch(batch) {
             panic!("invalid batch: {e}");
@@ -242,7 +239,7 @@ impl MonoMrn {
         };
 
         let f = c.grid.eval_upsample;
-        let logits = if f > 1 && to_evaluation_grid {
+        let logits = if f > 1 && grid == LogitGrid::Evaluation {
             logits
                 .into_iter()
                 .map(|l| upsample_trilinear(l, f))

@@ -1,7 +1,11 @@
 //! 3D resampling Burn 0.22 lacks (docs/design.md §2), composed from differentiable ops: 2x average pooling, 2x
-//! nearest upsampling and 2x trilinear upsampling (PyTorch `align_corners=False` semantics).
+//! nearest upsampling and 2x trilinear upsampling (PyTorch `align_corners=False` semantics); and
+//! [`LineUpsampler`], the same trilinear upsampling read one line at a time on the host, for consumers that
+//! need every upsampled voxel once but not the upsampled tensor (the arg-max of a prediction, the losses'
+//! class statistics).
 
 use burn::prelude::*;
+use rayon::prelude::*;
 
 /// Repeats the last slice along `axis` when its length is odd, so that 2x pooling covers every voxel.
 fn pad_even(x: Tensor<5>, axis: usize) -> Tensor<5> {
@@ -89,6 +93,136 @@ pub fn upsample_trilinear(x: Tensor<5>, factor: usize) -> Tensor<5> {
     t
 }
 
+/// [`upsample_trilinear`] as a per-axis linear map, applied to C-order `[batch, C, X, Y, Z]` values one
+/// upsampled z-line at a time: for every upsampled index of an axis, the input indices and weights it
+/// interpolates. The maps are built by applying the 2x step to the identity, so they are the composed op's
+/// arithmetic up to float rounding (tested).
+#[derive(Debug, Clone)]
+pub struct LineUpsampler {
+    /// `[batch, C, X, Y, Z]` of the input.
+    pub coarse: [usize; 5],
+    /// `[X, Y, Z]` upsampled.
+    pub fine: [usize; 3],
+    taps: [Vec<Vec<(usize, f32)>>; 3],
+}
+
+impl LineUpsampler {
+    /// The upsampling of `coarse`-shaped values by `factor` (a power of two; 1 copies).
+    pub fn new(coarse: [usize; 5], factor: usize) -> Self {
+        let [_, _, x, y, z] = coarse;
+        Self {
+            coarse,
+            fine: [x * factor, y * factor, z * factor],
+            taps: [x, y, z].map(|n| upsample_taps(n, factor)),
+        }
+    }
+
+    /// Per upsampled index of `axis` (0 = X, 1 = Y, 2 = Z): the input indices and weights.
+    pub fn taps(&self, axis: usize) -> &[Vec<(usize, f32)>] {
+        &self.taps[axis]
+    }
+
+    /// Upsampled line `(b, fx, fy, ·)` interpolated in x and y only, every class: `line[c * Zc + iz]` (the z
+    /// interpolation is [`Self::voxel`]'s).
+    pub fn xy_line(&self, values: &[f32], b: usize, fx: usize, fy: usize, line: &mut [f32]) {
+        let [_, classes, cx, cy, cz] = self.coarse;
+        line.fill(0.0);
+        for &(ix, wx) in &self.taps[0][fx] {
+            for &(iy, wy) in &self.taps[1][fy] {
+                let w = wx * wy;
+                for c in 0..classes {
+                    let src = &values[(((b * classes + c) * cx + ix) * cy + iy) * cz..][..cz];
+                    for (l, &s) in line[c * cz..(c + 1) * cz].iter_mut().zip(src) {
+                        *l += w * s;
+                    }
+                }
+            }
+        }
+    }
+
+    /// The values of upsampled voxel `fz` of an [`Self::xy_line`], one per class, into `out`.
+    pub fn voxel(&self, line: &[f32], fz: usize, out: &mut [f32]) {
+        let cz = self.coarse[4];
+        for (c, o) in out.iter_mut().enumerate() {
+            *o = self.taps[2][fz]
+                .iter()
+                .map(|&(iz, w)| w * line[c * cz + iz])
+                .sum();
+        }
+    }
+
+    /// The class of highest value at every upsampled voxel (the first on a tie), C-order
+    /// `[batch, X, Y, Z]`: `upsample_trilinear` then arg-max over the class axis, without the upsampled tensor.
+    pub fn argmax(&self, values: &[f32]) -> Vec<u8> {
+        let [batch, classes, ..] = self.coarse;
+        let [fxs, fys, fzs] = self.fine;
+        let cz = self.coarse[4];
+        let mut labels = vec![0u8; batch * fxs * fys * fzs];
+        labels
+            .par_chunks_mut(fys * fzs)
+            .enumerate()
+            .for_each(|(slab, out)| {
+                let (b, fx) = (slab / fxs, slab % fxs);
+                let mut line = vec![0.0f32; classes * cz];
+                let mut v = vec![0.0f32; classes];
+                for (fy, row) in out.chunks_mut(fzs).enumerate() {
+                    self.xy_line(values, b, fx, fy, &mut line);
+                    for (fz, label) in row.iter_mut().enumerate() {
+                        self.voxel(&line, fz, &mut v);
+                        let mut best = 0;
+                        for c in 1..classes {
+                            if v[c] > v[best] {
+                                best = c;
+                            }
+                        }
+                        *label = best as u8;
+                    }
+                }
+            });
+        labels
+    }
+}
+
+/// The linear map of [`upsample_trilinear`] along one axis of `n` voxels: for every upsampled index, the
+/// original indices and weights it interpolates. Built by applying the 2x step (`out[2i] = 0.25 x[i−1] +
+/// 0.75 x[i]`, `out[2i+1] = 0.75 x[i] + 0.25 x[i+1]`, clamped at the ends) to the identity.
+fn upsample_taps(n: usize, factor: usize) -> Vec<Vec<(usize, f32)>> {
+    fn mix(parts: [(&[(usize, f64)], f64); 2]) -> Vec<(usize, f64)> {
+        let mut out: Vec<(usize, f64)> = Vec::new();
+        for (row, w) in parts {
+            for &(i, v) in row {
+                match out.iter_mut().find(|(j, _)| *j == i) {
+                    Some((_, acc)) => *acc += w * v,
+                    None => out.push((i, w * v)),
+                }
+            }
+        }
+        out.sort_by_key(|&(i, _)| i);
+        out
+    }
+    let mut rows: Vec<Vec<(usize, f64)>> = (0..n).map(|i| vec![(i, 1.0)]).collect();
+    let mut f = factor;
+    while f > 1 {
+        let m = rows.len();
+        rows = (0..m)
+            .flat_map(|i| {
+                if m == 1 {
+                    return [rows[0].clone(), rows[0].clone()];
+                }
+                let (prev, next) = (&rows[i.saturating_sub(1)], &rows[(i + 1).min(m - 1)]);
+                [
+                    mix([(prev, 0.25), (&rows[i], 0.75)]),
+                    mix([(&rows[i], 0.75), (next, 0.25)]),
+                ]
+            })
+            .collect();
+        f /= 2;
+    }
+    rows.into_iter()
+        .map(|r| r.into_iter().map(|(i, w)| (i, w as f32)).collect())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -124,5 +258,67 @@ mod tests {
         let x =
             Tensor::<5>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0], [1, 1, 1, 1, 3]), &d);
         assert_eq!(v(avg_pool2x(x)), vec![1.5, 3.0]);
+    }
+
+    /// The taps reproduce `upsample_trilinear` on a line: [1, 2, 3] -> [1, 1.25, 1.75, 2.25, 2.75, 3] (2x),
+    /// and the 4x map of a 3-long axis equals two 2x steps of the composed op.
+    #[test]
+    fn taps_match_the_composed_upsampling() {
+        let apply = |taps: &[Vec<(usize, f32)>], x: &[f32]| -> Vec<f32> {
+            taps.iter()
+                .map(|t| t.iter().map(|&(i, w)| w * x[i]).sum())
+                .collect()
+        };
+        assert_eq!(
+            apply(&upsample_taps(3, 2), &[1.0, 2.0, 3.0]),
+            [1.0, 1.25, 1.75, 2.25, 2.75, 3.0]
+        );
+        let d = Device::flex();
+        let x = [0.5f32, -1.0, 2.0];
+        let composed = v(upsample_trilinear(
+            Tensor::<5>::from_data(TensorData::new(x.to_vec(), [1, 1, 1, 1, 3]), &d),
+            4,
+        )
+        .narrow(2, 0, 1)
+        .narrow(3, 0, 1));
+        let lines = apply(&upsample_taps(3, 4), &x);
+        for (a, b) in lines.iter().zip(&composed) {
+            assert!((a - b).abs() < 1e-6, "{lines:?} vs {composed:?}");
+        }
+        assert_eq!(upsample_taps(1, 4), vec![vec![(0, 1.0)]; 4]);
+    }
+
+    /// The line-wise arg-max equals the arg-max of the composed upsampling (2x and 4x, batch 2, 5 classes)
+    /// wherever the top two upsampled values are not within float rounding of each other.
+    #[test]
+    fn line_argmax_matches_upsample_then_argmax() {
+        use burn::tensor::Distribution;
+        let d = Device::flex();
+        for factor in [1, 2, 4] {
+            let dims = [2, 5, 3, 2, 4];
+            let logits = Tensor::<5>::random(dims, Distribution::Normal(0.0, 1.0), &d);
+            let up = upsample_trilinear(logits.clone(), factor);
+            let [b, c, x, y, z] = up.dims();
+            let values = v(up);
+            let fast = LineUpsampler::new(dims, factor).argmax(&v(logits));
+            assert_eq!(fast.len(), b * x * y * z);
+            let per_sample = x * y * z;
+            let mut compared = 0;
+            for (i, &label) in fast.iter().enumerate() {
+                let (bi, vi) = (i / per_sample, i % per_sample);
+                let at = |k: usize| values[(bi * c + k) * per_sample + vi];
+                let mut sorted: Vec<f32> = (0..c).map(at).collect();
+                sorted.sort_by(|a, b| b.total_cmp(a));
+                if sorted[0] - sorted[1] > 1e-5 {
+                    assert_eq!(
+                        at(usize::from(label)),
+                        sorted[0],
+                        "voxel {i}, factor {factor}"
+                    );
+                    compared += 1;
+                }
+            }
+            assert!(compared > fast.len() * 9 / 10);
+        }
     }
 }

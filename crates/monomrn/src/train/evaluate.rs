@@ -13,19 +13,23 @@ use super::events::{EvalScores, TrainEvents};
 use crate::data::{Prefetcher, SscDataset};
 use crate::loss::GridOccupancy;
 use crate::mask_stats::MaskStats;
-use crate::model::MonoMrn;
+use crate::model::resample::LineUpsampler;
+use crate::model::{LogitGrid, MonoMrn};
 
-/// Per-voxel argmax over the class axis, as labels.
+/// Per-voxel arg-max over the class axis of the logits upsampled trilinearly by `upsample` (1: as given), as
+/// labels; the upsampled logits are read line by line ([`LineUpsampler`]) and never stored, so the model-grid
+/// logits of a SemanticKITTI model (128x128x16) cost no 256x256x32 tensor per class.
 ///
 /// # Shapes
-/// `logits`: `[batch, C, X, Y, Z]` -> `batch * X * Y * Z` labels (C order).
-pub fn argmax_labels(logits: Tensor<5>) -> Vec<u8> {
-    let [b, _, x, y, z] = logits.dims();
-    let idx = logits.argmax(1).reshape([b * x * y * z]);
-    let data = idx.into_data().convert::<i64>();
-    data.as_slice::<i64>()
-        .map(|s| s.iter().map(|&v| v as u8).collect())
-        .unwrap_or_else(|_| data.iter::<i64>().map(|v| v as u8).collect())
+/// `logits`: `[batch, C, X, Y, Z]` -> `batch * fX * fY * fZ` labels (C order), `f = upsample`.
+pub fn argmax_labels(logits: Tensor<5>, upsample: usize) -> Vec<u8> {
+    let dims = logits.dims();
+    let values: Vec<f32> = logits
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("converted to f32");
+    LineUpsampler::new(dims, upsample).argmax(&values)
 }
 
 /// Where the MRN's initial mask comes from during an evaluation.
@@ -94,9 +98,10 @@ pub fn evaluate_with(
         let truth =
             GridOccupancy::from_labels(&batch.labels, batch.label_dims, config.grid.eval_upsample)?;
         let given = (initial_mask == InitialMask::Oracle).then(|| truth.occupied_mask(device));
-        let (out, gru) = model.forward_with(&input, given);
-        let y0 = argmax_labels(out.logits[0].clone());
-        let y_n = argmax_labels(out.final_logits().clone());
+        let (out, gru) = model.forward_at(&input, given, LogitGrid::Model);
+        let f = config.grid.eval_upsample;
+        let y0 = argmax_labels(out.logits[0].clone(), f);
+        let y_n = argmax_labels(out.final_logits().clone(), f);
         coarse.add_batch(&y0, &batch.labels)?;
         final_.add_batch(&y_n, &batch.labels)?;
         masks.add_batch(&out.masks, &gru, Some(&truth));
@@ -141,6 +146,6 @@ mod tests {
             TensorData::new(vec![0.0f32, 2.0, 5.0, 0.0, 1.0, 1.0], [1, 3, 1, 1, 2]),
             &device,
         );
-        assert_eq!(argmax_labels(logits), vec![1, 0]);
+        assert_eq!(argmax_labels(logits, 1), vec![1, 0]);
     }
 }

@@ -24,7 +24,7 @@ use crate::config::{MonoMrnConfig, OptimizerKind};
 use crate::data::{DataError, HostBatch, Prefetcher, Split, SscDataset, epoch_order};
 use crate::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
 use crate::mask_stats::MaskStats;
-use crate::model::MonoMrn;
+use crate::model::{LogitGrid, MonoMrn};
 
 /// The latest state of a run (continued by `--resume`).
 pub const LATEST_CHECKPOINT: &str = "latest.ckpt";
@@ -607,7 +607,7 @@ impl<'a> Trainer<'a> {
         device.seed(step_seed(config.train.seed, self.header.step));
         // Logits at the model grid: the losses upsample them to the labels' grid themselves
         // (`ClassStats::of_upsampled`), without materialising evaluation-grid tensors.
-        let (output, gru) = self.model().forward_model_grid(&input);
+        let (output, gru) = self.model().forward_at(&input, None, LogitGrid::Model);
         let target = SscTarget::from_labels(&host.labels, host.label_dims, classes)?;
         let occupancy =
             GridOccupancy::from_labels(&host.labels, host.label_dims, config.grid.eval_upsample)?;
