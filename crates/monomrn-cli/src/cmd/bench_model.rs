@@ -34,7 +34,8 @@ const WALL_DEPTH_FRACTION_OF_MAX: f32 = 0.3;
 #[command(after_help = "Examples:\n  \
     monomrn bench model\n  \
     monomrn bench model --config configs/nyu.toml --repeat 3 --json bench-nyu.json\n  \
-    monomrn bench model --config configs/kitti.toml --repeat 1 --iterations 2\n\n\
+    monomrn bench model --config configs/kitti.toml --repeat 1 --iterations 2\n  \
+    monomrn bench model --config configs/nyu.toml --repeat 2 --twin torch-fwd.json\n\n\
     Times one sample's forward pass (inference, no autodiff) on Flex with the masked-sparse and the dense GRU,\n\
     same weights and input; the MS-GRU mask is a synthetic scene's ground-truth occupancy.")]
 pub struct Args {
@@ -57,6 +58,61 @@ pub struct Args {
     /// Also write the results as JSON to FILE (atomically).
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// The PyTorch twin's timings of the same pass (`twin.py time [--backward] --parts
+    /// whole_dense,whole_sparse --json FILE`, ../shared/tools/torch-twin), printed beside ours as ratios.
+    #[arg(long, value_name = "FILE")]
+    pub twin: Option<PathBuf>,
+}
+
+/// The part of `twin.py time --json` that the comparison reads.
+#[derive(Debug, serde::Deserialize)]
+struct TwinReport {
+    torch: String,
+    threads: usize,
+    /// `forward` or `forward+backward`, as our rows' `pass`.
+    pass: String,
+    parts: std::collections::BTreeMap<String, TwinPart>,
+}
+
+#[derive(Debug, serde::Deserialize)]
+struct TwinPart {
+    median_s: f64,
+}
+
+impl TwinReport {
+    fn read(path: &std::path::Path, backward: bool) -> anyhow::Result<Self> {
+        let text = ssc_core::files::read_text(path)
+            .with_context(|| format!("reading {}", path.display()))?;
+        let report: Self = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a twin.py time --json report", path.display()))?;
+        let ours = pass_name(backward);
+        if report.pass != ours {
+            anyhow::bail!(
+                "{}: the twin timed {}, this run times {ours} (pass --backward to both or neither)",
+                path.display(),
+                report.pass
+            );
+        }
+        Ok(report)
+    }
+
+    /// The twin's part for one of our GRU kinds.
+    fn median_s(&self, gru: &str) -> Option<f64> {
+        let part = if gru == "dense" {
+            "whole_dense"
+        } else {
+            "whole_sparse"
+        };
+        self.parts.get(part).map(|p| p.median_s)
+    }
+}
+
+fn pass_name(backward: bool) -> &'static str {
+    if backward {
+        "forward+backward"
+    } else {
+        "forward"
+    }
 }
 
 /// One timed configuration.
@@ -81,6 +137,8 @@ struct Row {
     gru_macs_per_iteration: u64,
     /// Voxels in the MS-GRU's mask.
     active_voxels: usize,
+    /// The PyTorch twin's median of the same pass and GRU kind (`--twin`), seconds.
+    twin_median_s: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -168,11 +226,7 @@ fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow:
                 GruKind::MaskedSparse => "masked-sparse",
                 GruKind::Dense => "dense",
             },
-            pass: if args.backward {
-                "forward+backward"
-            } else {
-                "forward"
-            },
+            pass: pass_name(args.backward),
             iterations: config.mrn.iterations,
             median_s: median(times.clone()),
             min_s: times.iter().cloned().fold(f64::INFINITY, f64::min),
@@ -181,6 +235,7 @@ fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow:
             start_rss_mib: start_rss.map(|k| k / 1024.0),
             gru_macs_per_iteration: stats.first().map_or(0, |s| s.macs),
             active_voxels: stats.first().map_or(0, |s| s.active),
+            twin_median_s: None,
         });
         eprintln!(
             "timed {} with the {} GRU",
@@ -205,6 +260,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         super::device().autodiff()
     } else {
         super::device()
+    };
+    let twin = match &args.twin {
+        Some(p) => Some(TwinReport::read(p, args.backward)?),
+        None => None,
     };
     let mut rows = Vec::new();
     for path in &configs {
@@ -238,6 +297,31 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             r.peak_rss_mib
                 .map_or("n/a".to_string(), |m| format!("{m:.0}"))
         );
+    }
+    if let Some(twin) = &twin {
+        println!(
+            "against the PyTorch twin ({}, torch {}, {} threads; this run {} threads):",
+            args.twin
+                .as_deref()
+                .map_or(String::new(), |p| p.display().to_string()),
+            twin.torch,
+            twin.threads,
+            rayon::current_num_threads()
+        );
+        for r in &mut rows {
+            r.twin_median_s = twin.median_s(r.gru);
+            if let Some(t) = r.twin_median_s {
+                println!(
+                    "  {:<22} {:<14} {:<17} monomrn {:>8.3} s  PyTorch {:>8.3} s  ratio {:.2}x",
+                    r.config,
+                    r.gru,
+                    r.pass,
+                    r.median_s,
+                    t,
+                    r.median_s / t
+                );
+            }
+        }
     }
     if let Some(path) = &args.json {
         let threads = rayon::current_num_threads();

@@ -1,0 +1,71 @@
+//! `monomrn bench model --twin`: the PyTorch twin's report read beside ours, on the small synth-tiny model.
+
+mod common;
+
+use common::monomrn;
+
+const TWIN: &str = r#"{"torch": "2.15.0", "threads": 2, "mkldnn": true, "active_voxels": 1, "pass": "forward",
+ "parts": {"whole_dense": {"median_s": 0.5, "min_s": 0.5, "all_s": [0.5]},
+           "whole_sparse": {"median_s": 0.25, "min_s": 0.25, "all_s": [0.25]}}}"#;
+
+/// Each GRU kind's row gets the twin's median of the same kind, printed as a ratio and kept in `--json`; a
+/// report of the other pass is refused in one line naming the file, before anything is timed.
+#[test]
+fn twin_timings_are_put_beside_ours() {
+    let dir = tempfile::tempdir().unwrap();
+    let twin = dir.path().join("torch-fwd.json");
+    std::fs::write(&twin, TWIN).unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let json = dir.path().join("bench.json");
+    let o = monomrn()
+        .args([
+            "bench", "model", "--repeat", "1", "--config", config, "--twin",
+        ])
+        .arg(&twin)
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(stdout.contains("against the PyTorch twin"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let rows = report["rows"].as_array().unwrap();
+    let twin_of = |gru: &str| {
+        rows.iter().find(|r| r["gru"] == gru).unwrap()["twin_median_s"]
+            .as_f64()
+            .unwrap()
+    };
+    assert_eq!((twin_of("masked-sparse"), twin_of("dense")), (0.25, 0.5));
+    for r in rows {
+        let ratio = r["median_s"].as_f64().unwrap() / r["twin_median_s"].as_f64().unwrap();
+        assert!(
+            stdout.contains(&format!("ratio {ratio:.2}x")),
+            "{ratio} not in {stdout}"
+        );
+    }
+
+    let o = monomrn()
+        .args([
+            "bench",
+            "model",
+            "--repeat",
+            "1",
+            "--backward",
+            "--config",
+            config,
+            "--twin",
+        ])
+        .arg(&twin)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("torch-fwd.json") && stderr.contains("the twin timed forward"),
+        "{stderr}"
+    );
+    assert!(o.stdout.is_empty(), "nothing timed");
+}
