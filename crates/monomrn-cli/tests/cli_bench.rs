@@ -1,4 +1,5 @@
-//! `monomrn bench model --twin`: the PyTorch twin's report read beside ours, on the small synth-tiny model.
+//! `monomrn bench model --twin` and `--parts`: the PyTorch twin's report read beside ours, and the model's parts
+//! timed alone, on the small synth-tiny model.
 
 mod common;
 
@@ -8,8 +9,9 @@ const TWIN: &str = r#"{"torch": "2.15.0", "threads": 2, "mkldnn": true, "active_
  "parts": {"whole_dense": {"median_s": 0.5, "min_s": 0.5, "all_s": [0.5]},
            "whole_sparse": {"median_s": 0.25, "min_s": 0.25, "all_s": [0.25]}}}"#;
 
-/// Each GRU kind's row gets the twin's median of the same kind, printed as a ratio and kept in `--json`; a
-/// report of the other pass is refused in one line naming the file, before anything is timed.
+/// Each GRU kind's row gets the twin's median of the same kind, printed as a ratio and kept in `--json`; the
+/// parts are timed under the twin's names; a report of the other pass is refused in one line naming the file,
+/// before anything is timed.
 #[test]
 fn twin_timings_are_put_beside_ours() {
     let dir = tempfile::tempdir().unwrap();

@@ -58,6 +58,10 @@ pub struct Args {
     /// Also write the results as JSON to FILE (atomically).
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
+    /// Also time the model's parts alone (encoder, coarse 3D network, input AIC, MSSC head, mask updater) on
+    /// random inputs of their shapes, as the twin's `--parts` does; with --backward, forward + backward.
+    #[arg(long)]
+    pub parts: bool,
     /// The PyTorch twin's timings of the same pass (`twin.py time [--backward] --parts
     /// whole_dense,whole_sparse --json FILE`, ../shared/tools/torch-twin), printed beside ours as ratios.
     #[arg(long, value_name = "FILE")]
@@ -141,11 +145,114 @@ struct Row {
     twin_median_s: Option<f64>,
 }
 
+/// One part of the model timed alone (`--parts`).
+#[derive(Debug, Serialize)]
+struct PartRow {
+    config: String,
+    /// `encoder`, `coarse`, `input_aic`, `head` or `mask_updater` (the twin's part names).
+    part: &'static str,
+    pass: &'static str,
+    median_s: f64,
+    min_s: f64,
+}
+
 #[derive(Debug, Serialize)]
 struct Report {
     threads: usize,
     repeat: usize,
     rows: Vec<Row>,
+    parts: Vec<PartRow>,
+}
+
+/// Median and minimum of `repeat` timed runs of `f` after one warm-up; with `backward`, `f`'s outputs get a
+/// mean-square loss and its backward pass.
+fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f64, f64) {
+    let mut times = Vec::new();
+    for i in 0..=repeat {
+        let t0 = Instant::now();
+        let outputs = f();
+        let loss = outputs
+            .into_iter()
+            .map(|o| o.powf_scalar(2.0).mean())
+            .reduce(|a, b| a + b)
+            .expect("every part has an output");
+        if backward {
+            let _grads = loss.backward();
+        } else {
+            let _ = loss.into_scalar::<f32>();
+        }
+        if i > 0 {
+            times.push(t0.elapsed().as_secs_f64());
+        }
+    }
+    let min = times.iter().copied().fold(f64::INFINITY, f64::min);
+    (median(times), min)
+}
+
+/// One part's forward pass on its fixed inputs.
+type PartFn<'a> = Box<dyn Fn() -> Vec<Tensor<5>> + 'a>;
+
+/// Every part of `model` alone, on random inputs of the shapes the whole model feeds it.
+fn bench_parts(
+    path: &std::path::Path,
+    config: &MonoMrnConfig,
+    model: &MonoMrn,
+    image: &Tensor<4>,
+    args: &Args,
+) -> Vec<PartRow> {
+    let device = image.device();
+    let [gx, gy, gz] = config.grid.dims;
+    let random = |channels: usize| {
+        let t = Tensor::<5>::random(
+            [1, channels, gx, gy, gz],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        );
+        if args.backward { t.require_grad() } else { t }
+    };
+    let features = random(config.encoder.feature_channels);
+    let hidden = random(config.mrn.hidden_channels);
+    let logits = random(config.dataset.num_classes);
+    let mut parts: Vec<(&'static str, PartFn<'_>)> = vec![
+        (
+            "encoder",
+            Box::new(|| vec![model.encoder.forward(image.clone()).unsqueeze_dim(4)]),
+        ),
+        (
+            "coarse",
+            Box::new(|| vec![model.coarse.forward(features.clone())]),
+        ),
+        (
+            "head",
+            Box::new(|| vec![model.head.forward(hidden.clone())]),
+        ),
+    ];
+    if let Some(mrn) = &model.mrn {
+        parts.push((
+            "input_aic",
+            Box::new(|| vec![mrn.input.forward(features.clone())]),
+        ));
+        if let Some(updater) = &mrn.mask_updater {
+            parts.push((
+                "mask_updater",
+                Box::new(|| vec![updater.forward(logits.clone())]),
+            ));
+        }
+    }
+    parts
+        .into_iter()
+        .map(|(part, f)| {
+            let (median_s, min_s) = time_part(args.repeat, args.backward, f);
+            eprintln!("timed {} part {part}", path.display());
+            PartRow {
+                config: path.display().to_string(),
+                part,
+                pass: pass_name(args.backward),
+                median_s,
+                min_s,
+            }
+        })
+        .collect()
 }
 
 fn status_kib(key: &str) -> Option<f64> {
@@ -163,7 +270,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
-fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow::Result<Vec<Row>> {
+fn bench_config(
+    path: &std::path::Path,
+    args: &Args,
+    device: &Device,
+) -> anyhow::Result<(Vec<Row>, Vec<PartRow>)> {
     let mut config = MonoMrnConfig::load(path)?;
     if let Some(n) = args.iterations {
         config.mrn.iterations = n;
@@ -243,7 +354,12 @@ fn bench_config(path: &std::path::Path, args: &Args, device: &Device) -> anyhow:
             rows.last().map_or("", |r| r.gru)
         );
     }
-    Ok(rows)
+    let parts = if args.parts {
+        bench_parts(path, &config, &sparse_model, &batch.image, args)
+    } else {
+        Vec::new()
+    };
+    Ok((rows, parts))
 }
 
 /// Runs `monomrn bench model`.
@@ -265,9 +381,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => Some(TwinReport::read(p, args.backward)?),
         None => None,
     };
-    let mut rows = Vec::new();
+    let (mut rows, mut parts) = (Vec::new(), Vec::new());
     for path in &configs {
-        rows.extend(bench_config(path, &args, &device)?);
+        let (r, p) = bench_config(path, &args, &device)?;
+        rows.extend(r);
+        parts.extend(p);
     }
     println!(
         "{:<22} {:<14} {:<17} {:>5} {:>10} {:>10} {:>10} {:>11} {:>10} {:>9}",
@@ -297,6 +415,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             r.peak_rss_mib
                 .map_or("n/a".to_string(), |m| format!("{m:.0}"))
         );
+    }
+    if !parts.is_empty() {
+        println!("parts alone (random inputs of their shapes):");
+        for p in &parts {
+            println!(
+                "  {:<22} {:<14} {:<17} median {:>8.3} s  min {:>8.3} s",
+                p.config, p.part, p.pass, p.median_s, p.min_s
+            );
+        }
     }
     if let Some(twin) = &twin {
         println!(
@@ -331,6 +458,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 threads,
                 repeat: args.repeat as usize,
                 rows,
+                parts,
             },
         )?;
     }
