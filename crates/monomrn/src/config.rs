@@ -158,6 +158,16 @@ pub enum DatasetKind {
     Kitti,
 }
 
+impl DatasetKind {
+    /// The dataset's classes, names and palette.
+    pub fn label_set(self) -> ssc_core::labels::LabelSet {
+        match self {
+            Self::Nyu => ssc_core::labels::LabelSet::nyu(),
+            Self::Kitti => ssc_core::labels::LabelSet::semantic_kitti(),
+        }
+    }
+}
+
 impl std::fmt::Display for DatasetKind {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.write_str(match self {

@@ -21,7 +21,7 @@ mod testutil;
 
 pub use affinity::{geo_scal_from_stats, geo_scal_loss, sem_scal_from_stats, sem_scal_loss};
 pub use ce::{ce_from_stats, ce_ssc_loss};
-pub use class_stats::{ClassStats, LabelGrid};
+pub use class_stats::ClassStats;
 pub use frustum::{FrustumSample, FrustumTarget, frustum_proportion_loss};
 pub use sequence::{
     MaskTarget, SequenceLossConfig, SequenceLosses, mask_wbce_loss, monomrn_loss, sequence_ce_loss,

@@ -125,10 +125,7 @@ pub fn predict(
         source: e,
     })?;
     let _claim = RunLock::acquire(out)?;
-    let labels = match kind {
-        DatasetKind::Nyu => LabelSet::nyu(),
-        DatasetKind::Kitti => LabelSet::semantic_kitti(),
-    };
+    let labels = kind.label_set();
     let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
     let mut summary = PredictSummary::default();
     let todo: Vec<usize> = (0..dataset.len())

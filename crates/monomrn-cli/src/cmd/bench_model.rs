@@ -185,8 +185,7 @@ fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f6
             times.push(t0.elapsed().as_secs_f64());
         }
     }
-    let min = times.iter().copied().fold(f64::INFINITY, f64::min);
-    (median(times), min)
+    median_and_min(times)
 }
 
 /// One part's forward pass on its fixed inputs.
@@ -270,6 +269,11 @@ fn median(mut v: Vec<f64>) -> f64 {
     v[v.len() / 2]
 }
 
+fn median_and_min(v: Vec<f64>) -> (f64, f64) {
+    let min = v.iter().copied().fold(f64::INFINITY, f64::min);
+    (median(v), min)
+}
+
 fn bench_config(
     path: &std::path::Path,
     args: &Args,
@@ -331,6 +335,7 @@ fn bench_config(
         }
         let stats = last.unwrap_or_default();
         let peak = status_kib("VmHWM:");
+        let (median_s, min_s) = median_and_min(times);
         rows.push(Row {
             config: path.display().to_string(),
             gru: match gru {
@@ -339,8 +344,8 @@ fn bench_config(
             },
             pass: pass_name(args.backward),
             iterations: config.mrn.iterations,
-            median_s: median(times.clone()),
-            min_s: times.iter().cloned().fold(f64::INFINITY, f64::min),
+            median_s,
+            min_s,
             gru_median_s: median(gru_times),
             peak_rss_mib: peak.map(|k| k / 1024.0),
             start_rss_mib: start_rss.map(|k| k / 1024.0),

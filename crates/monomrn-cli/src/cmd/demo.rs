@@ -24,8 +24,9 @@ use ssc_core::depth::DepthMap;
 use ssc_core::grid::VoxelGrid;
 use ssc_synth::dataset::{kitti_sample, nyu_sample};
 
+use super::DatasetArg;
 use super::infer::{
-    AgreementReport, INPUT_PNG, label_set, print_agreement, print_files, print_masks, print_report,
+    AgreementReport, INPUT_PNG, print_agreement, print_files, print_masks, print_report,
     print_scores, write_outputs,
 };
 
@@ -41,49 +42,28 @@ const WORKSPACE_ROOT: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../..");
 /// index 0 of this seed's streams; `synth::dataset::scene_rng`).
 pub const DEMO_SEED: u64 = 20_261_214;
 
-/// The kind of scene the demo synthesizes.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum DemoDataset {
-    /// An NYU-style room, run through `assets/demo.ckpt`.
-    Nyu,
-    /// A SemanticKITTI-style street, run through `assets/demo-kitti.ckpt`.
-    Kitti,
+/// What the demo shows of one dataset kind.
+struct DemoKind {
+    /// The shipped checkpoint, relative to the workspace root.
+    checkpoint: &'static str,
+    /// The default `--out`.
+    default_out: &'static str,
+    /// How the printed report names the scene.
+    scene_name: &'static str,
 }
 
-impl DemoDataset {
-    fn kind(self) -> DatasetKind {
-        match self {
-            Self::Nyu => DatasetKind::Nyu,
-            Self::Kitti => DatasetKind::Kitti,
-        }
-    }
-
-    fn of(kind: DatasetKind) -> Self {
-        match kind {
-            DatasetKind::Nyu => Self::Nyu,
-            DatasetKind::Kitti => Self::Kitti,
-        }
-    }
-
-    fn shipped_checkpoint(self) -> &'static str {
-        match self {
-            Self::Nyu => DEMO_CHECKPOINT,
-            Self::Kitti => DEMO_KITTI_CHECKPOINT,
-        }
-    }
-
-    fn default_out(self) -> &'static str {
-        match self {
-            Self::Nyu => "monomrn-demo",
-            Self::Kitti => "monomrn-demo-kitti",
-        }
-    }
-
-    fn scene_name(self) -> &'static str {
-        match self {
-            Self::Nyu => "synthetic NYU-style room",
-            Self::Kitti => "synthetic SemanticKITTI-style street",
-        }
+fn demo_kind(kind: DatasetKind) -> DemoKind {
+    match kind {
+        DatasetKind::Nyu => DemoKind {
+            checkpoint: DEMO_CHECKPOINT,
+            default_out: "monomrn-demo",
+            scene_name: "synthetic NYU-style room",
+        },
+        DatasetKind::Kitti => DemoKind {
+            checkpoint: DEMO_KITTI_CHECKPOINT,
+            default_out: "monomrn-demo-kitti",
+            scene_name: "synthetic SemanticKITTI-style street",
+        },
     }
 }
 
@@ -105,9 +85,10 @@ pub struct Args {
     /// Seed of the synthesized scene.
     #[arg(long, default_value_t = DEMO_SEED)]
     pub seed: u64,
-    /// The scene to synthesize [default: nyu, or the kind of the --checkpoint given].
+    /// The scene to synthesize: an NYU-style room (assets/demo.ckpt) or a SemanticKITTI-style street
+    /// (assets/demo-kitti.ckpt) [default: nyu, or the kind of the --checkpoint given].
     #[arg(long, value_enum)]
-    pub dataset: Option<DemoDataset>,
+    pub dataset: Option<DatasetArg>,
     /// Use this checkpoint (file or run directory, of the --dataset's kind) instead of the shipped one.
     #[arg(long, value_name = "RUN")]
     pub checkpoint: Option<PathBuf>,
@@ -124,9 +105,9 @@ struct DemoScene {
 
 impl DemoScene {
     /// Scene 0 of `seed`, rendered at the size the synthetic datasets are (NYU at the model's input width).
-    fn synthesize(dataset: DemoDataset, seed: u64, config: &MonoMrnConfig) -> anyhow::Result<Self> {
-        match dataset {
-            DemoDataset::Nyu => {
+    fn synthesize(kind: DatasetKind, seed: u64, config: &MonoMrnConfig) -> anyhow::Result<Self> {
+        match kind {
+            DatasetKind::Nyu => {
                 let scale =
                     config.dataset.image_size[0] as f32 / ssc_core::nyu::NYU_IMAGE_WIDTH as f32;
                 let sample = nyu_sample(seed, 0, scale);
@@ -153,7 +134,7 @@ impl DemoScene {
                     target,
                 })
             }
-            DemoDataset::Kitti => {
+            DatasetKind::Kitti => {
                 // Full size, as `synth --kind kitti` writes it; `prepare_input` crops it like the dataset.
                 let sample = kitti_sample(seed, 0, 1.0);
                 let target = sample.target();
@@ -175,11 +156,11 @@ impl DemoScene {
     }
 }
 
-/// The shipped checkpoint of `dataset`, or an error naming the missing file.
-fn shipped_checkpoint(dataset: DemoDataset) -> anyhow::Result<PathBuf> {
+/// The shipped checkpoint of `kind`, or an error naming the missing file.
+fn shipped_checkpoint(kind: DatasetKind) -> anyhow::Result<PathBuf> {
     let root =
         std::fs::canonicalize(WORKSPACE_ROOT).unwrap_or_else(|_| PathBuf::from(WORKSPACE_ROOT));
-    let p = root.join(dataset.shipped_checkpoint());
+    let p = root.join(demo_kind(kind).checkpoint);
     if !p.is_file() {
         anyhow::bail!(
             "the shipped demo checkpoint {} is missing (this build has no trained demo model; pass --checkpoint RUN)",
@@ -192,33 +173,33 @@ fn shipped_checkpoint(dataset: DemoDataset) -> anyhow::Result<PathBuf> {
 /// Runs `monomrn demo`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
+    let requested = args.dataset.map(DatasetKind::from);
     let ckpt = match &args.checkpoint {
         Some(p) => p.clone(),
-        None => shipped_checkpoint(args.dataset.unwrap_or(DemoDataset::Nyu))?,
+        None => shipped_checkpoint(requested.unwrap_or(DatasetKind::Nyu))?,
     };
     let device = super::device();
     let t = Instant::now();
     let (model, config, ckpt_path) = load_checkpoint(&ckpt, &device)?;
     let load_s = t.elapsed().as_secs_f64();
-    let dataset = args
-        .dataset
-        .unwrap_or_else(|| DemoDataset::of(config.dataset.kind));
-    if config.dataset.kind != dataset.kind() {
+    let kind = requested.unwrap_or(config.dataset.kind);
+    let shown = demo_kind(kind);
+    if config.dataset.kind != kind {
         anyhow::bail!(
             "checkpoint {} is a {} model; the {} needs a {} model",
             ckpt_path.display(),
             config.dataset.kind,
-            dataset.scene_name(),
-            dataset.kind()
+            shown.scene_name,
+            kind
         );
     }
     let out = args
         .out
         .clone()
-        .unwrap_or_else(|| PathBuf::from(dataset.default_out()));
+        .unwrap_or_else(|| PathBuf::from(shown.default_out));
 
     let t = Instant::now();
-    let scene_data = DemoScene::synthesize(dataset, args.seed, &config)?;
+    let scene_data = DemoScene::synthesize(kind, args.seed, &config)?;
     let synth_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -240,8 +221,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (target, depth) = (&scene_data.target, &scene_data.depth);
 
     let prediction = run_inference(&model, &input, &device)?;
-    let title = format!("monomrn demo: {}, seed {}", dataset.scene_name(), args.seed);
-    let scene = SceneDescription::new(&input.placement, &input.fit, &label_set(&config));
+    let title = format!("monomrn demo: {}, seed {}", shown.scene_name, args.seed);
+    let scene = SceneDescription::new(
+        &input.placement,
+        &input.fit,
+        &config.dataset.kind.label_set(),
+    );
     let t = Instant::now();
     let files = write_outputs(
         &out,
@@ -257,7 +242,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     println!("checkpoint   {}", ckpt_path.display());
     println!(
         "scene        {}, seed {} (input image: {})",
-        dataset.scene_name(),
+        shown.scene_name,
         args.seed,
         out.join(INPUT_PNG).display()
     );

@@ -18,7 +18,6 @@ use monomrn::infer::{
 use monomrn::loss::GridOccupancy;
 use monomrn::train::load_checkpoint;
 use ssc_core::camera::Intrinsics;
-use ssc_core::labels::LabelSet;
 use ssc_core::metrics::{MetricReport, SscMetrics};
 use ssc_export::{ExportCamera, SceneExport, write_scene};
 
@@ -202,7 +201,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 
     let mut prediction = run_inference(&model, &input, &device)?;
     let title = format!("monomrn infer: {}", args.image.display());
-    let scene = SceneDescription::new(&input.placement, &input.fit, &label_set(&config));
+    let scene = SceneDescription::new(
+        &input.placement,
+        &input.fit,
+        &config.dataset.kind.label_set(),
+    );
     let agreement = depth.as_ref().map(|d| {
         let view = SensorView::new(&scene, d);
         let mut a = AgreementReport::new(&view, &prediction);
@@ -407,14 +410,6 @@ fn read_ground_truth(
     Ok(labels)
 }
 
-/// The label set of a config's dataset.
-pub fn label_set(config: &MonoMrnConfig) -> LabelSet {
-    match config.dataset.kind {
-        DatasetKind::Nyu => LabelSet::nyu(),
-        DatasetKind::Kitti => LabelSet::semantic_kitti(),
-    }
-}
-
 /// Writes every output into `dir`. Everything is written into a hidden staging folder beside `dir` first, then
 /// moved in (one rename per file, or of the whole folder when `dir` does not exist yet), so a failure leaves no
 /// partial output. Returns the final paths.
@@ -461,7 +456,7 @@ pub fn write_outputs(
         .save(&png_path)
         .with_context(|| format!("writing {}", png_path.display()))?;
 
-    let labels = label_set(config);
+    let labels = config.dataset.kind.label_set();
     let [w, h] = input.fit.model_size;
     let scene = SceneExport {
         title,
@@ -518,7 +513,7 @@ fn set_dir_mode(dir: &Path) {
 pub fn score(config: &MonoMrnConfig, labels: &[u8], gt: &[u8]) -> anyhow::Result<MetricReport> {
     let mut m = SscMetrics::new(config.dataset.num_classes);
     m.add_batch(labels, gt)?;
-    Ok(m.report(&label_set(config).class_names))
+    Ok(m.report(&config.dataset.kind.label_set().class_names))
 }
 
 /// Prints the masks' statistics, against `gt` (evaluation-grid labels) when given.

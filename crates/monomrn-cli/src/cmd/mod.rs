@@ -16,6 +16,26 @@ pub mod stats;
 pub mod synth;
 pub mod train;
 
+use monomrn::config::DatasetKind;
+
+/// A dataset convention named on the command line (`synth --kind`, `score --dataset`, `demo --dataset`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum DatasetArg {
+    /// NYUv2: indoor, 12 classes.
+    Nyu,
+    /// SemanticKITTI: outdoor, 20 classes.
+    Kitti,
+}
+
+impl From<DatasetArg> for DatasetKind {
+    fn from(d: DatasetArg) -> Self {
+        match d {
+            DatasetArg::Nyu => DatasetKind::Nyu,
+            DatasetArg::Kitti => DatasetKind::Kitti,
+        }
+    }
+}
+
 /// Value parsers shared by the subcommands' flags, so that clap refuses a bad value (exit 2) before anything
 /// is loaded.
 pub mod parse {

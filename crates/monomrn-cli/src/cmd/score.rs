@@ -12,32 +12,16 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
+use monomrn::config::DatasetKind;
 use rayon::prelude::*;
 use ssc_core::grid::KITTI_DIMS;
 use ssc_core::kitti::{KITTI_VOXELS, read_label, read_target};
-use ssc_core::labels::{LabelSet, kitti_remap, kitti_remap_lut};
+use ssc_core::labels::{kitti_remap, kitti_remap_lut};
 use ssc_core::metrics::{MetricReport, SscMetrics};
 use ssc_core::npy::{files_with_extensions, read_labels};
 
+use super::DatasetArg;
 use crate::output::write_json;
-
-/// The label set to score with.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Dataset {
-    /// NYUv2, 12 classes.
-    Nyu,
-    /// SemanticKITTI, 20 classes.
-    Kitti,
-}
-
-impl Dataset {
-    fn label_set(self) -> LabelSet {
-        match self {
-            Dataset::Nyu => LabelSet::nyu(),
-            Dataset::Kitti => LabelSet::semantic_kitti(),
-        }
-    }
-}
 
 /// Flags of `monomrn score`.
 #[derive(clap::Args)]
@@ -49,7 +33,7 @@ impl Dataset {
 pub struct Args {
     /// Label set: nyu (12 classes) or kitti (SemanticKITTI, 20 classes).
     #[arg(long, value_enum)]
-    pub dataset: Dataset,
+    pub dataset: DatasetArg,
     /// Predicted labels: one .npy/.label file or a folder of them.
     #[arg(long, value_name = "PATH")]
     pub pred: PathBuf,
@@ -141,10 +125,10 @@ fn pair_up(pred: &Path, gt: &Path) -> anyhow::Result<Vec<Pair>> {
 }
 
 /// Reads one label grid: shape and flat labels.
-fn load(path: &Path, role: Role, dataset: Dataset) -> anyhow::Result<(Vec<usize>, Vec<u8>)> {
+fn load(path: &Path, role: Role, dataset: DatasetArg) -> anyhow::Result<(Vec<usize>, Vec<u8>)> {
     match path.extension().and_then(|e| e.to_str()) {
         Some("label") => {
-            if dataset != Dataset::Kitti {
+            if dataset != DatasetArg::Kitti {
                 bail!(
                     "{}: .label files are SemanticKITTI's format; use --dataset kitti",
                     path.display()
@@ -164,7 +148,7 @@ fn load(path: &Path, role: Role, dataset: Dataset) -> anyhow::Result<(Vec<usize>
 }
 
 /// Scores one pair into `acc`.
-fn score_pair(acc: &mut SscMetrics, pair: &Pair, dataset: Dataset) -> anyhow::Result<()> {
+fn score_pair(acc: &mut SscMetrics, pair: &Pair, dataset: DatasetArg) -> anyhow::Result<()> {
     let (pred_shape, pred) = load(&pair.pred, Role::Pred, dataset)?;
     let (gt_shape, gt) = load(&pair.gt, Role::Gt, dataset)?;
     if pred_shape != gt_shape {
@@ -203,7 +187,11 @@ impl Partial {
 }
 
 /// Scores every pair in parallel; the metrics, or the error of the first failing pair.
-fn score_all(pairs: &[Pair], dataset: Dataset, num_classes: usize) -> anyhow::Result<SscMetrics> {
+fn score_all(
+    pairs: &[Pair],
+    dataset: DatasetArg,
+    num_classes: usize,
+) -> anyhow::Result<SscMetrics> {
     let empty = || Partial {
         metrics: SscMetrics::new(num_classes),
         error: None,
@@ -271,7 +259,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.json.as_deref(),
         &[("--pred", &args.pred), ("--gt", &args.gt)],
     )?;
-    let labels = args.dataset.label_set();
+    let labels = DatasetKind::from(args.dataset).label_set();
     let pairs = pair_up(&args.pred, &args.gt)?;
     let metrics = score_all(&pairs, args.dataset, labels.num_classes())?;
     let report = metrics.report(&labels.class_names);

@@ -21,16 +21,8 @@ use ssc_synth::dataset::{
 use ssc_synth::preview::RgbImage;
 use ssc_synth::preview::{colorize_depth, contact_sheet};
 
+use super::DatasetArg;
 use crate::output::write_json;
-
-/// Which dataset format to synthesize.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum Kind {
-    /// Indoor rooms in NYUv2 / SSCNet format (`NYUtrain/`, `NYUtest/`).
-    Nyu,
-    /// Streets in SemanticKITTI format (`dataset/sequences/XX/`).
-    Kitti,
-}
 
 /// Flags of `monomrn synth`.
 #[derive(clap::Args)]
@@ -44,9 +36,10 @@ KITTI scene i is frame 5*i (0-based) of sequence 08 (validation) when i % 5 == 4
 --test-scenes N adds N unlabelled frames 5*j to sequence 11 (the benchmark split of `monomrn predict`).
 KITTI depth maps are written to image_2_depth/NNNNNN.png (uint16 depth*256, 0 = none).")]
 pub struct Args {
-    /// Dataset format.
+    /// Dataset format: nyu writes indoor rooms in NYUv2 / SSCNet format (`NYUtrain/`, `NYUtest/`), kitti
+    /// streets in SemanticKITTI format (`dataset/sequences/XX/`).
     #[arg(long, value_enum)]
-    pub kind: Kind,
+    pub kind: DatasetArg,
     /// Number of scenes.
     #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
     pub scenes: u64,
@@ -107,7 +100,7 @@ struct StatsReport {
 impl Args {
     /// The flag combination clap's attributes cannot express.
     pub fn usage_error(&self) -> Option<String> {
-        (self.test_scenes > 0 && self.kind != Kind::Kitti).then(|| {
+        (self.test_scenes > 0 && self.kind != DatasetArg::Kitti).then(|| {
             "--test-scenes applies only to --kind kitti (NYU has no hidden test split)".to_string()
         })
     }
@@ -130,17 +123,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .into_par_iter()
         .map(|i| -> anyhow::Result<PathBuf> {
             let (path, view) = match args.kind {
-                Kind::Nyu => {
+                DatasetArg::Nyu => {
                     let s = nyu_sample(args.seed, i, args.scale);
                     (write_nyu(&args.out, i, &s)?, s.view)
                 }
-                Kind::Kitti => {
+                DatasetArg::Kitti => {
                     let s = kitti_sample(args.seed, i, args.scale);
                     (write_kitti(&args.out, i, &s)?, s.view)
                 }
             };
             if args.preview && i < PREVIEW_SCENES {
-                let max_m = if args.kind == Kind::Nyu { 6.0 } else { 60.0 };
+                let max_m = if args.kind == DatasetArg::Nyu {
+                    6.0
+                } else {
+                    60.0
+                };
                 let depth =
                     colorize_depth(view.rgb.width(), view.rgb.height(), &view.depth_m, max_m);
                 previews
@@ -173,7 +170,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .map_err(|_| anyhow::anyhow!("preview lock poisoned"))?;
         p.sort_by_key(|(i, _, _)| *i);
         let pairs: Vec<_> = p.into_iter().map(|(_, rgb, depth)| (rgb, depth)).collect();
-        let (columns, tile_w) = if args.kind == Kind::Nyu {
+        let (columns, tile_w) = if args.kind == DatasetArg::Nyu {
             (2, 400)
         } else {
             (1, 620)
@@ -199,13 +196,13 @@ fn stats(args: &Args, written: &[PathBuf], seconds: f64) -> anyhow::Result<()> {
     let checks: Vec<SceneCheck> = written
         .par_iter()
         .map(|p| match args.kind {
-            Kind::Nyu => check_nyu(p),
-            Kind::Kitti => check_kitti(p),
+            DatasetArg::Nyu => check_nyu(p),
+            DatasetArg::Kitti => check_kitti(p),
         })
         .collect::<Result<_, _>>()?;
     let names: Vec<String> = match args.kind {
-        Kind::Nyu => NYU_CLASS_NAMES.iter().map(|s| s.to_string()).collect(),
-        Kind::Kitti => KITTI_CLASS_NAMES.iter().map(|s| s.to_string()).collect(),
+        DatasetArg::Nyu => NYU_CLASS_NAMES.iter().map(|s| s.to_string()).collect(),
+        DatasetArg::Kitti => KITTI_CLASS_NAMES.iter().map(|s| s.to_string()).collect(),
     };
     let mut total = SceneCheck::default();
     let mut with_class = vec![0u64; names.len()];
@@ -216,7 +213,7 @@ fn stats(args: &Args, written: &[PathBuf], seconds: f64) -> anyhow::Result<()> {
         }
     }
     let report = StatsReport {
-        kind: if args.kind == Kind::Nyu {
+        kind: if args.kind == DatasetArg::Nyu {
             "nyu"
         } else {
             "kitti"
@@ -264,7 +261,7 @@ fn stats(args: &Args, written: &[PathBuf], seconds: f64) -> anyhow::Result<()> {
 mod tests {
     use super::*;
 
-    fn args(kind: Kind, out: &Path, scenes: u64) -> Args {
+    fn args(kind: DatasetArg, out: &Path, scenes: u64) -> Args {
         Args {
             kind,
             scenes,
@@ -302,8 +299,8 @@ mod tests {
     #[test]
     fn nyu_same_seed_same_bytes() {
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        run(args(Kind::Nyu, a.path(), 5)).unwrap();
-        run(args(Kind::Nyu, b.path(), 5)).unwrap();
+        run(args(DatasetArg::Nyu, a.path(), 5)).unwrap();
+        run(args(DatasetArg::Nyu, b.path(), 5)).unwrap();
         let (fa, fb) = (files(a.path()), files(b.path()));
         assert_eq!(fa.len(), 15);
         assert!(fa == fb, "runs differ");
@@ -316,7 +313,7 @@ mod tests {
     fn kitti_layout_stats_preview() {
         let dir = tempfile::tempdir().unwrap();
         let json = dir.path().join("stats.json");
-        let mut a = args(Kind::Kitti, dir.path(), 2);
+        let mut a = args(DatasetArg::Kitti, dir.path(), 2);
         a.scale = 0.05;
         a.stats = true;
         a.preview = true;

@@ -34,14 +34,14 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::autodiff::{Autodiff, NodeId};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Backend, Dispatch, DispatchDevice, Flex, TensorMetadata, backend_extension};
+use burn::backend::{Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::prelude::*;
-use burn::tensor::DType;
 use burn::tensor::activation::log_softmax;
 use rayon::prelude::*;
 
 use super::{IGNORE_LABEL, SscTarget};
 use ssc_sparse::ops::fast::{contiguous, slice_f32};
+use ssc_sparse::ops::fast_path_available;
 
 use crate::model::resample::{LineUpsampler, upsample_trilinear};
 
@@ -94,11 +94,7 @@ impl ClassStats {
         if factor == 1 {
             return Self::of_logits(logits, target);
         }
-        let on_flex = matches!(
-            logits.device().inner().as_dispatch(),
-            DispatchDevice::Flex(_)
-        );
-        if !(on_flex && logits.dtype() == DType::F32) {
+        if !fast_path_available(&logits) {
             return Self::of_logits(upsample_trilinear(logits, factor), target);
         }
         let grid = Arc::new(LabelGrid::new(target, factor));

@@ -1,4 +1,5 @@
-//! [`SscTarget`]: a batch of label grids prepared for the losses (one-hot, validity mask, class counts).
+//! [`SscTarget`]: a batch of label grids checked and counted for the losses (the one-hot and validity tensors
+//! built on demand), and [`GridOccupancy`], their occupancy pooled to the model grid.
 
 use std::sync::Arc;
 

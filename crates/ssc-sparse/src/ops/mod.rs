@@ -28,8 +28,9 @@ pub enum ConvPath {
     Composed,
 }
 
-/// True when `x` lives on the Flex backend (autodiff or not) as `f32`, where the fast kernels run.
-pub fn fast_path_available(x: &Tensor<2>) -> bool {
+/// True when `x` lives on the Flex backend (autodiff or not) as `f32`, where the fast kernels run (these and
+/// the workspace's other Flex extensions).
+pub fn fast_path_available<const D: usize>(x: &Tensor<D>) -> bool {
     let device = x.device().inner();
     matches!(device.as_dispatch(), DispatchDevice::Flex(_)) && x.dtype() == DType::F32
 }
