@@ -242,7 +242,22 @@ fn every_bad_input_fails_with_one_line_and_leaves_nothing() {
     let mut nan_pose = IDENTITY;
     nan_pose[1][3] = "nan";
 
+    let with = |mut args: Vec<String>, extra: &[&str]| {
+        args.extend(strings(extra));
+        args
+    };
     let mut cases = vec![
+        // A backend the binary was built without (`cuda` needs network access to build).
+        Case {
+            what: "train --device cuda without the cuda feature",
+            args: with(train(&config, &data), &["--device", "cuda"]),
+            names: "--features cuda".into(),
+        },
+        Case {
+            what: "eval --device cuda without the cuda feature",
+            args: with(eval(&ckpt, &data), &["--device", "cuda"]),
+            names: "--features cuda".into(),
+        },
         // Configs.
         Case {
             what: "config /dev/zero",

@@ -149,6 +149,11 @@ pub const VARIANTS: &[Variant] = &[
         overrides: &["mrn.coarse_gradient=stopped"],
     },
     Variant {
+        id: "mrn-only-gradient",
+        summary: "as coarse-gradient-stopped, and the MRN's losses do not train the shared head either (the coarse stage and its head learn from y0 alone)",
+        overrides: &["mrn.coarse_gradient=mrn-only"],
+    },
+    Variant {
         id: "init-prior-corrected",
         summary: "m0 thresholds the softmax of y0 with the CE class weights divided out",
         overrides: &["mask.init_probability=prior-corrected"],
@@ -226,6 +231,7 @@ pub const TABLES: &[AblationTable] = &[
                 "MRN losses stop at the coarse stage",
                 "coarse-gradient-stopped",
             ),
+            ("MRN losses train the MRN alone", "mrn-only-gradient"),
             ("Full model", FULL),
         ],
     },

@@ -203,6 +203,13 @@ pub struct GridConfig {
     pub eval_upsample: usize,
 }
 
+impl GridConfig {
+    /// The evaluation grid: the labels' voxels per axis.
+    pub fn eval_dims(&self) -> [usize; 3] {
+        self.dims.map(|d| d * self.eval_upsample)
+    }
+}
+
 /// Residual block type of the encoder (torchvision naming).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -385,8 +392,9 @@ pub struct MrnConfig {
 /// Whether the losses of `y_1..y_N` train the coarse stage (image encoder, depth head, 3D network) through
 /// `h0` and the MRN's projection of the image features. Sec. 3.1 writes the model as `F1(θ1)` and `F2(θ2)`
 /// trained by one objective (Eq. 9) and does not say; `stopped` trains `θ1` by `y0`'s losses alone, as a
-/// coarse baseline is trained, and the MRN on top of it. A head shared with `y0` is trained by every output
-/// either way.
+/// coarse baseline is trained, and the MRN on top of it, but lets the MRN's losses train a head shared with
+/// `y0`; `mrn-only` keeps them off that head too, so that the coarse stage and its head train exactly as the
+/// coarse baseline does and the MRN learns to refine `h` for a readout it does not move.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum CoarseGradient {
@@ -394,6 +402,8 @@ pub enum CoarseGradient {
     Flows,
     /// h0, the image features and the depth enter the MRN detached.
     Stopped,
+    /// As `stopped`, and the MRN reads `y_t` through the shared head without training it.
+    MrnOnly,
 }
 
 /// The MSSC head of the MRN's predictions `y_1..y_N`.

@@ -2,6 +2,7 @@
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod ablation;
+pub mod compute;
 pub mod config;
 pub mod data;
 pub mod infer;

@@ -150,14 +150,8 @@ impl StepQuality {
 }
 
 /// `[b, 1, X, Y, Z]` masks on the host, each in C order.
-///
-/// # Panics
-/// If a tensor does not hold booleans.
 pub fn host_masks(masks: &[Tensor<5, Bool>]) -> Vec<Vec<bool>> {
-    masks
-        .iter()
-        .map(|m| m.to_data().try_to_vec::<bool>().expect("bool mask"))
-        .collect()
+    masks.iter().map(ssc_sparse::host_bools).collect()
 }
 
 /// Accumulates [`MaskReport`]s over batches.

@@ -126,7 +126,7 @@ pub fn predict(
     })?;
     let _claim = RunLock::acquire(out)?;
     let labels = kind.label_set();
-    let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
+    let eval_dims = config.grid.eval_dims();
     let mut summary = PredictSummary::default();
     let todo: Vec<usize> = (0..dataset.len())
         .filter(|&i| {

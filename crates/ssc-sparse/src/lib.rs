@@ -79,4 +79,4 @@ pub use error::SparseError;
 pub use ops::composed::index_tensor;
 pub use ops::{ConvPath, sparse_conv3d};
 pub use rulebook::{MacCount, Rulebook, RulebookKind};
-pub use sparse_tensor::{SparseTensor, active_set_from_mask};
+pub use sparse_tensor::{SparseTensor, active_set_from_mask, host_bools};

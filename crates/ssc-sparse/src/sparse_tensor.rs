@@ -161,14 +161,16 @@ pub fn active_set_from_mask(mask: &Tensor<5, Bool>) -> Result<ActiveSet, SparseE
             actual: vec![b, one, x, y, z],
         });
     }
-    let values: Vec<bool> = mask
-        .clone()
-        .int()
-        .into_data()
-        .iter::<i64>()
-        .map(|v| v != 0)
-        .collect();
-    ActiveSet::from_mask(&values, b, [x, y, z])
+    ActiveSet::from_mask(&host_bools(mask), b, [x, y, z])
+}
+
+/// A boolean tensor's values on the host, in C order, whatever the backend stores booleans as (Flex natively,
+/// wgpu as `u32`).
+pub fn host_bools<const D: usize>(t: &Tensor<D, Bool>) -> Vec<bool> {
+    t.to_data()
+        .convert::<bool>()
+        .try_into_vec::<bool>()
+        .expect("converted to bool")
 }
 
 /// The row of every site in the dense tensor flattened to `[B*X*Y*Z, C]`.

@@ -31,6 +31,8 @@ for the same base config and data (so two processes with different --only lists,
 set of tables). Rerunning the same command after a kill reuses finished variants and resumes the
 interrupted one from its latest.ckpt.")]
 pub struct Args {
+    #[command(flatten)]
+    pub device: super::DeviceArg,
     /// Base config: the full model (e.g. configs/synth-tiny.toml); each variant changes a few fields.
     #[arg(long, required_unless_present = "list")]
     pub config: Option<PathBuf>,
@@ -118,7 +120,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_val_samples: Some(args.max_val_samples),
         split: split_of(args.split),
         max_eval_samples: args.max_eval_samples,
-        device: super::device(),
+        device: args.device.device()?,
         run_info: RunInfo {
             git_revision: git_revision(),
         },

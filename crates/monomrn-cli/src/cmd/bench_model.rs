@@ -39,6 +39,8 @@ const WALL_DEPTH_FRACTION_OF_MAX: f32 = 0.3;
     Times one sample's forward pass (inference, no autodiff) on Flex with the masked-sparse and the dense GRU,\n\
     same weights and input; the MS-GRU mask is a synthetic scene's ground-truth occupancy.")]
 pub struct Args {
+    #[command(flatten)]
+    pub device: super::DeviceArg,
     /// Model configs to time (repeatable). Default: configs/nyu.toml and configs/kitti.toml.
     #[arg(long, value_name = "FILE")]
     pub config: Vec<PathBuf>,
@@ -158,6 +160,8 @@ struct PartRow {
 
 #[derive(Debug, Serialize)]
 struct Report {
+    /// What computed: "Flex (CPU)" or the GPU adapter.
+    device: String,
     threads: usize,
     repeat: usize,
     rows: Vec<Row>,
@@ -177,7 +181,9 @@ fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f6
             .reduce(|a, b| a + b)
             .expect("every part has an output");
         if backward {
+            let device = loss.device();
             let _grads = loss.backward();
+            ssc_sparse::bench::wait(&device);
         } else {
             let _ = loss.into_scalar::<f32>();
         }
@@ -324,6 +330,7 @@ fn bench_config(
                     .map(|l| l.clone().powf_scalar(2.0).mean());
                 let loss = loss.reduce(|a, b| a + b).expect("y0 always exists");
                 let _grads = loss.backward();
+                ssc_sparse::bench::wait(device);
             } else {
                 let _labels = argmax_labels(out.final_logits().clone(), config.grid.eval_upsample);
             }
@@ -377,10 +384,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         args.config.clone()
     };
+    let opened = args.device.open()?;
     let device = if args.backward {
-        super::device().autodiff()
+        opened.device.clone().autodiff()
     } else {
-        super::device()
+        opened.device.clone()
     };
     let twin = match &args.twin {
         Some(p) => Some(TwinReport::read(p, args.backward)?),
@@ -460,6 +468,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         write_json(
             path,
             &Report {
+                device: opened.adapter.clone(),
                 threads,
                 repeat: args.repeat as usize,
                 rows,

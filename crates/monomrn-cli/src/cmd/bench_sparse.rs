@@ -20,6 +20,8 @@ use crate::output::write_json;
     Cases: indoor-random-20k, indoor-surface-20k (60x36x60), outdoor-random-100k, outdoor-surface-100k\n\
     (256x256x32). Times are the minimum over --reps runs after one warm-up; quote ratios from one run.")]
 pub struct Args {
+    #[command(flatten)]
+    pub device: super::DeviceArg,
     /// Also write the report as JSON to FILE, atomically.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -164,6 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "x_dense",
         "max_err"
     );
+    let device = args.device.device()?;
     let mut reports = Vec::new();
     for &case in &cases {
         for (&c, pool) in channels
@@ -172,6 +175,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         {
             let outdoor = case.grid()[0] > 100;
             let opts = MeasureOptions {
+                device: device.clone(),
                 channels: c,
                 reps,
                 dense_reps: if outdoor || args.quick { 1 } else { 3 },
@@ -179,7 +183,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 seed: args.seed,
             };
             let report = pool
-                .install(|| measure(case, opts))
+                .install(|| measure(case, &opts))
                 .with_context(|| format!("benchmark case {}", case.name()))?;
             for (kind, t) in [("subm", &report.subm), ("regular", &report.regular)] {
                 let dense_fb = report

@@ -79,6 +79,8 @@ fn demo_kind(kind: DatasetKind) -> DemoKind {
     scene.ply, scene.glb, render.png (GT | prediction | difference) and viewer.html, and prints SC IoU / mIoU\n\
     against the scene's ground truth.")]
 pub struct Args {
+    #[command(flatten)]
+    pub device: super::DeviceArg,
     /// Output folder [default: monomrn-demo, or monomrn-demo-kitti for a street].
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -178,7 +180,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Some(p) => p.clone(),
         None => shipped_checkpoint(requested.unwrap_or(DatasetKind::Nyu))?,
     };
-    let device = super::device();
+    let opened = args.device.open()?;
+    let device = opened.device.clone();
     let t = Instant::now();
     let (model, config, ckpt_path) = load_checkpoint(&ckpt, &device)?;
     let load_s = t.elapsed().as_secs_f64();
@@ -253,6 +256,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     ));
     print_masks(&config, &prediction, Some(target))?;
     print_report(
+        &opened.adapter,
         &[
             ("load checkpoint", load_s),
             ("synthesize + render scene", synth_s),

@@ -60,6 +60,8 @@ pub struct Args {
 /// What `eval`, `robustness` and `predict` run: a checkpoint on one split of a dataset.
 #[derive(clap::Args)]
 pub struct EvalInput {
+    #[command(flatten)]
+    pub device: super::DeviceArg,
     /// A run directory or a .ckpt file.
     #[arg(long)]
     pub checkpoint: PathBuf,
@@ -108,7 +110,7 @@ impl EvalInput {
     /// that `eval`, `robustness` and `predict` read them the same way.
     pub fn open(&self, json: Option<&std::path::Path>) -> anyhow::Result<OpenedEval> {
         self.refuse_as_output("--json", json)?;
-        let device = super::device();
+        let device = self.device.device()?;
         let (model, config, path) = load_checkpoint(&self.checkpoint, &device)?;
         let mut dataset = SscDataset::open(&self.data, &config, split_of(self.split))?;
         if let Some(n) = self.max_samples {

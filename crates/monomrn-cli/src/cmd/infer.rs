@@ -83,6 +83,8 @@ pub enum FreeSpace {
     scene.ply, scene.glb, render.png and viewer.html; nothing is written when an input is bad."
 )]
 pub struct Args {
+    #[command(flatten)]
+    pub device: super::DeviceArg,
     /// Checkpoint file, or a run directory (its best.ckpt, else latest.ckpt).
     #[arg(long, value_name = "RUN")]
     pub checkpoint: PathBuf,
@@ -156,7 +158,8 @@ pub struct Outputs<T> {
 /// Runs `monomrn infer`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
-    let device = super::device();
+    let opened = args.device.open()?;
+    let device = opened.device.clone();
     let t = Instant::now();
     let (model, config, ckpt_path) = load_checkpoint(&args.checkpoint, &device)?;
     let load_s = t.elapsed().as_secs_f64();
@@ -252,6 +255,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let masks = print_masks(&config, &prediction, gt.as_deref())?;
     print_report(
+        &opened.adapter,
         &[
             ("load checkpoint", load_s),
             ("read + prepare inputs", prepare_s),
@@ -525,7 +529,7 @@ pub fn print_masks(
     let truth = match gt {
         Some(gt) => {
             let f = config.grid.eval_upsample;
-            let [x, y, z] = config.grid.dims.map(|d| d * f);
+            let [x, y, z] = config.grid.eval_dims();
             Some(GridOccupancy::from_labels(gt, [1, x, y, z], f)?)
         }
         None => None,
@@ -560,13 +564,17 @@ pub fn print_scores(
 
 /// Prints the latency of every stage and the peak memory.
 pub fn print_report(
+    adapter: &str,
     before: &[(&str, f64)],
     prediction: &Prediction,
     write_s: f64,
     started: Instant,
 ) {
     let t = &prediction.timings;
-    println!("latency (Flex, {} threads):", rayon::current_num_threads());
+    println!(
+        "latency ({adapter}, {} CPU threads):",
+        rayon::current_num_threads()
+    );
     for (name, s) in before {
         println!("  {name:<32} {:>9.1} ms", 1e3 * s);
     }

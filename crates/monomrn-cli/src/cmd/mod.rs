@@ -16,6 +16,7 @@ pub mod stats;
 pub mod synth;
 pub mod train;
 
+use monomrn::compute::{Compute, OpenDevice};
 use monomrn::config::DatasetKind;
 
 /// A dataset convention named on the command line (`synth --kind`, `score --dataset`, `demo --dataset`).
@@ -92,8 +93,54 @@ pub mod parse {
     }
 }
 
-/// The device every subcommand computes on: Burn's Flex CPU backend (its threads and SIMD on). The one place
-/// where a backend is chosen.
-pub fn device() -> burn::prelude::Device {
-    burn::prelude::Device::flex()
+/// A backend named on the command line (`--device`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum DeviceChoice {
+    /// Burn's Flex CPU backend, threads and SIMD on (always built).
+    #[default]
+    Flex,
+    /// Burn's wgpu backend: a GPU through Vulkan, Metal or DX12, or Mesa's lavapipe on the CPU (cargo feature
+    /// `wgpu`).
+    Wgpu,
+    /// Burn's CUDA backend (cargo feature `cuda`; it cannot be built offline).
+    Cuda,
+}
+
+/// `--device`, for every subcommand that computes. The one place where a backend is chosen.
+#[derive(clap::Args, Clone, Copy, Debug, Default)]
+pub struct DeviceArg {
+    /// Backend to compute on.
+    #[arg(long = "device", value_enum, default_value_t = DeviceChoice::Flex)]
+    pub choice: DeviceChoice,
+}
+
+impl DeviceArg {
+    /// The library's backend for the flag.
+    pub fn compute(self) -> Compute {
+        match self.choice {
+            DeviceChoice::Flex => Compute::Flex,
+            DeviceChoice::Wgpu => Compute::Wgpu,
+            DeviceChoice::Cuda => Compute::Cuda,
+        }
+    }
+
+    /// Opens the device; a GPU backend's adapter is logged, so that a run says what it ran on.
+    ///
+    /// # Errors
+    /// The backend is not built in, or has no adapter (one line naming what was looked for).
+    pub fn open(self) -> anyhow::Result<OpenDevice> {
+        let opened = self.compute().open()?;
+        if self.choice != DeviceChoice::Flex {
+            eprintln!("device: {}", opened.adapter);
+        }
+        Ok(opened)
+    }
+
+    /// [`Self::open`]'s device alone.
+    ///
+    /// # Errors
+    /// As [`Self::open`].
+    pub fn device(self) -> anyhow::Result<burn::prelude::Device> {
+        self.open().map(|o| o.device)
+    }
 }

@@ -49,8 +49,7 @@ pub fn scene_labels(
     scene: Option<&Path>,
     seed: u64,
 ) -> anyhow::Result<Vec<u8>> {
-    let f = config.grid.eval_upsample;
-    let eval_dims = config.grid.dims.map(|d| d * f);
+    let eval_dims = config.grid.eval_dims();
     let eval_voxels: usize = eval_dims.iter().product();
     let labels = match scene {
         Some(path) => match path.extension().and_then(|e| e.to_str()) {
@@ -182,7 +181,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let config = MonoMrnConfig::load(&args.config)?;
     let labels = scene_labels(&config, args.scene.as_deref(), args.seed)?;
     let occupancy = occupancy_from_labels(&labels, config.grid.dims, config.grid.eval_upsample);
-    let device = super::device();
+    let device = burn::prelude::Device::flex();
     let model = MonoMrn::init(&config, &device);
     let stats = model_stats(&model, Some(&occupancy)).context("building the MS-GRU rulebooks")?;
     let mut out = std::io::stdout().lock();
@@ -210,7 +209,7 @@ mod tests {
             scene_labels(&config, Some(&repo("fixtures/nyu/NYU0001_0000.bin")), 0).unwrap();
         assert_eq!(labels.len(), 60 * 36 * 60);
         let occ = occupancy_from_labels(&labels, config.grid.dims, 1);
-        let model = MonoMrn::init(&config, &crate::cmd::device());
+        let model = MonoMrn::init(&config, &burn::prelude::Device::flex());
         let stats = model_stats(&model, Some(&occ)).unwrap();
         let sparse = stats.gru.sparse_macs_per_iteration.unwrap();
         assert!(sparse > 0 && sparse < stats.gru.dense_macs_per_iteration / 2);

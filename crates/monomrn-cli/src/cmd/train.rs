@@ -26,6 +26,8 @@ The run directory receives config.toml (the resolved config), run.json (seed, gi
 metrics.jsonl (one JSON object per step and per epoch), plot.png, latest.ckpt and best.ckpt (best final mIoU).
 Killing the process loses at most the steps since the last checkpoint; --resume continues exactly there.")]
 pub struct Args {
+    #[command(flatten)]
+    pub device: super::DeviceArg,
     /// Model and training config (TOML), e.g. configs/synth-tiny.toml.
     #[arg(long)]
     pub config: PathBuf,
@@ -92,7 +94,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         max_train_samples: args.max_train_samples,
         max_val_samples: args.max_val_samples,
         stop_after_steps: None,
-        device: super::device(),
+        device: args.device.device()?,
         run_info: RunInfo {
             git_revision: git_revision(),
         },

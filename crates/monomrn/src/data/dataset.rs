@@ -563,8 +563,7 @@ impl SscDataset {
         grid: VoxelGrid,
         path: &Path,
     ) -> Result<(Vec<u8>, VoxelGrid), DataError> {
-        let up = self.config.grid.eval_upsample;
-        let want = self.config.grid.dims.map(|d| d * up);
+        let want = self.config.grid.eval_dims();
         if grid.dims == want {
             return Ok((target, grid));
         }

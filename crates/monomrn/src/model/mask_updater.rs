@@ -170,7 +170,7 @@ pub fn update_mask(
         .convert::<f32>()
         .try_to_vec::<f32>()
         .expect("f32 probabilities");
-    let mut m = mask.to_data().try_to_vec::<bool>().expect("bool mask");
+    let mut m = ssc_sparse::host_bools(&mask);
     let counts = (0..b)
         .map(|i| {
             let base = i * MASK_CLASSES * n;

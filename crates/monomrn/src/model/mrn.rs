@@ -165,10 +165,10 @@ impl Mrn {
             h0,
             y0,
         } = coarse;
-        // With `coarse_gradient = "stopped"` the MRN's losses end here and train the MRN alone.
+        // With `coarse_gradient = "stopped"` or `"mrn-only"` the MRN's losses end here (and at the shared head).
         let (features, depth_m, x_surface, h0) = match s.mrn.coarse_gradient {
             CoarseGradient::Flows => (features, depth_m, x_surface, h0),
-            CoarseGradient::Stopped => (
+            CoarseGradient::Stopped | CoarseGradient::MrnOnly => (
                 features.detach(),
                 depth_m.detach(),
                 x_surface.detach(),
@@ -214,7 +214,16 @@ impl Mrn {
             conv: s.mrn.conv,
             grow: s.mrn.grow,
         };
-        let head = self.head.as_ref().unwrap_or(coarse_head);
+        // With `coarse_gradient = "mrn-only"` a shared head reads `h_t` with its weights out of the MRN's graph.
+        let frozen_head;
+        let head = match (&self.head, s.mrn.coarse_gradient) {
+            (Some(own), _) => own,
+            (None, CoarseGradient::MrnOnly) => {
+                frozen_head = coarse_head.clone().no_grad();
+                &frozen_head
+            }
+            (None, _) => coarse_head,
+        };
         let mut h = h0;
         let mut logits = Vec::new();
         let mut gru_stats = Vec::new();

@@ -419,6 +419,46 @@ mod tests {
         }
     }
 
+    /// What the losses of `y_1..y_N` train under each `mrn.coarse_gradient`: with `stopped` the MRN and the
+    /// shared head, not the coarse 3D network; with `mrn-only` the MRN alone; with `flows` all three.
+    #[test]
+    fn coarse_gradient_decides_what_the_mrn_losses_train() {
+        use crate::config::CoarseGradient;
+        use crate::model::stats::TensorInfo;
+        let device = Device::flex().autodiff();
+        for (mode, head_learns, coarse_learns) in [
+            (CoarseGradient::Flows, true, true),
+            (CoarseGradient::Stopped, true, false),
+            (CoarseGradient::MrnOnly, false, false),
+        ] {
+            let mut c = tiny();
+            c.mrn.coarse_gradient = mode;
+            let mut model = MonoMrn::init(&c, &device);
+            keep_attention_alive(&mut model, &device);
+            let out = model.forward(&batch(&c, 1, &device));
+            let mrn_loss = out.logits[1..]
+                .iter()
+                .map(|l| l.clone().powf_scalar(2.0).mean())
+                .reduce(|a, b| a + b)
+                .unwrap();
+            let grads = mrn_loss.backward();
+            let learns = |t: &dyn TensorInfo| t.grad_abs_sum(&grads).is_some_and(|g| g > 0.0);
+            let gru = &model.mrn.as_ref().expect("the full model has an MRN").grus[0];
+            assert!(
+                learns(&gru.candidate.weight.val()),
+                "{mode:?}: the GRU learns"
+            );
+            let head = model.head.fc2.weight.val();
+            assert_eq!(learns(&head), head_learns, "{mode:?}: shared head");
+            let coarse = model.coarse.attention.squeeze.weight.val();
+            assert_eq!(
+                learns(&coarse),
+                coarse_learns,
+                "{mode:?}: coarse 3D network"
+            );
+        }
+    }
+
     /// Every ablation switch builds and runs with the expected number of outputs.
     #[test]
     fn every_ablation_runs() {

@@ -60,6 +60,9 @@ pub trait TensorInfo {
     fn num_elements(&self) -> usize;
     /// Sum of |gradient| in `grads`, `None` when the tensor has no gradient there.
     fn grad_abs_sum(&self, grads: &burn::tensor::Gradients) -> Option<f32>;
+    /// The gradient in `grads`, flattened, `None` when the tensor has none there (backends compared value by
+    /// value).
+    fn grad_values(&self, grads: &burn::tensor::Gradients) -> Option<Vec<f32>>;
 }
 
 impl<const D: usize> TensorInfo for Tensor<D> {
@@ -68,6 +71,10 @@ impl<const D: usize> TensorInfo for Tensor<D> {
     }
     fn grad_abs_sum(&self, grads: &burn::tensor::Gradients) -> Option<f32> {
         self.grad(grads).map(|g| g.abs().sum().into_scalar::<f32>())
+    }
+    fn grad_values(&self, grads: &burn::tensor::Gradients) -> Option<Vec<f32>> {
+        self.grad(grads)
+            .and_then(|g| g.into_data().convert::<f32>().try_into_vec::<f32>().ok())
     }
 }
 

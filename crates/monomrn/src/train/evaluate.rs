@@ -79,7 +79,7 @@ pub fn evaluate_with(
 ) -> Result<EvalScores, TrainError> {
     let config = model.config().clone();
     let classes = config.dataset.num_classes;
-    let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
+    let eval_dims = config.grid.eval_dims();
     let n = dataset.len();
     let order: Vec<usize> = (0..n).collect();
     let batches: Vec<Vec<usize>> = order

@@ -398,8 +398,12 @@ impl<'a> Trainer<'a> {
             return Err(TrainError::RunExists { path: latest_path });
         }
         let device = options.device.clone().autodiff();
+        // The weights are drawn on the CPU whatever the device, so that one seed gives one initial model on
+        // every backend (a GPU's RNG draws other numbers); the device's own RNG, seeded too, drives dropout.
+        let init_device = Device::flex().autodiff();
+        init_device.seed(config.train.seed);
+        let mut model = MonoMrn::init(config, &init_device).fork(&device);
         device.seed(config.train.seed);
-        let mut model = MonoMrn::init(config, &device);
         // A fresh run starts from the ImageNet encoder when the config names one (a resumed run has its
         // weights in the checkpoint).
         if let Some(report) = model.load_pretrained_encoder()? {
@@ -549,7 +553,7 @@ impl<'a> Trainer<'a> {
             .skip(self.header.batch_in_epoch as usize)
             .map(|c| c.to_vec())
             .collect();
-        let eval_dims = config.grid.dims.map(|d| d * config.grid.eval_upsample);
+        let eval_dims = config.grid.eval_dims();
         let mut loader = Prefetcher::new(
             self.train_set.clone(),
             batches,

@@ -25,8 +25,10 @@ const WEIGHT_STD: f64 = 0.05;
 pub const KERNEL_SIZE: usize = 3;
 
 /// What to measure.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct MeasureOptions {
+    /// The device to compute on (Flex: the fast kernels; a GPU backend: the composed path).
+    pub device: Device,
     /// Input and output channels (`cin = cout`).
     pub channels: usize,
     /// Timed repetitions of each sparse measurement (the minimum is reported), after one warm-up.
@@ -84,13 +86,16 @@ pub struct CaseReport {
     pub max_abs_err_vs_dense: f32,
 }
 
-/// Minimum wall time of `reps` runs after one warm-up, in ms.
-fn time_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> f64 {
+/// Minimum wall time of `reps` runs after one warm-up, in ms. Each run waits for `device` to finish its
+/// queued work (a GPU backend returns before the kernels ran).
+fn time_ms<T>(device: &Device, reps: usize, mut f: impl FnMut() -> T) -> f64 {
     drop(f());
+    wait(device);
     (0..reps.max(1))
         .map(|_| {
             let t0 = Instant::now();
             let out = f();
+            wait(device);
             let dt = t0.elapsed().as_secs_f64() * 1e3;
             drop(out);
             dt
@@ -98,21 +103,32 @@ fn time_ms<T>(reps: usize, mut f: impl FnMut() -> T) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
+/// Blocks until `device` has run everything queued on it, so that a timing covers the kernels and not only
+/// their launch (shared by every benchmark that times a GPU backend).
+///
+/// # Panics
+/// If the device reports an execution failure (a lost GPU); a benchmark has nothing to go on with.
+pub fn wait(device: &Device) {
+    if let Err(e) = device.sync() {
+        panic!("the device failed while benchmarking: {e:?}");
+    }
+}
+
 /// Measures `case`; see the module docs.
 ///
 /// # Errors
 /// Rulebook construction errors (none expected on the built-in scenes).
-pub fn measure(case: Case, opts: MeasureOptions) -> Result<CaseReport, SparseError> {
+pub fn measure(case: Case, opts: &MeasureOptions) -> Result<CaseReport, SparseError> {
     let c = opts.channels;
     let set = Arc::new(case.build(opts.seed)?);
-    let device = Device::flex();
+    let device = &opts.device;
     device.seed(opts.seed);
     let weight = Tensor::<5>::random(
         [c, c, KERNEL_SIZE, KERNEL_SIZE, KERNEL_SIZE],
         Distribution::Normal(0.0, WEIGHT_STD),
-        &device,
+        device,
     );
-    let features = Tensor::<2>::random([set.len(), c], Distribution::Normal(0.0, 1.0), &device);
+    let features = Tensor::<2>::random([set.len(), c], Distribution::Normal(0.0, 1.0), device);
     let x = SparseTensor::new(set.clone(), features.clone())?;
     let x_ad = SparseTensor::new(set.clone(), features.clone().autodiff().require_grad())?;
 
@@ -124,7 +140,9 @@ pub fn measure(case: Case, opts: MeasureOptions) -> Result<CaseReport, SparseErr
     let mut timings = Vec::new();
     let mut outputs = Vec::new();
     for kind in [RulebookKind::Submanifold, RulebookKind::Regular] {
-        let rulebook_ms = time_ms(opts.reps, || Rulebook::build(&set, kind, KERNEL_SIZE));
+        let rulebook_ms = time_ms(device, opts.reps, || {
+            Rulebook::build(&set, kind, KERNEL_SIZE)
+        });
         let rb = Rulebook::build(&set, kind, KERNEL_SIZE)?;
         let forward = |x: &SparseTensor, ad: bool| match (kind, ad) {
             (RulebookKind::Submanifold, false) => subm.forward_with(x, &rb, ConvPath::Auto),
@@ -132,8 +150,8 @@ pub fn measure(case: Case, opts: MeasureOptions) -> Result<CaseReport, SparseErr
             (RulebookKind::Regular, false) => regular.forward_with(x, &rb, ConvPath::Auto),
             (RulebookKind::Regular, true) => regular_ad.forward_with(x, &rb, ConvPath::Auto),
         };
-        let forward_ms = time_ms(opts.reps, || forward(&x, false));
-        let backward_ms = time_ms(opts.reps, || {
+        let forward_ms = time_ms(device, opts.reps, || forward(&x, false));
+        let backward_ms = time_ms(device, opts.reps, || {
             forward(&x_ad, true).into_features().sum().backward()
         });
         timings.push(ConvTiming {
@@ -148,13 +166,13 @@ pub fn measure(case: Case, opts: MeasureOptions) -> Result<CaseReport, SparseErr
 
     let options = || ConvOptions::new([1; 3], [KERNEL_SIZE / 2; 3], [1; 3], 1);
     let dense_x = x.to_dense();
-    let dense_forward_ms = time_ms(opts.dense_reps, || {
+    let dense_forward_ms = time_ms(device, opts.dense_reps, || {
         conv3d(dense_x.clone(), weight.clone(), None, options())
     });
     let dense_backward_ms = opts.dense_backward.then(|| {
         let xg = dense_x.clone().autodiff().require_grad();
         let wg = weight.clone().autodiff().require_grad();
-        time_ms(opts.dense_reps, || {
+        time_ms(device, opts.dense_reps, || {
             conv3d(xg.clone(), wg.clone(), None, options())
                 .sum()
                 .backward()

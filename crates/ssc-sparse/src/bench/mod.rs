@@ -6,4 +6,4 @@ pub mod cases;
 pub mod measure;
 
 pub use cases::Case;
-pub use measure::{CaseReport, ConvTiming, DenseTiming, MeasureOptions, measure};
+pub use measure::{CaseReport, ConvTiming, DenseTiming, MeasureOptions, measure, wait};
