@@ -216,13 +216,17 @@ fn chosen_variants(only: &[String]) -> Vec<&'static Variant> {
 /// `--list`: each variant with its overrides, then each table with the variants of its rows.
 fn variant_list() -> String {
     let mut out = String::from("Variants (id: overrides on the base config):\n");
+    let id_width = VARIANTS.iter().map(|v| v.id.len()).max().unwrap_or(0) + 2;
     for v in VARIANTS {
         let overrides = if v.overrides.is_empty() {
             "(none)".to_string()
         } else {
             v.overrides.join(" ")
         };
-        out.push_str(&format!("  {:<22}{overrides:<56}# {}\n", v.id, v.summary));
+        out.push_str(&format!(
+            "  {:<id_width$}{overrides:<56}# {}\n",
+            v.id, v.summary
+        ));
     }
     for t in TABLES {
         out.push_str(&format!("{}:\n", t.title));
