@@ -7,11 +7,13 @@ use common::monomrn;
 
 const TWIN: &str = r#"{"torch": "2.15.0", "threads": 2, "mkldnn": true, "active_voxels": 1, "pass": "forward",
  "parts": {"whole_dense": {"median_s": 0.5, "min_s": 0.5, "all_s": [0.5]},
-           "whole_sparse": {"median_s": 0.25, "min_s": 0.25, "all_s": [0.25]}}}"#;
+           "whole_sparse": {"median_s": 0.25, "min_s": 0.25, "all_s": [0.25]},
+           "encoder": {"median_s": 0.125, "min_s": 0.125, "all_s": [0.125]},
+           "gru_step_sparse": {"median_s": 0.0625, "min_s": 0.0625, "all_s": [0.0625]}}}"#;
 
-/// Each GRU kind's row gets the twin's median of the same kind, printed as a ratio and kept in `--json`; the
-/// parts are timed under the twin's names; a report of the other pass is refused in one line naming the file,
-/// before anything is timed.
+/// Each GRU kind's row gets the twin's median of the same kind, printed as a ratio and kept in `--json`; every
+/// part is timed under the twin's name, and those the twin timed get their ratio too; a report of the other
+/// pass is refused in one line naming the file, before anything is timed.
 #[test]
 fn twin_timings_are_put_beside_ours() {
     let dir = tempfile::tempdir().unwrap();
@@ -21,7 +23,7 @@ fn twin_timings_are_put_beside_ours() {
     let json = dir.path().join("bench.json");
     let o = monomrn()
         .args([
-            "bench", "model", "--repeat", "1", "--config", config, "--twin",
+            "bench", "model", "--repeat", "1", "--parts", "--config", config, "--twin",
         ])
         .arg(&twin)
         .arg("--json")
@@ -40,7 +42,33 @@ fn twin_timings_are_put_beside_ours() {
             .unwrap()
     };
     assert_eq!((twin_of("masked-sparse"), twin_of("dense")), (0.25, 0.5));
-    for r in rows {
+    let parts = report["parts"].as_array().unwrap();
+    let names: Vec<&str> = parts.iter().map(|p| p["part"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "encoder",
+            "coarse",
+            "head",
+            "projection",
+            "input_aic",
+            "gru_step_dense",
+            "gru_step_sparse",
+            "mask_updater"
+        ]
+    );
+    let twin_parts: Vec<(&str, f64)> = parts
+        .iter()
+        .filter_map(|p| Some((p["part"].as_str()?, p["twin_median_s"].as_f64()?)))
+        .collect();
+    assert_eq!(
+        twin_parts,
+        [("encoder", 0.125), ("gru_step_sparse", 0.0625)]
+    );
+    for r in rows
+        .iter()
+        .chain(parts.iter().filter(|p| p["twin_median_s"].is_number()))
+    {
         let ratio = r["median_s"].as_f64().unwrap() / r["twin_median_s"].as_f64().unwrap();
         assert!(
             stdout.contains(&format!("ratio {ratio:.2}x")),

@@ -17,6 +17,8 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use monomrn::config::{GruKind, MonoMrnConfig};
 use monomrn::model::geometry::standard_geometry;
+use monomrn::model::ms_gru::StepOptions;
+use monomrn::model::projection::surface_projection;
 use monomrn::model::stats::occupancy_from_labels;
 use monomrn::model::{LogitGrid, MonoMrn, SceneBatch};
 use monomrn::train::argmax_labels;
@@ -60,8 +62,9 @@ pub struct Args {
     /// Also write the results as JSON to FILE (atomically).
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
-    /// Also time the model's parts alone (encoder, coarse 3D network, input AIC, MSSC head, mask updater) on
-    /// random inputs of their shapes, as the twin's `--parts` does; with --backward, forward + backward.
+    /// Also time the model's parts alone (encoder, projections, coarse 3D network, input AIC, one dense and one
+    /// masked-sparse GRU step, MSSC head, mask updater) on random inputs of their shapes, as the twin's `--parts`
+    /// does; with --backward, forward + backward. With --twin, each part the twin timed gets its ratio.
     #[arg(long)]
     pub parts: bool,
     /// The PyTorch twin's timings of the same pass (`twin.py time [--backward] --parts
@@ -151,11 +154,14 @@ struct Row {
 #[derive(Debug, Serialize)]
 struct PartRow {
     config: String,
-    /// `encoder`, `coarse`, `input_aic`, `head` or `mask_updater` (the twin's part names).
+    /// `encoder`, `projection`, `coarse`, `input_aic`, `gru_step_dense`, `gru_step_sparse`, `head` or
+    /// `mask_updater` (the twin's part names).
     part: &'static str,
     pass: &'static str,
     median_s: f64,
     min_s: f64,
+    /// The PyTorch twin's median of the same part and pass (`--twin`), seconds.
+    twin_median_s: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -197,14 +203,17 @@ fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f6
 /// One part's forward pass on its fixed inputs.
 type PartFn<'a> = Box<dyn Fn() -> Vec<Tensor<5>> + 'a>;
 
-/// Every part of `model` alone, on random inputs of the shapes the whole model feeds it.
+/// Every part of `model` alone, on random inputs of the shapes the whole model feeds it (the MS-GRU steps on
+/// the benchmark's `mask`, the projections on its depth map and geometry).
 fn bench_parts(
     path: &std::path::Path,
     config: &MonoMrnConfig,
     model: &MonoMrn,
-    image: &Tensor<4>,
+    batch: &SceneBatch,
+    mask: &Tensor<5, Bool>,
     args: &Args,
 ) -> Vec<PartRow> {
+    let image = &batch.image;
     let device = image.device();
     let [gx, gy, gz] = config.grid.dims;
     let random = |channels: usize| {
@@ -218,6 +227,31 @@ fn bench_parts(
     let features = random(config.encoder.feature_channels);
     let hidden = random(config.mrn.hidden_channels);
     let logits = random(config.dataset.num_classes);
+    let input = random(config.mrn.input_channels);
+    // The image features at the encoder's output size, and h in tanh's range as the coarse stage gives it.
+    let [b, c, fh, fw] = model.encoder.forward(image.clone()).dims();
+    let image_features =
+        Tensor::<4>::random([b, c, fh, fw], Distribution::Normal(0.0, 1.0), &device);
+    let image_features = if args.backward {
+        image_features.require_grad()
+    } else {
+        image_features
+    };
+    let stride = model.encoder.output_stride();
+    let depth = batch
+        .depth_m
+        .clone()
+        .expect("the benchmark batch has depth");
+    let h_state = Tensor::<5>::random(
+        [1, config.mrn.hidden_channels, gx, gy, gz],
+        Distribution::Uniform(-1.0, 1.0),
+        &device,
+    );
+    let h_state = if args.backward {
+        h_state.require_grad()
+    } else {
+        h_state
+    };
     let mut parts: Vec<(&'static str, PartFn<'_>)> = vec![
         (
             "encoder",
@@ -233,10 +267,46 @@ fn bench_parts(
         ),
     ];
     if let Some(mrn) = &model.mrn {
+        let geometry = &batch.geometry;
+        parts.push((
+            "projection",
+            Box::new(|| {
+                vec![
+                    surface_projection(image_features.clone(), stride, &depth, geometry),
+                    mrn.settings.distance_attention.forward(
+                        image_features.clone(),
+                        stride,
+                        depth.clone(),
+                        geometry,
+                    ),
+                ]
+            }),
+        ));
         parts.push((
             "input_aic",
             Box::new(|| vec![mrn.input.forward(features.clone())]),
         ));
+        for (part, gru) in [
+            ("gru_step_dense", GruKind::Dense),
+            ("gru_step_sparse", GruKind::MaskedSparse),
+        ] {
+            let options = StepOptions {
+                gru,
+                conv: mrn.settings.mrn.conv,
+                grow: mrn.settings.mrn.grow,
+            };
+            let (input, h_state, mask) = (&input, &h_state, mask);
+            parts.push((
+                part,
+                Box::new(move || {
+                    vec![
+                        mrn.grus[0]
+                            .forward(input.clone(), h_state.clone(), mask.clone(), options)
+                            .0,
+                    ]
+                }),
+            ));
+        }
         if let Some(updater) = &mrn.mask_updater {
             parts.push((
                 "mask_updater",
@@ -255,6 +325,7 @@ fn bench_parts(
                 pass: pass_name(args.backward),
                 median_s,
                 min_s,
+                twin_median_s: None,
             }
         })
         .collect()
@@ -367,7 +438,7 @@ fn bench_config(
         );
     }
     let parts = if args.parts {
-        bench_parts(path, &config, &sparse_model, &batch.image, args)
+        bench_parts(path, &config, &sparse_model, &batch, &mask, args)
     } else {
         Vec::new()
     };
@@ -433,7 +504,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         println!("parts alone (random inputs of their shapes):");
         for p in &parts {
             println!(
-                "  {:<22} {:<14} {:<17} median {:>8.3} s  min {:>8.3} s",
+                "  {:<22} {:<16} {:<17} median {:>8.3} s  min {:>8.3} s",
                 p.config, p.part, p.pass, p.median_s, p.min_s
             );
         }
@@ -448,6 +519,20 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             twin.threads,
             rayon::current_num_threads()
         );
+        for p in &mut parts {
+            p.twin_median_s = twin.parts.get(p.part).map(|t| t.median_s);
+            if let Some(t) = p.twin_median_s {
+                println!(
+                    "  {:<22} {:<16} {:<17} monomrn {:>8.3} s  PyTorch {:>8.3} s  ratio {:.2}x",
+                    p.config,
+                    p.part,
+                    p.pass,
+                    p.median_s,
+                    t,
+                    p.median_s / t
+                );
+            }
+        }
         for r in &mut rows {
             r.twin_median_s = twin.median_s(r.gru);
             if let Some(t) = r.twin_median_s {
