@@ -7,8 +7,7 @@
 use burn::prelude::Device;
 
 /// A backend to compute on.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum Compute {
     /// Burn's CPU backend, with its threads and SIMD (always built).
     #[default]
@@ -46,15 +45,6 @@ pub struct OpenDevice {
 }
 
 impl Compute {
-    /// The name `--device` takes.
-    pub fn name(self) -> &'static str {
-        match self {
-            Compute::Flex => "flex",
-            Compute::Wgpu => "wgpu",
-            Compute::Cuda => "cuda",
-        }
-    }
-
     /// Opens the device. A wgpu runtime can be initialised once per process, so the first opening is kept and
     /// later ones share it.
     ///

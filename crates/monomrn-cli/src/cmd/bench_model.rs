@@ -200,6 +200,11 @@ fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f6
     median_and_min(times)
 }
 
+/// A part's input: differentiable with `backward`, as the whole model's intermediate tensors are.
+fn part_input<const D: usize>(t: Tensor<D>, backward: bool) -> Tensor<D> {
+    if backward { t.require_grad() } else { t }
+}
+
 /// One part's forward pass on its fixed inputs.
 type PartFn<'a> = Box<dyn Fn() -> Vec<Tensor<5>> + 'a>;
 
@@ -216,13 +221,13 @@ fn bench_parts(
     let image = &batch.image;
     let device = image.device();
     let [gx, gy, gz] = config.grid.dims;
+    let input_of = |t| part_input(t, args.backward);
     let random = |channels: usize| {
-        let t = Tensor::<5>::random(
+        input_of(Tensor::<5>::random(
             [1, channels, gx, gy, gz],
             Distribution::Normal(0.0, 1.0),
             &device,
-        );
-        if args.backward { t.require_grad() } else { t }
+        ))
     };
     let features = random(config.encoder.feature_channels);
     let hidden = random(config.mrn.hidden_channels);
@@ -230,28 +235,20 @@ fn bench_parts(
     let input = random(config.mrn.input_channels);
     // The image features at the encoder's output size, and h in tanh's range as the coarse stage gives it.
     let [b, c, fh, fw] = model.encoder.forward(image.clone()).dims();
-    let image_features =
-        Tensor::<4>::random([b, c, fh, fw], Distribution::Normal(0.0, 1.0), &device);
-    let image_features = if args.backward {
-        image_features.require_grad()
-    } else {
-        image_features
-    };
+    let image_features = part_input(
+        Tensor::<4>::random([b, c, fh, fw], Distribution::Normal(0.0, 1.0), &device),
+        args.backward,
+    );
     let stride = model.encoder.output_stride();
     let depth = batch
         .depth_m
         .clone()
         .expect("the benchmark batch has depth");
-    let h_state = Tensor::<5>::random(
+    let h_state = input_of(Tensor::<5>::random(
         [1, config.mrn.hidden_channels, gx, gy, gz],
         Distribution::Uniform(-1.0, 1.0),
         &device,
-    );
-    let h_state = if args.backward {
-        h_state.require_grad()
-    } else {
-        h_state
-    };
+    ));
     let mut parts: Vec<(&'static str, PartFn<'_>)> = vec![
         (
             "encoder",
@@ -519,32 +516,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             twin.threads,
             rayon::current_num_threads()
         );
+        let ratio = |config: &str, what: &str, pass: &str, ours: f64, theirs: f64| {
+            println!(
+                "  {config:<22} {what:<16} {pass:<17} monomrn {ours:>8.3} s  PyTorch {theirs:>8.3} s  \
+                 ratio {:.2}x",
+                ours / theirs
+            );
+        };
         for p in &mut parts {
             p.twin_median_s = twin.parts.get(p.part).map(|t| t.median_s);
             if let Some(t) = p.twin_median_s {
-                println!(
-                    "  {:<22} {:<16} {:<17} monomrn {:>8.3} s  PyTorch {:>8.3} s  ratio {:.2}x",
-                    p.config,
-                    p.part,
-                    p.pass,
-                    p.median_s,
-                    t,
-                    p.median_s / t
-                );
+                ratio(&p.config, p.part, p.pass, p.median_s, t);
             }
         }
         for r in &mut rows {
             r.twin_median_s = twin.median_s(r.gru);
             if let Some(t) = r.twin_median_s {
-                println!(
-                    "  {:<22} {:<14} {:<17} monomrn {:>8.3} s  PyTorch {:>8.3} s  ratio {:.2}x",
-                    r.config,
-                    r.gru,
-                    r.pass,
-                    r.median_s,
-                    t,
-                    r.median_s / t
-                );
+                ratio(&r.config, r.gru, r.pass, r.median_s, t);
             }
         }
     }

@@ -94,10 +94,9 @@ pub mod parse {
 }
 
 /// A backend named on the command line (`--device`).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum DeviceChoice {
     /// Burn's Flex CPU backend, threads and SIMD on (always built).
-    #[default]
     Flex,
     /// Burn's wgpu backend: a GPU through Vulkan, Metal or DX12, or Mesa's lavapipe on the CPU (cargo feature
     /// `wgpu`).
@@ -107,7 +106,7 @@ pub enum DeviceChoice {
 }
 
 /// `--device`, for every subcommand that computes. The one place where a backend is chosen.
-#[derive(clap::Args, Clone, Copy, Debug, Default)]
+#[derive(clap::Args, Clone, Copy, Debug)]
 pub struct DeviceArg {
     /// Backend to compute on.
     #[arg(long = "device", value_enum, default_value_t = DeviceChoice::Flex)]
