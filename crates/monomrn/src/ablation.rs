@@ -154,6 +154,11 @@ pub const VARIANTS: &[Variant] = &[
         overrides: &["mrn.coarse_gradient=mrn-only"],
     },
     Variant {
+        id: "mrn-only-corrected-head",
+        summary: "as mrn-only-gradient, and y_t is the shared head's readout plus a correction head of the MRN's own (zero at the start)",
+        overrides: &["mrn.coarse_gradient=mrn-only", "mrn.head=corrected"],
+    },
+    Variant {
         id: "init-prior-corrected",
         summary: "m0 thresholds the softmax of y0 with the CE class weights divided out",
         overrides: &["mask.init_probability=prior-corrected"],
@@ -232,6 +237,10 @@ pub const TABLES: &[AblationTable] = &[
                 "coarse-gradient-stopped",
             ),
             ("MRN losses train the MRN alone", "mrn-only-gradient"),
+            (
+                "MRN alone, with a correction head",
+                "mrn-only-corrected-head",
+            ),
             ("Full model", FULL),
         ],
     },

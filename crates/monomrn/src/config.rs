@@ -419,6 +419,10 @@ pub enum MrnHead {
     Shared,
     /// The MRN has a head of its own (one for all iterations).
     Own,
+    /// The coarse stage's head reads every `h_t`, plus a correction of the MRN's own (an MSSC head whose
+    /// classifier starts at zero), so `y_t` starts as the shared readout and the MRN can still adapt it with
+    /// `coarse_gradient = "mrn-only"`, where its losses do not reach the shared head.
+    Corrected,
 }
 
 /// How many voxels the mask updater adds and removes per sample and iteration.

@@ -11,7 +11,7 @@
 //! shape turns every MRN hidden state `h_t` into `y_t`: the MRN's own (`mrn.head = "own"`) or this one.
 
 use burn::nn::conv::{Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
-use burn::nn::{BatchNorm, BatchNormConfig, PaddingConfig3d};
+use burn::nn::{BatchNorm, BatchNormConfig, Initializer, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
@@ -120,6 +120,18 @@ impl MsscHeadConfig {
         MsscHead {
             fc1: Conv3dConfig::new([hidden, hidden], [1, 1, 1]).init(device),
             fc2: Conv3dConfig::new([hidden, classes], [1, 1, 1]).init(device),
+        }
+    }
+
+    /// A head that reads out zero logits until it has trained: its classifier's weights and bias start at
+    /// zero (the first 1x1x1 conv is drawn as usual, so the classifier's gradient is not zero).
+    pub fn init_zero_classifier(&self, device: &Device) -> MsscHead {
+        let (hidden, classes) = (self.hidden, self.classes);
+        MsscHead {
+            fc1: Conv3dConfig::new([hidden, hidden], [1, 1, 1]).init(device),
+            fc2: Conv3dConfig::new([hidden, classes], [1, 1, 1])
+                .with_initializer(Initializer::Zeros)
+                .init(device),
         }
     }
 }

@@ -84,8 +84,16 @@ impl MrnSettings {
             grus: (0..cells)
                 .map(|_| MsGruConfig::new(m.hidden_channels, m.input_channels).init(device))
                 .collect(),
-            head: (m.head == MrnHead::Own)
-                .then(|| MsscHeadConfig::new(m.hidden_channels, self.classes).init(device)),
+            head: match m.head {
+                MrnHead::Shared => None,
+                MrnHead::Own => {
+                    Some(MsscHeadConfig::new(m.hidden_channels, self.classes).init(device))
+                }
+                MrnHead::Corrected => Some(
+                    MsscHeadConfig::new(m.hidden_channels, self.classes)
+                        .init_zero_classifier(device),
+                ),
+            },
             mask_updater: self.mask_updater_runs().then(|| {
                 MaskUpdaterConfig::new(self.classes, self.mask.hidden_channels)
                     .with_dropout(self.mask.dropout)
@@ -134,7 +142,8 @@ pub struct Mrn {
     pub input: BottleneckAic,
     /// GRU cells: one when tied, one per iteration when untied.
     pub grus: Vec<MsGru>,
-    /// The MRN's own MSSC head (`mrn.head = "own"`; else the coarse head reads every `h_t`).
+    /// The MRN's own MSSC head (`mrn.head = "own"`), or its correction of the shared one (`"corrected"`);
+    /// `None` when the coarse head alone reads every `h_t`.
     pub head: Option<MsscHead>,
     /// The mask updating module (when [`MrnSettings::mask_updater_runs`]).
     pub mask_updater: Option<MaskUpdater>,
@@ -216,13 +225,18 @@ impl Mrn {
         };
         // With `coarse_gradient = "mrn-only"` a shared head reads `h_t` with its weights out of the MRN's graph.
         let frozen_head;
-        let head = match (&self.head, s.mrn.coarse_gradient) {
-            (Some(own), _) => own,
-            (None, CoarseGradient::MrnOnly) => {
-                frozen_head = coarse_head.clone().no_grad();
-                &frozen_head
+        let shared = if s.mrn.coarse_gradient == CoarseGradient::MrnOnly {
+            frozen_head = coarse_head.clone().no_grad();
+            &frozen_head
+        } else {
+            coarse_head
+        };
+        let read_out = |h: Tensor<5>| match (s.mrn.head, &self.head) {
+            (MrnHead::Own, Some(own)) => own.forward(h),
+            (MrnHead::Corrected, Some(correction)) => {
+                shared.forward(h.clone()) + correction.forward(h)
             }
-            (None, _) => coarse_head,
+            _ => shared.forward(h),
         };
         let mut h = h0;
         let mut logits = Vec::new();
@@ -234,7 +248,7 @@ impl Mrn {
             stats.elapsed = started.elapsed();
             gru_stats.push(stats);
             h = h_t;
-            let y_t = head.forward(h.clone());
+            let y_t = read_out(h.clone());
             if let Some(updater) = &self.mask_updater {
                 let ml = updater.forward(updater_input(y_t.clone()));
                 if s.mask.update {

@@ -459,6 +459,54 @@ mod tests {
         }
     }
 
+    /// `mrn.head = "corrected"` starts as the shared head: at initialisation its `y_t` are those of the same
+    /// weights with `"shared"`; under `mrn-only` the MRN's losses train the correction and not the shared head.
+    #[test]
+    fn corrected_head_starts_as_the_shared_head_and_learns_alone() {
+        use crate::config::{CoarseGradient, MrnHead};
+        use crate::model::stats::TensorInfo;
+        let device = Device::flex().autodiff();
+        let mut c = tiny();
+        c.mrn.head = MrnHead::Corrected;
+        c.mrn.coarse_gradient = CoarseGradient::MrnOnly;
+        c.mask.dropout = 0.0; // the two forwards below must draw the same masks
+        let mut model = MonoMrn::init(&c, &device);
+        keep_attention_alive(&mut model, &device);
+        let input = batch(&c, 1, &device);
+        let out = model.forward(&input);
+
+        let mut shared = model.clone();
+        let mrn = shared.mrn.as_mut().expect("the full model has an MRN");
+        mrn.head = None;
+        mrn.settings.mrn.head = MrnHead::Shared;
+        let reference = shared.forward(&input);
+        for (t, (a, b)) in out.logits.iter().zip(&reference.logits).enumerate() {
+            let diff: f32 = (a.clone() - b.clone()).abs().max().into_scalar();
+            assert_eq!(diff, 0.0, "y_{t}: the correction starts at zero");
+        }
+
+        let mrn_loss = out.logits[1..]
+            .iter()
+            .map(|l| l.clone().powf_scalar(2.0).mean())
+            .reduce(|a, b| a + b)
+            .unwrap();
+        let grads = mrn_loss.backward();
+        let learns = |t: &dyn TensorInfo| t.grad_abs_sum(&grads).is_some_and(|g| g > 0.0);
+        let correction = model
+            .mrn
+            .as_ref()
+            .and_then(|m| m.head.as_ref())
+            .expect("a corrected head has a correction");
+        assert!(
+            learns(&correction.fc2.weight.val()),
+            "the correction learns"
+        );
+        assert!(
+            !learns(&model.head.fc2.weight.val()),
+            "the shared head does not"
+        );
+    }
+
     /// Every ablation switch builds and runs with the expected number of outputs.
     #[test]
     fn every_ablation_runs() {

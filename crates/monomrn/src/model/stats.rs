@@ -21,7 +21,7 @@ use super::coarse::MsscHead;
 use super::encoder::{ImageEncoder, ResidualBlock};
 use super::ms_gru::{GRU_KERNEL, MsGru};
 use super::network::MonoMrn;
-use crate::config::ConvKind;
+use crate::config::{ConvKind, MrnHead};
 
 /// Calls `f(path, tensor)` for every trainable float tensor of a module (batch-norm running statistics, which
 /// are buffers, are skipped). The path is the field path, e.g. `coarse.block1.0.modulation.weight`.
@@ -293,7 +293,9 @@ pub fn model_stats(
     let head_macs = |h: &MsscHead| conv3d(&h.fc1, n) + conv3d(&h.fc2, n);
     let mrn = model.mrn.as_ref();
     let own_head = mrn.and_then(|m| m.head.as_ref());
-    let head_runs = if own_head.is_some() { 1 } else { 1 + iters };
+    // The shared head reads y0, and every y_t unless the MRN has a head of its own.
+    let shared_reads_mrn = mrn.is_some_and(|m| m.settings.mrn.head != MrnHead::Own);
+    let head_runs = if shared_reads_mrn { 1 + iters } else { 1 };
     modules.push(ModuleStats {
         name: "head".into(),
         params: trainable_params(&model.head),
