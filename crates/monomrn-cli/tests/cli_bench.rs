@@ -50,6 +50,7 @@ fn twin_timings_are_put_beside_ours() {
             "encoder",
             "coarse",
             "head",
+            "losses",
             "projection",
             "input_aic",
             "gru_step_dense",

@@ -411,22 +411,22 @@ const DEMO_FILES: [&str; 7] = [
 
 /// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room,
 /// writes every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the
-/// printed scores pin the shipped model: its final SC IoU was 63.94 % and mIoU 17.74 % when it was committed,
-/// and the MRN must stay above the coarse stage. Its m0 is a real mask: it covers 72.6 % of the grid, and the
+/// printed scores pin the shipped model: its final SC IoU was 66.47 % and mIoU 21.81 % when it was committed,
+/// and the MRN must stay above the coarse stage. Its m0 is a real mask: it covers 67.7 % of the grid, and the
 /// first MRN step runs on fewer voxels than the grid holds.
 #[test]
 fn demo_runs_the_shipped_checkpoint() {
     let d = run_shipped_demo(&[], &DEMO_FILES);
     let [final_iou, final_miou] = d.fin;
     assert!(
-        (final_iou - 63.94).abs() < 0.5 && (final_miou - 17.74).abs() < 0.5,
+        (final_iou - 66.47).abs() < 0.5 && (final_miou - 21.81).abs() < 0.5,
         "{}",
         d.stdout
     );
     assert!(final_miou > d.coarse[1], "{}", d.stdout);
-    assert!((d.m0_coverage - 72.58).abs() < 0.5, "{}", d.stdout);
+    assert!((d.m0_coverage - 67.66).abs() < 0.5, "{}", d.stdout);
     assert!(
-        d.stdout.contains("step 1   on m0: 11758 active"),
+        d.stdout.contains("step 1   on m0: 10961 active"),
         "{}",
         d.stdout
     );

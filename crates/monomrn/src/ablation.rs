@@ -140,23 +140,23 @@ pub const VARIANTS: &[Variant] = &[
     },
     Variant {
         id: "mrn-own-head",
-        summary: "y_1..y_N through an MSSC head of the MRN's own instead of the coarse stage's",
+        summary: "y_1..y_N through an MSSC head of the MRN's own instead of the coarse stage's plus a correction",
         overrides: &["mrn.head=own"],
     },
     Variant {
+        id: "shared-head",
+        summary: "y_1..y_N through the coarse stage's head alone, without the MRN's correction head",
+        overrides: &["mrn.head=shared"],
+    },
+    Variant {
         id: "coarse-gradient-stopped",
-        summary: "h0, the image features and the depth enter the MRN detached (the coarse stage learns from y0 alone)",
+        summary: "the MRN's losses also train the shared head (h0, the image features and the depth still enter the MRN detached)",
         overrides: &["mrn.coarse_gradient=stopped"],
     },
     Variant {
-        id: "mrn-only-gradient",
-        summary: "as coarse-gradient-stopped, and the MRN's losses do not train the shared head either (the coarse stage and its head learn from y0 alone)",
-        overrides: &["mrn.coarse_gradient=mrn-only"],
-    },
-    Variant {
-        id: "mrn-only-corrected-head",
-        summary: "as mrn-only-gradient, and y_t is the shared head's readout plus a correction head of the MRN's own (zero at the start)",
-        overrides: &["mrn.coarse_gradient=mrn-only", "mrn.head=corrected"],
+        id: "shared-head-flows",
+        summary: "the defaults before the correction head: y_1..y_N through the shared head, and the MRN's losses train it and the coarse stage",
+        overrides: &["mrn.head=shared", "mrn.coarse_gradient=flows"],
     },
     Variant {
         id: "init-prior-corrected",
@@ -232,14 +232,14 @@ pub const TABLES: &[AblationTable] = &[
             ("D(A) \\ A keeps h_{t-1}", "grow-keep"),
             ("Eq. 3 front weight as printed", "dap-as-printed"),
             ("The MRN's own MSSC head", "mrn-own-head"),
+            ("Shared head, no correction", "shared-head"),
             (
-                "MRN losses stop at the coarse stage",
+                "MRN losses also train the shared head",
                 "coarse-gradient-stopped",
             ),
-            ("MRN losses train the MRN alone", "mrn-only-gradient"),
             (
-                "MRN alone, with a correction head",
-                "mrn-only-corrected-head",
+                "Shared head, MRN losses train everything",
+                "shared-head-flows",
             ),
             ("Full model", FULL),
         ],

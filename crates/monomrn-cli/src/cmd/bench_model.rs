@@ -16,11 +16,12 @@ use anyhow::Context;
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use monomrn::config::{GruKind, MonoMrnConfig};
+use monomrn::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
 use monomrn::model::geometry::standard_geometry;
 use monomrn::model::ms_gru::StepOptions;
 use monomrn::model::projection::surface_projection;
 use monomrn::model::stats::occupancy_from_labels;
-use monomrn::model::{LogitGrid, MonoMrn, SceneBatch};
+use monomrn::model::{LogitGrid, MonoMrn, MonoMrnOutput, SceneBatch};
 use monomrn::train::argmax_labels;
 use serde::Serialize;
 
@@ -63,8 +64,9 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// Also time the model's parts alone (encoder, projections, coarse 3D network, input AIC, one dense and one
-    /// masked-sparse GRU step, MSSC head, mask updater) on random inputs of their shapes, as the twin's `--parts`
-    /// does; with --backward, forward + backward. With --twin, each part the twin timed gets its ratio.
+    /// masked-sparse GRU step, MSSC head, mask updater, and the training losses on a synthetic scene's labels)
+    /// on random inputs of their shapes, as the twin's `--parts` does; with --backward, forward + backward. With
+    /// --twin, each part the twin timed gets its ratio.
     #[arg(long)]
     pub parts: bool,
     /// The PyTorch twin's timings of the same pass (`twin.py time [--backward] --parts
@@ -155,7 +157,7 @@ struct Row {
 struct PartRow {
     config: String,
     /// `encoder`, `projection`, `coarse`, `input_aic`, `gru_step_dense`, `gru_step_sparse`, `head` or
-    /// `mask_updater` (the twin's part names).
+    /// `mask_updater` (the twin's part names), or `losses` (ours only: the twin trains on a mean-square stand-in).
     part: &'static str,
     pass: &'static str,
     median_s: f64,
@@ -209,15 +211,15 @@ fn part_input<const D: usize>(t: Tensor<D>, backward: bool) -> Tensor<D> {
 type PartFn<'a> = Box<dyn Fn() -> Vec<Tensor<5>> + 'a>;
 
 /// Every part of `model` alone, on random inputs of the shapes the whole model feeds it (the MS-GRU steps on
-/// the benchmark's `mask`, the projections on its depth map and geometry).
+/// the benchmark's `mask`, the projections on its depth map and geometry, the losses on its `labels`).
 fn bench_parts(
     path: &std::path::Path,
     config: &MonoMrnConfig,
     model: &MonoMrn,
     batch: &SceneBatch,
-    mask: &Tensor<5, Bool>,
+    (labels, mask): (&[u8], &Tensor<5, Bool>),
     args: &Args,
-) -> Vec<PartRow> {
+) -> anyhow::Result<Vec<PartRow>> {
     let image = &batch.image;
     let device = image.device();
     let [gx, gy, gz] = config.grid.dims;
@@ -249,6 +251,26 @@ fn bench_parts(
         Distribution::Uniform(-1.0, 1.0),
         &device,
     ));
+    // The training objective (Eq. 9) on logits of the shapes the model returns, against the scene's labels.
+    let classes = config.dataset.num_classes;
+    let [ex, ey, ez] = config.grid.eval_dims();
+    let label_dims = [1, ex, ey, ez];
+    let target = SscTarget::from_labels(labels, label_dims, classes)?;
+    let occupancy = GridOccupancy::from_labels(labels, label_dims, config.grid.eval_upsample)?;
+    let mask_target = MaskTarget::from_occupancy(&occupancy, &device);
+    let loss_config = SequenceLossConfig::from_config(config);
+    let iterations = model.mrn.as_ref().map_or(0, |m| m.settings.mrn.iterations);
+    let mask_runs = match &model.mrn {
+        Some(m) if m.mask_updater.is_some() => iterations + usize::from(!m.settings.mask.init),
+        _ => 0,
+    };
+    let loss_inputs = MonoMrnOutput {
+        logits: (0..=iterations).map(|_| random(classes)).collect(),
+        mask_logits: (0..mask_runs).map(|_| random(2)).collect(),
+        masks: Vec::new(),
+        depth_m: depth.clone(),
+        depth_predicted: false,
+    };
     let mut parts: Vec<(&'static str, PartFn<'_>)> = vec![
         (
             "encoder",
@@ -261,6 +283,20 @@ fn bench_parts(
         (
             "head",
             Box::new(|| vec![model.head.forward(hidden.clone())]),
+        ),
+        (
+            "losses",
+            Box::new(|| {
+                let losses = monomrn_loss(
+                    &loss_inputs,
+                    &target,
+                    Some(&mask_target),
+                    None,
+                    &loss_config,
+                )
+                .expect("the class weights match the config's classes");
+                vec![losses.total.reshape([1, 1, 1, 1, 1])]
+            }),
         ),
     ];
     if let Some(mrn) = &model.mrn {
@@ -311,7 +347,7 @@ fn bench_parts(
             ));
         }
     }
-    parts
+    Ok(parts
         .into_iter()
         .map(|(part, f)| {
             let (median_s, min_s) = time_part(args.repeat, args.backward, f);
@@ -325,7 +361,7 @@ fn bench_parts(
                 twin_median_s: None,
             }
         })
-        .collect()
+        .collect())
 }
 
 fn status_kib(key: &str) -> Option<f64> {
@@ -435,7 +471,7 @@ fn bench_config(
         );
     }
     let parts = if args.parts {
-        bench_parts(path, &config, &sparse_model, &batch, &mask, args)
+        bench_parts(path, &config, &sparse_model, &batch, (&labels, &mask), args)?
     } else {
         Vec::new()
     };

@@ -343,6 +343,7 @@ mod tests {
         let c = tiny();
         let mut model = MonoMrn::init(&c, &device);
         keep_attention_alive(&mut model, &device);
+        wake_correction_head(&mut model, &device);
         let out = model.forward(&batch(&c, 1, &device));
         assert_every_parameter_gets_a_gradient(&model, all_outputs_loss(&out));
     }
@@ -357,6 +358,17 @@ mod tests {
         ));
     }
 
+    /// The correction head (`mrn.head = "corrected"`) starts with a zero classifier, so the layer behind it
+    /// gets its first gradient only after one step; a classifier of 0.01 lets one backward reach it.
+    fn wake_correction_head(model: &mut MonoMrn, device: &Device) {
+        if let Some(correction) = model.mrn.as_mut().and_then(|m| m.head.as_mut()) {
+            let fc2 = &mut correction.fc2;
+            fc2.weight = burn::module::Param::from_tensor(
+                Tensor::<5>::ones(fc2.weight.dims(), device).mul_scalar(0.01),
+            );
+        }
+    }
+
     /// The depth head variant runs without a given depth map and its loss trains the head.
     #[test]
     fn depth_head_variant_trains_the_head() {
@@ -365,6 +377,7 @@ mod tests {
         c.depth.source = DepthSource::Head;
         let mut model = MonoMrn::init(&c, &device);
         keep_attention_alive(&mut model, &device);
+        wake_correction_head(&mut model, &device);
         let mut b = batch(&c, 1, &device);
         let gt = b.depth_m.take().unwrap();
         let out = model.forward(&b);
@@ -382,6 +395,9 @@ mod tests {
         let device = Device::flex().autodiff();
         for detach in [true, false] {
             let mut c = tiny();
+            // A head that the MRN's losses reach, so that only the detach decides.
+            c.mrn.head = crate::config::MrnHead::Shared;
+            c.mrn.coarse_gradient = crate::config::CoarseGradient::Flows;
             c.mask.detach_input = detach;
             c.mask.init = true;
             let model = MonoMrn::init(&c, &device);

@@ -524,20 +524,20 @@ mod tests {
         }
     }
 
-    /// The shipped demo checkpoint is version 1: it reads through the key map, every renamed tensor lands on
-    /// the version-2 model (Burn refuses missing and unused tensors), the dead config key is gone, and the ids
-    /// that the optimizer state is keyed by survive the renaming.
+    /// The previous release's demo checkpoint, kept as a fixture, is version 1: it reads through the key map,
+    /// every renamed tensor lands on the version-2 model (Burn refuses missing and unused tensors), the dead
+    /// config key is gone, and the ids that the optimizer state is keyed by survive the renaming.
     #[test]
     fn version_1_checkpoints_load_through_the_key_map() {
         let path = Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../assets/demo.ckpt"
+            "/../../fixtures/checkpoint-v1.ckpt"
         ));
         let bytes = std::fs::read(path).unwrap();
         assert_eq!(
             bytes[16..20],
             1u32.to_le_bytes(),
-            "the demo checkpoint predates version 2"
+            "the fixture predates version 2"
         );
         let ckpt = Checkpoint::from_bytes(path, &bytes).unwrap();
         let names_and_ids = |record: &[u8]| {
