@@ -317,6 +317,15 @@ mod tests {
         assert!(missing.is_empty(), "no gradient for {missing:?}");
     }
 
+    /// A loss on the MRN's outputs y_1..y_N only (the mean square of each).
+    fn mrn_outputs_loss(out: &MonoMrnOutput) -> Tensor<1> {
+        out.logits[1..]
+            .iter()
+            .map(|l| l.clone().powf_scalar(2.0).mean())
+            .reduce(|a, b| a + b)
+            .expect("the model has an MRN")
+    }
+
     fn all_outputs_loss(out: &MonoMrnOutput) -> Tensor<1> {
         let mut loss = out
             .logits
@@ -452,12 +461,7 @@ mod tests {
             let mut model = MonoMrn::init(&c, &device);
             keep_attention_alive(&mut model, &device);
             let out = model.forward(&batch(&c, 1, &device));
-            let mrn_loss = out.logits[1..]
-                .iter()
-                .map(|l| l.clone().powf_scalar(2.0).mean())
-                .reduce(|a, b| a + b)
-                .unwrap();
-            let grads = mrn_loss.backward();
+            let grads = mrn_outputs_loss(&out).backward();
             let learns = |t: &dyn TensorInfo| t.grad_abs_sum(&grads).is_some_and(|g| g > 0.0);
             let gru = &model.mrn.as_ref().expect("the full model has an MRN").grus[0];
             assert!(
@@ -501,12 +505,7 @@ mod tests {
             assert_eq!(diff, 0.0, "y_{t}: the correction starts at zero");
         }
 
-        let mrn_loss = out.logits[1..]
-            .iter()
-            .map(|l| l.clone().powf_scalar(2.0).mean())
-            .reduce(|a, b| a + b)
-            .unwrap();
-        let grads = mrn_loss.backward();
+        let grads = mrn_outputs_loss(&out).backward();
         let learns = |t: &dyn TensorInfo| t.grad_abs_sum(&grads).is_some_and(|g| g > 0.0);
         let correction = model
             .mrn
