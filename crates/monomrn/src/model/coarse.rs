@@ -8,7 +8,8 @@
 //!
 //! Head: `h0 = tanh(W_h f)` (1x1x1), `y0 = MsscHead(h0)`. The GRU starts from h0, so it refines the coarse
 //! estimate instead of starting over; tanh matches the range of its candidate state. An [`MsscHead`] of the same
-//! shape turns every MRN hidden state `h_t` into `y_t`: the MRN's own (`mrn.head = "own"`) or this one.
+//! shape turns every MRN hidden state `h_t` into `y_t`: this one (`mrn.head = "shared"`), this one plus the
+//! MRN's correction head (`"corrected"`, the presets), or the MRN's own (`"own"`).
 
 use burn::nn::conv::{Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, PaddingConfig3d};

@@ -46,7 +46,7 @@ pub struct MonoMrn {
     pub depth_head: Option<DepthHead>,
     /// Coarse 3D network up to h0.
     pub coarse: CoarseMssc,
-    /// MSSC head of y0 (and of every y_t with `mrn.head = "shared"`).
+    /// MSSC head of y0 (and of every y_t unless `mrn.head = "own"`).
     pub head: MsscHead,
     /// The Masked Recurrent Network (absent with 0 iterations: the coarse baseline).
     pub mrn: Option<Mrn>,
