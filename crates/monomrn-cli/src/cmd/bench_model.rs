@@ -259,14 +259,20 @@ fn bench_parts(
     let occupancy = GridOccupancy::from_labels(labels, label_dims, config.grid.eval_upsample)?;
     let mask_target = MaskTarget::from_occupancy(&occupancy, &device);
     let loss_config = SequenceLossConfig::from_config(config);
-    let iterations = model.mrn.as_ref().map_or(0, |m| m.settings.mrn.iterations);
-    let mask_runs = match &model.mrn {
-        Some(m) if m.mask_updater.is_some() => iterations + usize::from(!m.settings.mask.init),
-        _ => 0,
+    // Random logits of the shapes one forward pass returns (however many outputs and mask runs the config has).
+    let like = |t: &Tensor<5>| {
+        input_of(Tensor::<5>::random(
+            t.dims(),
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        ))
     };
+    let shapes = model
+        .forward_at(batch, Some(mask.clone()), LogitGrid::Model)
+        .0;
     let loss_inputs = MonoMrnOutput {
-        logits: (0..=iterations).map(|_| random(classes)).collect(),
-        mask_logits: (0..mask_runs).map(|_| random(2)).collect(),
+        logits: shapes.logits.iter().map(like).collect(),
+        mask_logits: shapes.mask_logits.iter().map(like).collect(),
         masks: Vec::new(),
         depth_m: depth.clone(),
         depth_predicted: false,

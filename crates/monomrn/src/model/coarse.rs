@@ -117,22 +117,26 @@ pub struct MsscHeadConfig {
 impl MsscHeadConfig {
     /// A randomly initialised head.
     pub fn init(&self, device: &Device) -> MsscHead {
-        let (hidden, classes) = (self.hidden, self.classes);
-        MsscHead {
-            fc1: Conv3dConfig::new([hidden, hidden], [1, 1, 1]).init(device),
-            fc2: Conv3dConfig::new([hidden, classes], [1, 1, 1]).init(device),
-        }
+        self.build(None, device)
     }
 
     /// A head that reads out zero logits until it has trained: its classifier's weights and bias start at
     /// zero (the first 1x1x1 conv is drawn as usual, so the classifier's gradient is not zero).
     pub fn init_zero_classifier(&self, device: &Device) -> MsscHead {
+        self.build(Some(Initializer::Zeros), device)
+    }
+
+    /// `classifier` replaces the classifier's default initialisation.
+    fn build(&self, classifier: Option<Initializer>, device: &Device) -> MsscHead {
         let (hidden, classes) = (self.hidden, self.classes);
+        let fc2 = Conv3dConfig::new([hidden, classes], [1, 1, 1]);
+        let fc2 = match classifier {
+            Some(initializer) => fc2.with_initializer(initializer),
+            None => fc2,
+        };
         MsscHead {
             fc1: Conv3dConfig::new([hidden, hidden], [1, 1, 1]).init(device),
-            fc2: Conv3dConfig::new([hidden, classes], [1, 1, 1])
-                .with_initializer(Initializer::Zeros)
-                .init(device),
+            fc2: fc2.init(device),
         }
     }
 }

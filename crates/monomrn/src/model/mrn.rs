@@ -84,15 +84,13 @@ impl MrnSettings {
             grus: (0..cells)
                 .map(|_| MsGruConfig::new(m.hidden_channels, m.input_channels).init(device))
                 .collect(),
-            head: match m.head {
-                MrnHead::Shared => None,
-                MrnHead::Own => {
-                    Some(MsscHeadConfig::new(m.hidden_channels, self.classes).init(device))
+            head: {
+                let head = MsscHeadConfig::new(m.hidden_channels, self.classes);
+                match m.head {
+                    MrnHead::Shared => None,
+                    MrnHead::Own => Some(head.init(device)),
+                    MrnHead::Corrected => Some(head.init_zero_classifier(device)),
                 }
-                MrnHead::Corrected => Some(
-                    MsscHeadConfig::new(m.hidden_channels, self.classes)
-                        .init_zero_classifier(device),
-                ),
             },
             mask_updater: self.mask_updater_runs().then(|| {
                 MaskUpdaterConfig::new(self.classes, self.mask.hidden_channels)
