@@ -13,7 +13,8 @@ const TWIN: &str = r#"{"torch": "2.15.0", "threads": 2, "mkldnn": true, "active_
 
 /// Each GRU kind's row gets the twin's median of the same kind, printed as a ratio and kept in `--json`; every
 /// part is timed under the twin's name, and those the twin timed get their ratio too; a report of the other
-/// pass is refused in one line naming the file, before anything is timed.
+/// pass is refused in one line naming the file, before anything is timed. The report names the sparse
+/// micro-kernel that ran, which `SSC_SPARSE_ISA` chooses.
 #[test]
 fn twin_timings_are_put_beside_ours() {
     let dir = tempfile::tempdir().unwrap();
@@ -28,13 +29,16 @@ fn twin_timings_are_put_beside_ours() {
         .arg(&twin)
         .arg("--json")
         .arg(&json)
+        .env("SSC_SPARSE_ISA", "portable")
         .output()
         .unwrap();
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(stdout.contains("against the PyTorch twin"), "{stdout}");
+    assert!(stdout.contains("sparse micro-kernel portable"), "{stdout}");
     let report: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["sparse_kernel"], "portable");
     let rows = report["rows"].as_array().unwrap();
     let twin_of = |gru: &str| {
         rows.iter().find(|r| r["gru"] == gru).unwrap()["twin_median_s"]

@@ -171,6 +171,9 @@ struct Report {
     /// What computed: "Flex (CPU)" or the GPU adapter.
     device: String,
     threads: usize,
+    /// ssc-sparse's micro-kernel on this CPU (`avx512`, `avx2` or `portable`): it decides the
+    /// masked-sparse GRU's times.
+    sparse_kernel: &'static str,
     repeat: usize,
     rows: Vec<Row>,
     parts: Vec<PartRow>,
@@ -511,6 +514,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         parts.extend(p);
     }
     println!(
+        "{}, {} threads, sparse micro-kernel {}",
+        opened.adapter,
+        rayon::current_num_threads(),
+        ssc_sparse::kernels::kernel_isa()
+    );
+    println!(
         "{:<22} {:<14} {:<17} {:>5} {:>10} {:>10} {:>10} {:>11} {:>10} {:>9}",
         "config",
         "gru",
@@ -585,6 +594,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             &Report {
                 device: opened.adapter.clone(),
                 threads,
+                sparse_kernel: ssc_sparse::kernels::kernel_isa(),
                 repeat: args.repeat as usize,
                 rows,
                 parts,

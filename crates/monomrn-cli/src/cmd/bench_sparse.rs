@@ -58,6 +58,8 @@ fn parse_case(s: &str) -> Result<Case, String> {
 
 #[derive(Serialize)]
 struct Report {
+    /// ssc-sparse's micro-kernel on this CPU (`avx512`, `avx2` or `portable`).
+    sparse_kernel: &'static str,
     cases: Vec<CaseJson>,
 }
 
@@ -151,6 +153,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|&n| rayon::ThreadPoolBuilder::new().num_threads(n).build())
         .collect::<Result<Vec<_>, _>>()
         .context("building the rayon thread pools")?;
+    println!("sparse micro-kernel: {}", ssc_sparse::kernels::kernel_isa());
     println!(
         "{:<22} {:>3} {:>2} {:<7} {:>9} {:>9} {:>10} {:>7} {:>10} {:>11} {:>8} {:>9}",
         "case",
@@ -211,6 +214,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     if let Some(path) = &args.json {
         let json = Report {
+            sparse_kernel: ssc_sparse::kernels::kernel_isa(),
             cases: reports.iter().map(case_json).collect(),
         };
         write_json(path, &json)?;

@@ -9,8 +9,15 @@
 //! `MR` or the thread count, which keeps results bit-identical across thread counts.
 //!
 //! On x86-64 with AVX-512F the block is `MR <= 8` rows by 32 columns (16 zmm accumulators, two
-//! weight vectors, one broadcast: FMA-bound on one core), with masked loads for column tails;
-//! elsewhere a portable loop that LLVM vectorises.
+//! weight vectors, one broadcast: FMA-bound on one core), with masked loads for column tails.
+//! With AVX2 and FMA but no AVX-512 (AMD Zen 1-3, older Intel cores) it is 4 rows by 16 columns
+//! or 8 rows by 8 (8 of the 16 ymm registers accumulate, so nothing spills). Elsewhere a portable
+//! loop that LLVM vectorises for the compile target (baseline x86-64 is SSE2 only, which is why
+//! the AVX2 path exists: on an AMD EPYC it made nyu.toml's sparse GRU step, forward + backward,
+//! 2.9x faster).
+//!
+//! `SSC_SPARSE_ISA=portable|avx2|avx512` forces one implementation (if the CPU has it), so that
+//! benchmarks can put them side by side on one machine.
 
 /// Largest row block of any implementation.
 pub(crate) const MR_MAX: usize = 8;
@@ -21,18 +28,61 @@ pub(crate) enum Isa {
     /// x86-64 AVX-512F intrinsics.
     #[cfg(target_arch = "x86_64")]
     Avx512,
+    /// x86-64 AVX2 + FMA intrinsics.
+    #[cfg(target_arch = "x86_64")]
+    Avx2Fma,
     /// Portable Rust, auto-vectorised for the compile target.
     Portable,
 }
 
 impl Isa {
+    /// The fastest implementation this CPU runs, unless `SSC_SPARSE_ISA` names another one it
+    /// runs. Read once per process.
     pub(crate) fn detect() -> Isa {
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            return Isa::Avx512;
-        }
-        Isa::Portable
+        static CHOSEN: std::sync::OnceLock<Isa> = std::sync::OnceLock::new();
+        *CHOSEN.get_or_init(|| {
+            let supported = Isa::supported();
+            std::env::var("SSC_SPARSE_ISA")
+                .ok()
+                .and_then(|name| supported.iter().copied().find(|isa| isa.name() == name))
+                .unwrap_or(supported[0])
+        })
     }
+
+    /// Every implementation this CPU runs, fastest first.
+    pub(crate) fn supported() -> Vec<Isa> {
+        let mut isas = Vec::new();
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                isas.push(Isa::Avx512);
+            }
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                isas.push(Isa::Avx2Fma);
+            }
+        }
+        isas.push(Isa::Portable);
+        isas
+    }
+
+    /// The name `SSC_SPARSE_ISA` takes.
+    pub(crate) fn name(self) -> &'static str {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => "avx512",
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => "avx2",
+            Isa::Portable => "portable",
+        }
+    }
+}
+
+/// The micro-kernel the sparse kernels run on this machine: `avx512`, `avx2` or `portable`
+/// (benchmark reports name it, since it decides their numbers).
+pub fn kernel_isa() -> &'static str {
+    Isa::detect().name()
 }
 
 /// One block update; see the module docs for the meaning of the arguments.
@@ -58,6 +108,9 @@ pub(crate) unsafe fn block(
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the caller's contract, and `Isa::Avx512` is only chosen when detected.
         Isa::Avx512 => unsafe { avx512::block(rows, a, a_stride, b, b_stride, t_len, c, n) },
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the caller's contract, and `Isa::Avx2Fma` is only chosen when detected.
+        Isa::Avx2Fma => unsafe { avx2::block(rows, a, a_stride, b, b_stride, t_len, c, n) },
         // SAFETY: the caller's contract.
         Isa::Portable => unsafe { portable(rows, a, a_stride, b, b_stride, t_len, c, n) },
     }
@@ -247,6 +300,147 @@ mod avx512 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use super::MR_MAX;
+    use std::arch::x86_64::*;
+
+    /// Lanes per ymm register.
+    const L: usize = 8;
+
+    /// Column strips of 16 (two vectors) in blocks of 4 rows, or a last strip of at most 8
+    /// columns in blocks of 8 rows: 8 accumulators either way.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn block(
+        rows: usize,
+        a: &[*const f32; MR_MAX],
+        a_stride: usize,
+        b: *const f32,
+        b_stride: usize,
+        t_len: usize,
+        c: &[*mut f32; MR_MAX],
+        n: usize,
+    ) {
+        let mut col = 0;
+        while col < n {
+            let left = n - col;
+            let (vectors, tail) = if left > L {
+                (2, left.min(2 * L) - L)
+            } else {
+                (1, left)
+            };
+            let tail = mask(tail);
+            let row_block = if vectors == 2 { 4 } else { 8 };
+            let mut r0 = 0;
+            while r0 < rows {
+                let mr = row_block.min(rows - r0);
+                let (a_blk, c_blk) = (&a[r0..r0 + mr], &c[r0..r0 + mr]);
+                // SAFETY: the caller's contract, restricted to rows r0..r0 + mr; the mask keeps
+                // accesses inside n.
+                unsafe {
+                    let bc = b.add(col);
+                    if vectors == 2 {
+                        rows_dispatch::<2>(a_blk, a_stride, bc, b_stride, t_len, c_blk, col, tail);
+                    } else {
+                        rows_dispatch::<1>(a_blk, a_stride, bc, b_stride, t_len, c_blk, col, tail);
+                    }
+                }
+                r0 += mr;
+            }
+            col += vectors * L;
+        }
+    }
+
+    /// `kernel::<a.len(), V>`; the row count becomes a constant so the accumulators stay in
+    /// registers.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn rows_dispatch<const V: usize>(
+        a: &[*const f32],
+        a_stride: usize,
+        b: *const f32,
+        b_stride: usize,
+        t_len: usize,
+        c: &[*mut f32],
+        col: usize,
+        tail: __m256i,
+    ) {
+        // SAFETY: forwarded contract.
+        unsafe {
+            match a.len() {
+                1 => kernel::<1, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                2 => kernel::<2, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                3 => kernel::<3, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                4 => kernel::<4, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                5 => kernel::<5, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                6 => kernel::<6, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                7 => kernel::<7, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                8 => kernel::<8, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
+                _ => {}
+            }
+        }
+    }
+
+    /// Lane mask of the first `k` lanes (`1 <= k <= 8`), as `maskload`/`maskstore` take it.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn mask(k: usize) -> __m256i {
+        let lanes = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        _mm256_cmpgt_epi32(_mm256_set1_epi32(k as i32), lanes)
+    }
+
+    /// `MR x (8 * V)` block; the last of the `V` vectors is masked with `tail`.
+    // Index loops over the register arrays mirror the AVX-512 kernel's.
+    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn kernel<const MR: usize, const V: usize>(
+        a: &[*const f32],
+        a_stride: usize,
+        b: *const f32,
+        b_stride: usize,
+        t_len: usize,
+        c: &[*mut f32],
+        col: usize,
+        tail: __m256i,
+    ) {
+        let (a, c) = (&a[..MR], &c[..MR]);
+        let mut acc = [[_mm256_setzero_ps(); V]; MR];
+        // SAFETY: c[r] + col is writable and b(t) readable for the masked lanes (caller's
+        // contract); full vectors lie inside n.
+        unsafe {
+            for r in 0..MR {
+                for v in 0..V - 1 {
+                    acc[r][v] = _mm256_loadu_ps(c[r].add(col + v * L));
+                }
+                acc[r][V - 1] = _mm256_maskload_ps(c[r].add(col + (V - 1) * L), tail);
+            }
+            for t in 0..t_len {
+                let bp = b.add(t * b_stride);
+                let mut bv = [_mm256_setzero_ps(); V];
+                for v in 0..V - 1 {
+                    bv[v] = _mm256_loadu_ps(bp.add(v * L));
+                }
+                bv[V - 1] = _mm256_maskload_ps(bp.add((V - 1) * L), tail);
+                for r in 0..MR {
+                    let av = _mm256_broadcast_ss(&*a[r].add(t * a_stride));
+                    for v in 0..V {
+                        acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
+                    }
+                }
+            }
+            for r in 0..MR {
+                for v in 0..V - 1 {
+                    _mm256_storeu_ps(c[r].add(col + v * L), acc[r][v]);
+                }
+                _mm256_maskstore_ps(c[r].add(col + (V - 1) * L), tail, acc[r][V - 1]);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -255,11 +449,7 @@ mod tests {
     /// fused and unfused multiply-adds round differently), for all row counts and column tails.
     #[test]
     fn implementations_agree_with_a_triple_loop() {
-        let mut isas = vec![Isa::Portable];
-        if Isa::detect() != Isa::Portable {
-            isas.push(Isa::detect());
-        }
-        for isa in isas {
+        for isa in Isa::supported() {
             for rows in 1..=MR_MAX {
                 for n in [1, 5, 16, 17, 32, 33, 64, 70] {
                     let t_len = 7;

@@ -5,3 +5,4 @@ mod conv;
 mod microkernel;
 
 pub use conv::{conv_backward_bias, conv_backward_input, conv_backward_weight, conv_forward};
+pub use microkernel::kernel_isa;
