@@ -17,6 +17,7 @@ pub mod mask_updater;
 pub mod mrn;
 pub mod ms_gru;
 pub mod network;
+pub mod pointwise;
 pub mod projection;
 pub mod resample;
 pub mod stats;

@@ -17,6 +17,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
 use super::aic::{AicModule, AicModuleConfig, ChannelAttention3d, ChannelAttention3dConfig};
+use super::pointwise::pointwise;
 use crate::config::CoarseConfig;
 
 /// 3x3x3 conv + batch norm + ReLU, optionally strided.
@@ -145,7 +146,7 @@ impl MsscHead {
     /// # Shapes
     /// `h`: `[b, hidden, X, Y, Z]` -> logits `[b, classes, X, Y, Z]`.
     pub fn forward(&self, h: Tensor<5>) -> Tensor<5> {
-        self.fc2.forward(relu(self.fc1.forward(h)))
+        pointwise(&self.fc2, relu(pointwise(&self.fc1, h)))
     }
 }
 
@@ -229,7 +230,7 @@ impl CoarseMssc {
             .fold(self.down2.forward(f2.clone()), |t, m| m.forward(t));
         let u2 = self.up1.forward(f3, [x2, y2, z2]) + f2;
         let u1 = self.up2.forward(u2, [x1, y1, z1]) + f1;
-        tanh(self.to_hidden.forward(u1))
+        tanh(pointwise(&self.to_hidden, u1))
     }
 }
 
