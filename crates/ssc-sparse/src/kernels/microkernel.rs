@@ -116,6 +116,24 @@ pub(crate) unsafe fn block(
     }
 }
 
+/// `match rows { 1 => kernel::<1, V>(args), ..., 8 => kernel::<8, V>(args), _ => {} }`: the row count
+/// becomes a constant so that the accumulators stay in registers (every implementation dispatches so).
+macro_rules! for_row_count {
+    ($rows:expr, $kernel:ident::<_, $v:ident>($($arg:expr),* $(,)?)) => {
+        match $rows {
+            1 => $kernel::<1, $v>($($arg),*),
+            2 => $kernel::<2, $v>($($arg),*),
+            3 => $kernel::<3, $v>($($arg),*),
+            4 => $kernel::<4, $v>($($arg),*),
+            5 => $kernel::<5, $v>($($arg),*),
+            6 => $kernel::<6, $v>($($arg),*),
+            7 => $kernel::<7, $v>($($arg),*),
+            8 => $kernel::<8, $v>($($arg),*),
+            _ => {}
+        }
+    };
+}
+
 /// Portable fallback: column chunks of 16 so the inner loop is a fixed-width, vectorisable body.
 #[allow(clippy::too_many_arguments)]
 unsafe fn portable(
@@ -241,17 +259,10 @@ mod avx512 {
     ) {
         // SAFETY: forwarded contract.
         unsafe {
-            match rows {
-                1 => kernel::<1, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                2 => kernel::<2, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                3 => kernel::<3, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                4 => kernel::<4, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                5 => kernel::<5, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                6 => kernel::<6, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                7 => kernel::<7, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                8 => kernel::<8, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                _ => {}
-            }
+            for_row_count!(
+                rows,
+                kernel::<_, V>(a, a_stride, b, b_stride, t_len, c, col, tail)
+            )
         }
     }
 
@@ -369,17 +380,10 @@ mod avx2 {
     ) {
         // SAFETY: forwarded contract.
         unsafe {
-            match a.len() {
-                1 => kernel::<1, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                2 => kernel::<2, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                3 => kernel::<3, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                4 => kernel::<4, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                5 => kernel::<5, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                6 => kernel::<6, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                7 => kernel::<7, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                8 => kernel::<8, V>(a, a_stride, b, b_stride, t_len, c, col, tail),
-                _ => {}
-            }
+            for_row_count!(
+                a.len(),
+                kernel::<_, V>(a, a_stride, b, b_stride, t_len, c, col, tail)
+            )
         }
     }
 
