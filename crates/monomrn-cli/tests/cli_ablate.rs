@@ -42,6 +42,14 @@ fn list_names_every_variant_and_table() {
     }
     for t in monomrn::ablation::TABLES {
         assert!(text.contains(t.title), "{}", t.title);
+        // Every row reads "label  id", the id apart from the longest label too.
+        for (label, id) in t.rows.iter().filter(|(l, _)| !l.is_empty()) {
+            assert!(
+                text.lines()
+                    .any(|l| l.trim_start().starts_with(label) && l.ends_with(&format!(" {id}"))),
+                "{label} / {id}: {text}"
+            );
+        }
     }
     assert!(text.contains("mrn.gru=dense"));
 }

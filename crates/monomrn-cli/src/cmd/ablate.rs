@@ -228,10 +228,16 @@ fn variant_list() -> String {
             v.id, v.summary
         ));
     }
+    let label_width = TABLES
+        .iter()
+        .flat_map(|t| t.rows.iter().map(|(label, _)| label.len()))
+        .max()
+        .unwrap_or(0)
+        + 2;
     for t in TABLES {
         out.push_str(&format!("{}:\n", t.title));
         for &(label, id) in t.rows.iter().filter(|(l, _)| !l.is_empty()) {
-            out.push_str(&format!("  {label:<34}{id}\n"));
+            out.push_str(&format!("  {label:<label_width$}{id}\n"));
         }
     }
     out
