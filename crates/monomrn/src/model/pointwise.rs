@@ -1,12 +1,14 @@
 //! 1x1x1 convolutions as batched matrix products.
 //!
 //! Flex's `conv3d` runs a 1x1x1 kernel through its im2col path, and its backward through the generic
-//! convolution backward. Side by side on the 2-core AMD EPYC (16 -> 16 channels, a `[2, 16, 30, 18, 30]`
-//! input), forward + backward took 6.3 ms as a `Conv3d` and 2.1 ms as the matrix product below. The model has
+//! convolution backward. `cargo bench -p monomrn --bench conv3d_shapes` on the 2-core AMD EPYC (16 -> 16
+//! channels, a `[2, 16, 30, 18, 30]` input, training jobs beside it): forward + backward 23.5 ms as a `Conv3d`,
+//! 3.7 ms as the matrix product below. The model has
 //! dozens of these convolutions (every AIC module's modulation, every bottleneck's reduce and expand, the
 //! heads), so they keep `Conv3d`'s parameters, and with them the checkpoint format, and only compute
 //! differently.
 
+use burn::nn::PaddingConfig3d;
 use burn::nn::conv::Conv3d;
 use burn::prelude::*;
 
@@ -17,14 +19,19 @@ use burn::prelude::*;
 /// `x`: `[batch, cin, X, Y, Z]` -> `[batch, cout, X, Y, Z]`.
 ///
 /// # Panics
-/// If `conv` is not a 1x1x1, stride-1, single-group convolution.
+/// If `conv` is not a 1x1x1, stride-1, unpadded, single-group convolution.
 pub fn pointwise(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
+    let unpadded = matches!(
+        conv.padding,
+        PaddingConfig3d::Valid | PaddingConfig3d::Same | PaddingConfig3d::Explicit(0, 0, 0)
+    );
     assert!(
-        conv.kernel_size == [1, 1, 1] && conv.stride == [1, 1, 1] && conv.groups == 1,
-        "pointwise needs a 1x1x1 stride-1 convolution, got kernel {:?} stride {:?} groups {}",
+        conv.kernel_size == [1, 1, 1] && conv.stride == [1, 1, 1] && conv.groups == 1 && unpadded,
+        "pointwise needs a 1x1x1 stride-1 unpadded convolution, got kernel {:?} stride {:?} groups {} padding {:?}",
         conv.kernel_size,
         conv.stride,
-        conv.groups
+        conv.groups,
+        conv.padding
     );
     let [b, cin, d1, d2, d3] = x.dims();
     let [cout, ..] = conv.weight.dims();
