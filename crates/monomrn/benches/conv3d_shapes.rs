@@ -1,7 +1,7 @@
-//! Criterion benchmarks of Flex's `conv3d`, forward + backward, for the kernel shapes the coarse network and the
-//! AIC modules use, beside [`monomrn::model::pointwise::pointwise`] for 1x1x1. They show where the dense 3D
-//! convolutions lose time (the anisotropic `k x 1 x 1` kernels run at a few GMAC/s) and why 1x1x1 kernels go
-//! through a matrix product. Ids: `conv3d/<kernel>/c16/30x18x30/b2`; inputs are drawn outside the timed loop.
+//! Criterion benchmarks of Flex's `conv3d` (`.../conv3d`) beside the path the model takes,
+//! [`monomrn::model::conv::conv3d`] (`.../ours`: a matrix product for 1x1x1, ssc-sparse's dense kernels for the
+//! other stride-1 shapes), forward + backward, for the kernel shapes of the coarse network, the AIC modules and
+//! the GRU. Ids: `conv3d/<kernel>/c16/30x18x30/b2/<path>`; inputs are drawn outside the timed loop.
 
 use std::hint::black_box;
 
@@ -10,7 +10,7 @@ use burn::nn::conv::{Conv3d, Conv3dConfig};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_main};
-use monomrn::model::pointwise::pointwise;
+use monomrn::model::conv::conv3d;
 
 const DIMS: [usize; 5] = [2, 16, 30, 18, 30];
 
@@ -46,11 +46,9 @@ fn bench(c: &mut Criterion) {
         group.bench_function(format!("{id}/conv3d"), |b| {
             b.iter(|| forward_backward(&x, |x| layer.forward(x)))
         });
-        if kernel == [1, 1, 1] {
-            group.bench_function(format!("{id}/pointwise"), |b| {
-                b.iter(|| forward_backward(&x, |x| pointwise(&layer, x)))
-            });
-        }
+        group.bench_function(format!("{id}/ours"), |b| {
+            b.iter(|| forward_backward(&x, |x| conv3d(&layer, x)))
+        });
     }
     group.finish();
 }

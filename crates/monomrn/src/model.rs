@@ -9,6 +9,7 @@
 
 pub mod aic;
 pub mod coarse;
+pub mod conv;
 pub mod depth;
 pub mod encoder;
 pub mod geometry;
@@ -17,7 +18,7 @@ pub mod mask_updater;
 pub mod mrn;
 pub mod ms_gru;
 pub mod network;
-pub mod pointwise;
+
 pub mod projection;
 pub mod resample;
 pub mod stats;

@@ -77,6 +77,7 @@ pub use active_set::{ActiveSet, IndexKind};
 pub use conv3d::{SparseConv3d, SparseConv3dConfig, SubmConv3d, SubmConv3dConfig, offset_major};
 pub use error::SparseError;
 pub use ops::composed::index_tensor;
+pub use ops::dense::dense_conv3d;
 pub use ops::{ConvPath, sparse_conv3d};
 pub use rulebook::{MacCount, Rulebook, RulebookKind};
 pub use sparse_tensor::{SparseTensor, active_set_from_mask, host_bools};

@@ -8,7 +8,7 @@ use burn::nn::{Linear, LinearConfig, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, sigmoid, softmax};
 
-use super::pointwise::pointwise;
+use super::conv::conv3d;
 
 /// Number of anisotropic axes (k×1×1, 1×k×1, 1×1×k).
 const AXES: usize = 3;
@@ -98,7 +98,7 @@ impl AicModule {
         let [b, _, d1, d2, d3] = x.dims();
         let n = self.conv_first.len();
         // [B, 3n, ...] -> [B, 3, n, ...], softmax over the n kernel sizes per axis and voxel.
-        let m = pointwise(&self.modulation, x.clone()).reshape([b, AXES, n, d1, d2, d3]);
+        let m = conv3d(&self.modulation, x.clone()).reshape([b, AXES, n, d1, d2, d3]);
         let m = softmax(m, 2);
         let weight = |axis: usize, i: usize| -> Tensor<5> {
             m.clone()
@@ -110,7 +110,7 @@ impl AicModule {
             convs
                 .iter()
                 .enumerate()
-                .map(|(i, conv)| relu(conv.forward(input.clone())) * weight(axis, i))
+                .map(|(i, conv)| relu(conv3d(conv, input.clone())) * weight(axis, i))
                 .reduce(|a, b| a + b)
                 .expect("at least one kernel")
         };
@@ -171,10 +171,10 @@ impl BottleneckAic {
     /// # Shapes
     /// `x`: `[batch, c_in, X, Y, Z]` -> `[batch, c_out, X, Y, Z]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        let y = relu(pointwise(&self.reduce, x.clone()));
-        let y = pointwise(&self.expand, self.aic.forward(y));
+        let y = relu(conv3d(&self.reduce, x.clone()));
+        let y = conv3d(&self.expand, self.aic.forward(y));
         let skip = match &self.shortcut {
-            Some(conv) => pointwise(conv, x),
+            Some(conv) => conv3d(conv, x),
             None => x,
         };
         relu(y + skip)

@@ -17,7 +17,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
 use super::aic::{AicModule, AicModuleConfig, ChannelAttention3d, ChannelAttention3dConfig};
-use super::pointwise::pointwise;
+use super::conv::conv3d;
 use crate::config::CoarseConfig;
 
 /// 3x3x3 conv + batch norm + ReLU, optionally strided.
@@ -60,7 +60,7 @@ impl ConvBnRelu3d {
     /// # Shapes
     /// `[b, c_in, X, Y, Z]` -> `[b, c_out, ceil(X / s), ceil(Y / s), ceil(Z / s)]`.
     pub fn forward(&self, x: Tensor<5>) -> Tensor<5> {
-        relu(self.bn.forward(self.conv.forward(x)))
+        relu(self.bn.forward(conv3d(&self.conv, x)))
     }
 }
 
@@ -146,7 +146,7 @@ impl MsscHead {
     /// # Shapes
     /// `h`: `[b, hidden, X, Y, Z]` -> logits `[b, classes, X, Y, Z]`.
     pub fn forward(&self, h: Tensor<5>) -> Tensor<5> {
-        pointwise(&self.fc2, relu(pointwise(&self.fc1, h)))
+        conv3d(&self.fc2, relu(conv3d(&self.fc1, h)))
     }
 }
 
@@ -230,7 +230,7 @@ impl CoarseMssc {
             .fold(self.down2.forward(f2.clone()), |t, m| m.forward(t));
         let u2 = self.up1.forward(f3, [x2, y2, z2]) + f2;
         let u1 = self.up2.forward(u2, [x1, y1, z1]) + f1;
-        tanh(pointwise(&self.to_hidden, u1))
+        tanh(conv3d(&self.to_hidden, u1))
     }
 }
 

@@ -15,6 +15,7 @@ use burn::nn::{Dropout, DropoutConfig, PaddingConfig3d};
 use burn::prelude::*;
 use burn::tensor::activation::{relu, softmax};
 
+use super::conv::conv3d;
 use super::io::{EMPTY_CHANNEL, OCCUPIED_CHANNEL};
 use super::resample::{avg_pool2x, upsample_nearest2x};
 
@@ -68,9 +69,9 @@ impl MaskUpdater {
     /// `logits`: `[b, classes, X, Y, Z]` -> `[b, 2, X, Y, Z]` (channel [`OCCUPIED_CHANNEL`], [`EMPTY_CHANNEL`]).
     pub fn forward(&self, logits: Tensor<5>) -> Tensor<5> {
         let [_, _, x, y, z] = logits.dims();
-        let f = relu(self.conv1.forward(logits));
+        let f = relu(conv3d(&self.conv1, logits));
         let f = self.dropout.forward(avg_pool2x(f));
-        let m = self.conv2.forward(f);
+        let m = conv3d(&self.conv2, f);
         upsample_nearest2x(m)
             .narrow(2, 0, x)
             .narrow(3, 0, y)

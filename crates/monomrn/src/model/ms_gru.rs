@@ -27,6 +27,7 @@ use ssc_sparse::{
     Rulebook, SparseTensor, active_set_from_mask, index_tensor, offset_major, sparse_conv3d,
 };
 
+use super::conv::conv3d;
 use crate::config::{ConvKind, GrowRule, GruKind};
 
 /// Cubic kernel of the GRU convolutions (3x3x3: the paper's 81 = 3 x 27 weight taps per channel pair).
@@ -144,16 +145,16 @@ impl MsGru {
         let [b, ch, dx, dy, dz] = h.dims();
         let m = mask.float();
         let mx = x * m.clone();
-        let zr = sigmoid(
-            self.gates
-                .forward(Tensor::cat(vec![h.clone() * m, mx.clone()], 1)),
-        );
+        let zr = sigmoid(conv3d(
+            &self.gates,
+            Tensor::cat(vec![h.clone() * m, mx.clone()], 1),
+        ));
         let z = zr.clone().narrow(1, 0, ch);
         let r = zr.narrow(1, ch, ch);
-        let cand = tanh(
-            self.candidate
-                .forward(Tensor::cat(vec![r * h.clone(), mx], 1)),
-        );
+        let cand = tanh(conv3d(
+            &self.candidate,
+            Tensor::cat(vec![r * h.clone(), mx], 1),
+        ));
         let h_t = (z.clone().neg() + 1.0) * h + z * cand;
         let voxels = b * dx * dy * dz;
         let macs = self.dense_macs(voxels);

@@ -1,8 +1,13 @@
-//! CPU kernels of sparse convolution: a register-blocked micro-kernel and the forward /
-//! backward drivers built on it.
+//! CPU kernels: a register-blocked micro-kernel, the sparse-convolution forward / backward
+//! drivers built on it, and dense stride-1 convolutions on the same micro-kernel.
 
 mod conv;
+mod dense;
 mod microkernel;
 
 pub use conv::{conv_backward_bias, conv_backward_input, conv_backward_weight, conv_forward};
+pub use dense::{
+    DenseConvShape, dense_conv_backward_bias, dense_conv_backward_input,
+    dense_conv_backward_weight, dense_conv_forward,
+};
 pub use microkernel::kernel_isa;

@@ -72,7 +72,7 @@ pub fn slice_f32(t: &FlexTensor) -> &[f32] {
         .expect("the router sends only f32 tensors to the fast path")
 }
 
-fn dims<const D: usize>(t: &FlexTensor) -> [usize; D] {
+pub(crate) fn dims<const D: usize>(t: &FlexTensor) -> [usize; D] {
     let shape = t.shape();
     assert_eq!(
         shape.num_dims(),
@@ -82,7 +82,7 @@ fn dims<const D: usize>(t: &FlexTensor) -> [usize; D] {
     std::array::from_fn(|i| shape[i])
 }
 
-fn wrap(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
+pub(crate) fn wrap(values: Vec<f32>, shape: Vec<usize>) -> FlexTensor {
     FlexTensor::from_data(TensorData::new(values, shape))
 }
 

@@ -6,9 +6,11 @@
 //!   run and differentiate on any backend (wgpu, CUDA, ...).
 //!
 //! [`sparse_conv3d`] routes to the fast path when the tensors live on Flex (with or without
-//! autodiff) in `f32`, to the composed path otherwise.
+//! autodiff) in `f32`, to the composed path otherwise. [`dense`] is the dense stride-1
+//! counterpart, on the same micro-kernel, for the model's dense convolutions.
 
 pub mod composed;
+pub mod dense;
 pub mod fast;
 
 use std::sync::Arc;

@@ -1,0 +1,611 @@
+//! Dense stride-1 3D convolution of channels-first `f32` grids (Burn's `[B, C, X, Y, Z]` and
+//! `[Cout, Cin, k0, k1, k2]` layouts), forward and backward, on the sparse kernels' micro-kernel.
+//!
+//! Why not Flex's `conv3d`: it lowers every convolution to im2col plus a matrix product, and for
+//! the anisotropic `k x 1 x 1` kernels of the AIC modules the im2col copies cost more than the
+//! product (a third of a synth-tiny training step went to `im2col_3d_tile` in `perf`). Here no
+//! column matrix is built. The input is zero-padded once; then, for a whole padded row of the last
+//! axis, the input a kernel tap reads is a contiguous run of the padded grid shifted by a constant,
+//! so each tap is one register-blocked product `W_tap [Cout, Cin] . X_shifted [Cin, n]` straight
+//! out of the padded buffer. Outputs are computed over whole padded rows and the padding columns
+//! are dropped when the task's accumulator is written out (at most `k2 - 1` columns a row).
+//!
+//! - input gradient: the same forward on the output gradient, with the weights transposed and
+//!   flipped and the padding `k - 1 - p` (the adjoint of a stride-1 convolution);
+//! - weight gradient: per tap, `dW_tap = dY [Cout, n] . X_shifted^T`, with `X` channels-last so the
+//!   micro-kernel reduces over `n` in registers;
+//! - bias gradient: the sums of the output gradient per channel.
+//!
+//! Parallelism and determinism follow [`super::conv`]: each forward task owns a set of output
+//! rows, weight-gradient tasks cover a fixed number of output columns and their partial sums are
+//! added in task order, so results are bit-identical for any thread count.
+
+use rayon::prelude::*;
+
+use super::microkernel::{Isa, MR_MAX, block};
+
+/// Output columns (whole padded rows) a forward task accumulates: its accumulator and each tap's
+/// input panel (`cin x` this many floats) stay in L2.
+const TASK_COLUMNS: usize = 256;
+/// Output columns (whole slabs of the first axis) per weight-gradient task; fixed, so the
+/// partial sums and their order do not depend on the thread count.
+const GRAD_TASK_COLUMNS: usize = 8192;
+
+/// The geometry of a dense stride-1 convolution (no dilation, one group).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DenseConvShape {
+    /// Batch size.
+    pub batch: usize,
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Input grid `[X, Y, Z]`.
+    pub input: [usize; 3],
+    /// Kernel size per axis.
+    pub kernel: [usize; 3],
+    /// Zero padding per axis, on both sides.
+    pub padding: [usize; 3],
+}
+
+impl DenseConvShape {
+    /// Why these kernels cannot run this convolution, if they cannot: an empty kernel, a padding
+    /// of `k` or more (its adjoint would need a negative padding), or no output at all.
+    pub fn unsupported(&self) -> Option<String> {
+        (0..3).find_map(|i| {
+            let (k, p, d) = (self.kernel[i], self.padding[i], self.input[i]);
+            if k == 0 {
+                Some(format!("kernel size 0 on axis {i}"))
+            } else if p >= k {
+                Some(format!("padding {p} >= kernel size {k} on axis {i}"))
+            } else if d + 2 * p < k {
+                Some(format!(
+                    "input size {d} + 2 x padding {p} < kernel size {k} on axis {i}"
+                ))
+            } else {
+                None
+            }
+        })
+    }
+
+    /// Output grid: `input + 2 padding - kernel + 1` per axis.
+    pub fn output(&self) -> [usize; 3] {
+        std::array::from_fn(|i| self.input[i] + 2 * self.padding[i] + 1 - self.kernel[i])
+    }
+
+    fn padded(&self) -> [usize; 3] {
+        std::array::from_fn(|i| self.input[i] + 2 * self.padding[i])
+    }
+
+    fn kernel_volume(&self) -> usize {
+        self.kernel.iter().product()
+    }
+
+    /// The convolution whose forward is this one's input gradient.
+    fn adjoint(&self) -> DenseConvShape {
+        DenseConvShape {
+            batch: self.batch,
+            cin: self.cout,
+            cout: self.cin,
+            input: self.output(),
+            kernel: self.kernel,
+            padding: std::array::from_fn(|i| self.kernel[i] - 1 - self.padding[i]),
+        }
+    }
+
+    /// Offset of tap `(a0, a1, a2)` in the padded grid, taps in `[k0, k1, k2]` raster order.
+    fn tap_offsets(&self) -> Vec<usize> {
+        let [_, p1, p2] = self.padded();
+        let [k0, k1, k2] = self.kernel;
+        let mut offsets = Vec::with_capacity(self.kernel_volume());
+        for a0 in 0..k0 {
+            for a1 in 0..k1 {
+                for a2 in 0..k2 {
+                    offsets.push((a0 * p1 + a1) * p2 + a2);
+                }
+            }
+        }
+        offsets
+    }
+
+    fn panic_if_unsupported(&self) {
+        if let Some(why) = self.unsupported() {
+            panic!("dense conv3d: {why}");
+        }
+    }
+}
+
+/// Forward convolution (cross-correlation, as Burn's `conv3d`).
+///
+/// # Shapes
+/// `x`: `[B, cin, X, Y, Z]`, `weight`: `[cout, cin, k0, k1, k2]`, `bias`: `[cout]` ->
+/// `[B, cout, shape.output()]`.
+///
+/// # Panics
+/// If the shape is [unsupported](DenseConvShape::unsupported) or a slice length disagrees with it.
+pub fn dense_conv_forward(
+    shape: &DenseConvShape,
+    x: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
+    shape.panic_if_unsupported();
+    let DenseConvShape {
+        batch, cin, cout, ..
+    } = *shape;
+    let kvol = shape.kernel_volume();
+    check_len(
+        "x",
+        x.len(),
+        batch * cin * shape.input.iter().product::<usize>(),
+    );
+    check_len("weight", weight.len(), cout * cin * kvol);
+    if let Some(b) = bias {
+        check_len("bias", b.len(), cout);
+    }
+    let [o0, o1, o2] = shape.output();
+    let mut out = vec![0f32; batch * cout * o0 * o1 * o2];
+    if out.is_empty() {
+        return out;
+    }
+    let [_, p1, p2] = shape.padded();
+    let plane = p1 * p2;
+    let volume = shape.padded().iter().product::<usize>();
+    let x_pad = pad_channels_first(x, shape, 1);
+    // [tap, cout, cin]: one output channel's weights for one tap are contiguous.
+    let w_tap = weights_tap_major(weight, cout, cin, kvol, false);
+    let offsets = shape.tap_offsets();
+    let rows_per_task = (TASK_COLUMNS / p2).clamp(1, o1);
+    let tasks: Vec<(usize, usize, usize)> = (0..batch)
+        .flat_map(|b| (0..o0).map(move |i| (b, i)))
+        .flat_map(|(b, i)| (0..o1).step_by(rows_per_task).map(move |r| (b, i, r)))
+        .collect();
+    let isa = Isa::detect();
+    let out_ptr = SharedOut(out.as_mut_ptr());
+    tasks
+        .par_iter()
+        .for_each_init(Vec::<f32>::new, |acc, &(b, i, r0)| {
+            let rows = rows_per_task.min(o1 - r0);
+            let len = rows * p2;
+            acc.clear();
+            match bias {
+                Some(bias) => bias
+                    .iter()
+                    .for_each(|&v| acc.extend(std::iter::repeat_n(v, len))),
+                None => acc.resize(cout * len, 0.0),
+            }
+            let first = (b * cin * volume) + i * plane + r0 * p2;
+            let acc_base = acc.as_mut_ptr();
+            for (tap, &offset) in offsets.iter().enumerate() {
+                let x_tap = x_pad[first + offset..].as_ptr();
+                let mut co0 = 0;
+                while co0 < cout {
+                    let group = MR_MAX.min(cout - co0);
+                    let mut a = [std::ptr::null::<f32>(); MR_MAX];
+                    let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
+                    for g in 0..group {
+                        a[g] = w_tap[(tap * cout + co0 + g) * cin..].as_ptr();
+                        // SAFETY: (co0 + g) * len + len <= cout * len = acc.len().
+                        c[g] = unsafe { acc_base.add((co0 + g) * len) };
+                    }
+                    // SAFETY: a(t) = w_tap[(tap, co, t)] for t < cin; b(t) = x_pad[first + offset +
+                    // t * volume ..][..len], inside the padded buffer by its one-row tail (see
+                    // `pad_channels_first`); the c rows are disjoint rows of `acc`.
+                    unsafe { block(isa, group, &a, 1, x_tap, volume, cin, &c, len) };
+                    co0 += group;
+                }
+            }
+            for co in 0..cout {
+                for r in 0..rows {
+                    let src = &acc[co * len + r * p2..][..o2];
+                    let dst = (((b * cout + co) * o0 + i) * o1 + r0 + r) * o2;
+                    // SAFETY: output row (b, co, i, r0 + r) belongs to this task alone, and it lies
+                    // inside `out` (dst + o2 <= out.len()).
+                    unsafe { out_ptr.write(dst, src) };
+                }
+            }
+        });
+    out
+}
+
+/// Gradient with respect to the input: [`dense_conv_forward`] of `grad_out` on the
+/// [adjoint](DenseConvShape::adjoint) shape, with each tap's weights transposed and the taps flipped.
+///
+/// # Shapes
+/// `grad_out`: `[B, cout, shape.output()]`, `weight`: `[cout, cin, k0, k1, k2]` -> `[B, cin, X, Y, Z]`.
+///
+/// # Panics
+/// As [`dense_conv_forward`].
+pub fn dense_conv_backward_input(
+    shape: &DenseConvShape,
+    grad_out: &[f32],
+    weight: &[f32],
+) -> Vec<f32> {
+    shape.panic_if_unsupported();
+    let kvol = shape.kernel_volume();
+    check_len("weight", weight.len(), shape.cout * shape.cin * kvol);
+    let (cin, cout) = (shape.cin, shape.cout);
+    let mut adjoint = vec![0f32; weight.len()];
+    for co in 0..cout {
+        for ci in 0..cin {
+            for tap in 0..kvol {
+                adjoint[(ci * cout + co) * kvol + kvol - 1 - tap] =
+                    weight[(co * cin + ci) * kvol + tap];
+            }
+        }
+    }
+    dense_conv_forward(&shape.adjoint(), grad_out, &adjoint, None)
+}
+
+/// Gradient with respect to the weights: `dW[co, ci, tap] = sum over outputs o of
+/// grad_out[co, o] x_padded[ci, o + tap]`.
+///
+/// # Shapes
+/// `x`: `[B, cin, X, Y, Z]`, `grad_out`: `[B, cout, shape.output()]` -> `[cout, cin, k0, k1, k2]`.
+///
+/// # Panics
+/// As [`dense_conv_forward`].
+pub fn dense_conv_backward_weight(shape: &DenseConvShape, x: &[f32], grad_out: &[f32]) -> Vec<f32> {
+    shape.panic_if_unsupported();
+    let DenseConvShape {
+        batch, cin, cout, ..
+    } = *shape;
+    let kvol = shape.kernel_volume();
+    let [o0, o1, o2] = shape.output();
+    check_len(
+        "x",
+        x.len(),
+        batch * cin * shape.input.iter().product::<usize>(),
+    );
+    check_len("grad_out", grad_out.len(), batch * cout * o0 * o1 * o2);
+    let [_, p1, p2] = shape.padded();
+    let volume = shape.padded().iter().product::<usize>();
+    let x_last = channels_last(&pad_channels_first(x, shape, 1), batch, cin, volume);
+    let offsets = shape.tap_offsets();
+    let slab_len = o1 * p2;
+    let slabs_per_task = (GRAD_TASK_COLUMNS / slab_len).clamp(1, o0.max(1));
+    let tasks: Vec<(usize, usize)> = (0..batch)
+        .flat_map(|b| (0..o0).step_by(slabs_per_task).map(move |i| (b, i)))
+        .collect();
+    let isa = Isa::detect();
+    let partials: Vec<Vec<f32>> = tasks
+        .par_iter()
+        .map(|&(b, i0)| {
+            let mut part = vec![0f32; kvol * cout * cin];
+            // One slab of grad_out in padded-row layout: zeros in the columns past o2.
+            let mut dy = vec![0f32; cout * slab_len];
+            for i in i0..(i0 + slabs_per_task).min(o0) {
+                for co in 0..cout {
+                    for r in 0..o1 {
+                        let src = &grad_out[(((b * cout + co) * o0 + i) * o1 + r) * o2..][..o2];
+                        dy[co * slab_len + r * p2..][..o2].copy_from_slice(src);
+                    }
+                }
+                let first = b * volume + i * p1 * p2;
+                for (tap, &offset) in offsets.iter().enumerate() {
+                    let x_tap = x_last[(first + offset) * cin..].as_ptr();
+                    let mut co0 = 0;
+                    while co0 < cout {
+                        let group = MR_MAX.min(cout - co0);
+                        let mut a = [std::ptr::null::<f32>(); MR_MAX];
+                        let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
+                        let part_base = part.as_mut_ptr();
+                        for g in 0..group {
+                            a[g] = dy[(co0 + g) * slab_len..].as_ptr();
+                            // SAFETY: row (tap, co0 + g) of the [kvol, cout, cin] partial.
+                            c[g] = unsafe { part_base.add((tap * cout + co0 + g) * cin) };
+                        }
+                        // SAFETY: a(t) = dy[co, t] for t < slab_len; b(t) = x_last[(first + offset
+                        // + t) * cin ..][..cin], inside the buffer by its one-row tail; the c rows
+                        // are disjoint rows of `part`.
+                        unsafe { block(isa, group, &a, 1, x_tap, cin, slab_len, &c, cin) };
+                        co0 += group;
+                    }
+                }
+            }
+            part
+        })
+        .collect();
+    let mut grad_tap = vec![0f32; kvol * cout * cin];
+    for part in &partials {
+        grad_tap.iter_mut().zip(part).for_each(|(g, p)| *g += p);
+    }
+    weights_tap_major(&grad_tap, cout, cin, kvol, true)
+}
+
+/// Gradient with respect to the bias: the sum of `grad_out` over the batch and the grid, per channel.
+///
+/// # Shapes
+/// `grad_out`: `[B, cout, cells]` -> `[cout]`.
+pub fn dense_conv_backward_bias(grad_out: &[f32], batch: usize, cout: usize) -> Vec<f32> {
+    let cells = grad_out.len() / (batch * cout).max(1);
+    (0..cout)
+        .into_par_iter()
+        .map(|co| {
+            (0..batch)
+                .map(|b| {
+                    grad_out[(b * cout + co) * cells..][..cells]
+                        .iter()
+                        .sum::<f32>()
+                })
+                .sum()
+        })
+        .collect()
+}
+
+/// `x` zero-padded by `shape.padding`: `[B, cin, X + 2 p0, Y + 2 p1, Z + 2 p2]`, followed by
+/// `tail_rows` padded rows of zeros. The shifted reads of the last output row run up to `k2 - 1`
+/// floats past the grid; they only feed dropped columns, and the tail keeps them in bounds.
+fn pad_channels_first(x: &[f32], shape: &DenseConvShape, tail_rows: usize) -> Vec<f32> {
+    let [d0, d1, d2] = shape.input;
+    let [q0, q1, q2] = shape.padding;
+    let [_, p1, p2] = shape.padded();
+    let volume = shape.padded().iter().product::<usize>();
+    let mut padded = vec![0f32; shape.batch * shape.cin * volume + tail_rows * p2];
+    padded[..shape.batch * shape.cin * volume]
+        .par_chunks_mut(volume)
+        .zip(x.par_chunks(d0 * d1 * d2))
+        .for_each(|(dst, src)| {
+            for i in 0..d0 {
+                for j in 0..d1 {
+                    let at = ((i + q0) * p1 + j + q1) * p2 + q2;
+                    dst[at..at + d2].copy_from_slice(&src[(i * d1 + j) * d2..][..d2]);
+                }
+            }
+        });
+    padded
+}
+
+/// `[B, cin, cells + tail]` (the tail belongs to the last channel) -> `[B, cells, cin]` plus the
+/// tail's cells as zero rows.
+fn channels_last(padded: &[f32], batch: usize, cin: usize, cells: usize) -> Vec<f32> {
+    let tail = padded.len() - batch * cin * cells;
+    let mut out = vec![0f32; (batch * cells + tail) * cin];
+    out[..batch * cells * cin]
+        .par_chunks_mut(cells * cin)
+        .enumerate()
+        .for_each(|(b, dst)| {
+            for ci in 0..cin {
+                let src = &padded[(b * cin + ci) * cells..][..cells];
+                for (cell, &v) in src.iter().enumerate() {
+                    dst[cell * cin + ci] = v;
+                }
+            }
+        });
+    out
+}
+
+/// `[cout, cin, kvol]` -> `[kvol, cout, cin]`, or back with `inverse`.
+fn weights_tap_major(w: &[f32], cout: usize, cin: usize, kvol: usize, inverse: bool) -> Vec<f32> {
+    let mut t = vec![0f32; w.len()];
+    for co in 0..cout {
+        for ci in 0..cin {
+            for tap in 0..kvol {
+                let (burn, tap_major) =
+                    ((co * cin + ci) * kvol + tap, (tap * cout + co) * cin + ci);
+                if inverse {
+                    t[burn] = w[tap_major];
+                } else {
+                    t[tap_major] = w[burn];
+                }
+            }
+        }
+    }
+    t
+}
+
+/// The forward output, written by several tasks at once, each to rows no other task writes.
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+
+// SAFETY: tasks write disjoint rows (see `write`), and the buffer outlives the parallel loop.
+unsafe impl Send for SharedOut {}
+// SAFETY: as above.
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    /// # Safety
+    /// `at + src.len()` must lie inside the buffer, and no other task may write those floats.
+    unsafe fn write(self, at: usize, src: &[f32]) {
+        // SAFETY: the caller's contract.
+        unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), self.0.add(at), src.len()) };
+    }
+}
+
+fn check_len(what: &str, actual: usize, expected: usize) {
+    assert_eq!(
+        actual, expected,
+        "{what}: expected {expected} floats, got {actual}"
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::testutil::{max_abs_diff, random_values};
+
+    /// Plain loops, the definition of the convolution Burn's `conv3d` computes.
+    fn reference(shape: &DenseConvShape, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
+        let [d0, d1, d2] = shape.input;
+        let [o0, o1, o2] = shape.output();
+        let [k0, k1, k2] = shape.kernel;
+        let [q0, q1, q2] = shape.padding.map(|p| p as isize);
+        let mut out = vec![0f32; shape.batch * shape.cout * o0 * o1 * o2];
+        for b in 0..shape.batch {
+            for co in 0..shape.cout {
+                for (i, j, l) in grid([o0, o1, o2]) {
+                    let mut s = bias.map_or(0.0, |bias| bias[co]);
+                    for ci in 0..shape.cin {
+                        for (a0, a1, a2) in grid([k0, k1, k2]) {
+                            let u = i as isize + a0 as isize - q0;
+                            let v = j as isize + a1 as isize - q1;
+                            let z = l as isize + a2 as isize - q2;
+                            let inside = (0..d0 as isize).contains(&u)
+                                && (0..d1 as isize).contains(&v)
+                                && (0..d2 as isize).contains(&z);
+                            if inside {
+                                let xi = (((b * shape.cin + ci) * d0 + u as usize) * d1
+                                    + v as usize)
+                                    * d2
+                                    + z as usize;
+                                let wi = (((co * shape.cin + ci) * k0 + a0) * k1 + a1) * k2 + a2;
+                                s += w[wi] * x[xi];
+                            }
+                        }
+                    }
+                    out[(((b * shape.cout + co) * o0 + i) * o1 + j) * o2 + l] = s;
+                }
+            }
+        }
+        out
+    }
+
+    fn grid([n0, n1, n2]: [usize; 3]) -> impl Iterator<Item = (usize, usize, usize)> {
+        (0..n0).flat_map(move |i| (0..n1).flat_map(move |j| (0..n2).map(move |l| (i, j, l))))
+    }
+
+    /// The kernel shapes of the model (AIC's `k x 1 x 1` on each axis, 3x3x3) and odd ones:
+    /// unpadded, under-padded, a padding of `k - 1`, channel counts with vector tails.
+    fn shapes() -> Vec<DenseConvShape> {
+        let s = |batch, cin, cout, input, kernel, padding| DenseConvShape {
+            batch,
+            cin,
+            cout,
+            input,
+            kernel,
+            padding,
+        };
+        vec![
+            s(2, 5, 7, [6, 5, 7], [3, 1, 1], [1, 0, 0]),
+            s(1, 8, 9, [5, 6, 7], [1, 5, 1], [0, 2, 0]),
+            s(2, 3, 17, [4, 5, 9], [1, 1, 7], [0, 0, 3]),
+            s(1, 16, 16, [6, 5, 7], [3, 3, 3], [1, 1, 1]),
+            s(1, 4, 3, [5, 4, 6], [2, 3, 4], [0, 2, 1]),
+            s(2, 2, 33, [3, 40, 5], [3, 3, 3], [2, 0, 1]),
+        ]
+    }
+
+    #[test]
+    fn forward_matches_plain_loops() {
+        for (n, shape) in shapes().iter().enumerate() {
+            let seed = 10 * n as u64;
+            let x = random_values(
+                seed,
+                shape.batch * shape.cin * shape.input.iter().product::<usize>(),
+            );
+            let w = random_values(seed + 1, shape.cout * shape.cin * shape.kernel_volume());
+            let bias = random_values(seed + 2, shape.cout);
+            for bias in [Some(bias.as_slice()), None] {
+                let got = dense_conv_forward(shape, &x, &w, bias);
+                let err = max_abs_diff(&got, &reference(shape, &x, &w, bias));
+                assert!(err < 1e-4, "{shape:?}: max err {err}");
+            }
+        }
+    }
+
+    /// The backward kernels are the adjoints of the forward: `<g, conv(x)> = <conv_x^T g, x>` and
+    /// `<g, conv_w(x)> = <dW, w>` (without bias the conv is linear in `x` and in `w`), and the bias
+    /// gradient sums `g` per channel.
+    #[test]
+    fn backward_kernels_are_adjoints_of_the_forward() {
+        let dot = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(p, q)| f64::from(*p) * f64::from(*q))
+                .sum::<f64>()
+        };
+        for (n, shape) in shapes().iter().enumerate() {
+            let seed = 100 + 10 * n as u64;
+            let cells_out: usize = shape.output().iter().product();
+            let x = random_values(
+                seed,
+                shape.batch * shape.cin * shape.input.iter().product::<usize>(),
+            );
+            let w = random_values(seed + 1, shape.cout * shape.cin * shape.kernel_volume());
+            let g = random_values(seed + 2, shape.batch * shape.cout * cells_out);
+            let lhs = dot(&g, &dense_conv_forward(shape, &x, &w, None));
+            let gx = dense_conv_backward_input(shape, &g, &w);
+            let gw = dense_conv_backward_weight(shape, &x, &g);
+            let scale = 1.0 + lhs.abs();
+            assert!(
+                (lhs - dot(&gx, &x)).abs() / scale < 1e-4,
+                "input adjoint {shape:?}"
+            );
+            assert!(
+                (lhs - dot(&gw, &w)).abs() / scale < 1e-4,
+                "weight adjoint {shape:?}"
+            );
+            let gb = dense_conv_backward_bias(&g, shape.batch, shape.cout);
+            for co in 0..shape.cout {
+                let s: f32 = (0..shape.batch)
+                    .flat_map(|b| &g[(b * shape.cout + co) * cells_out..][..cells_out])
+                    .sum();
+                assert!((gb[co] - s).abs() < 1e-3, "bias {shape:?}");
+            }
+        }
+    }
+
+    /// 1 and 2 threads give bit-identical forward and backward results.
+    #[test]
+    fn results_are_identical_for_one_and_two_threads() {
+        let shape = DenseConvShape {
+            batch: 2,
+            cin: 8,
+            cout: 24,
+            input: [12, 10, 9],
+            kernel: [3, 3, 3],
+            padding: [1, 1, 1],
+        };
+        let cells: usize = shape.input.iter().product();
+        let x = random_values(1, shape.batch * shape.cin * cells);
+        let w = random_values(2, shape.cout * shape.cin * 27);
+        let b = random_values(3, shape.cout);
+        let run = |threads: usize| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| {
+                let y = dense_conv_forward(&shape, &x, &w, Some(&b));
+                let gx = dense_conv_backward_input(&shape, &y, &w);
+                let gw = dense_conv_backward_weight(&shape, &x, &y);
+                let gb = dense_conv_backward_bias(&y, shape.batch, shape.cout);
+                [y, gx, gw, gb]
+            })
+        };
+        let (one, two) = (run(1), run(2));
+        for (what, (a, b)) in ["forward", "input grad", "weight grad", "bias grad"]
+            .iter()
+            .zip(one.iter().zip(&two))
+        {
+            assert!(
+                a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()),
+                "{what}"
+            );
+        }
+    }
+
+    #[test]
+    fn unsupported_shapes_are_named() {
+        let shape = DenseConvShape {
+            batch: 1,
+            cin: 1,
+            cout: 1,
+            input: [4, 4, 2],
+            kernel: [3, 3, 5],
+            padding: [3, 1, 1],
+        };
+        assert_eq!(
+            shape.unsupported().as_deref(),
+            Some("padding 3 >= kernel size 3 on axis 0")
+        );
+        let shape = DenseConvShape {
+            padding: [1, 1, 1],
+            ..shape
+        };
+        assert_eq!(
+            shape.unsupported().as_deref(),
+            Some("input size 2 + 2 x padding 1 < kernel size 5 on axis 2")
+        );
+    }
+}
