@@ -16,6 +16,9 @@
 //! - [`SubmConv3d`] / [`SparseConv3d`]: Burn modules (`Conv3d` weight layout). On Flex they run
 //!   the hand-written kernels of [`kernels`] with a custom backward ([`ops::fast`]); on any other
 //!   backend the same maths is composed from Burn ops ([`ops::composed`]).
+//! - [`dense_conv3d`]: dense stride-1 3D convolution of any kernel shape on the same micro-kernel
+//!   ([`kernels`]), with its own backward ([`ops::dense`]): MonoMRN's AIC modules, dense GRU and
+//!   encoder run their stride-1 convolutions through it instead of Flex's im2col.
 //! - [`reference`](mod@reference): the dense, slow oracle every test compares against.
 //!
 //! # Example: one MS-GRU-like step

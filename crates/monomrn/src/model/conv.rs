@@ -1,18 +1,18 @@
-//! How the model's `Conv3d`s run: [`conv3d`] picks, per layer, the fastest implementation that computes
-//! exactly what `Conv3d::forward` computes; the parameters (and so the checkpoints) stay `Conv3d`'s.
+//! How the model's `Conv3d`s and `Conv2d`s run: [`conv3d`] and [`conv2d`] pick, per layer, the fastest
+//! implementation that computes exactly what the layer's `forward` computes; the parameters (and so the
+//! checkpoints) stay Burn's.
 //!
-//! - 1x1x1 kernels ([`pointwise`]): batched matrix products. Flex's `conv3d` runs them through its im2col path
-//!   and its generic convolution backward; `cargo bench -p monomrn --bench conv3d_shapes` on the 2-core AMD
-//!   EPYC (16 -> 16 channels, a `[2, 16, 30, 18, 30]` input, training jobs beside it): forward + backward
-//!   23.5 ms as a `Conv3d`, 3.7 ms as the product. The model has dozens (every AIC module's modulation, every
-//!   bottleneck's reduce and expand, the heads).
+//! - 1x1(x1) kernels: batched matrix products. Flex's convolutions run them through im2col and their generic
+//!   backward; `cargo bench -p monomrn --bench conv3d_shapes` has the numbers. The model has dozens (every AIC
+//!   module's modulation, every bottleneck's reduce and expand, the heads, the encoder's bottlenecks and FPN).
 //! - Other stride-1 kernels (the AIC modules' `k x 1 x 1`, the 3x3x3 convs of the dense GRU, the mask updater
-//!   and the coarse network's full-resolution stages): [`ssc_sparse::dense_conv3d`], ssc-sparse's dense kernels
-//!   with their own backward, which build no im2col matrix (the same bench has the numbers).
-//! - Strided convolutions: Flex's `conv3d`.
+//!   and the coarse network's full-resolution stages, the encoder's 3x3 convs as `1 x 3 x 3`):
+//!   [`ssc_sparse::dense_conv3d`], ssc-sparse's dense kernels with their own backward, which build no im2col
+//!   matrix.
+//! - Strided or dilated convolutions: Flex's.
 
-use burn::nn::PaddingConfig3d;
-use burn::nn::conv::Conv3d;
+use burn::nn::conv::{Conv2d, Conv3d};
+use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
 
 /// `conv.forward(x)`, on the fastest path that computes it (see the module docs).
@@ -20,58 +20,78 @@ use burn::prelude::*;
 /// # Shapes
 /// `x`: `[batch, cin, X, Y, Z]` -> `[batch, cout, X', Y', Z']`, as `Conv3d::forward`.
 pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
-    let simple = conv.stride == [1, 1, 1] && conv.dilation == [1, 1, 1] && conv.groups == 1;
-    match (simple, symmetric_padding(conv)) {
-        (true, Some([0, 0, 0])) if conv.kernel_size == [1, 1, 1] => pointwise(conv, x),
-        (true, Some(padding)) => ssc_sparse::dense_conv3d(
+    let simple = conv.stride == [1; 3] && conv.dilation == [1; 3] && conv.groups == 1;
+    let padding = match conv.padding {
+        PaddingConfig3d::Valid => Some([0; 3]),
+        PaddingConfig3d::Explicit(a, b, c) => Some([a, b, c]),
+        PaddingConfig3d::Same => same_padding(&conv.kernel_size),
+    };
+    match padding.filter(|_| simple) {
+        Some(padding) => stride1(
             x,
             conv.weight.val(),
             conv.bias.as_ref().map(|b| b.val()),
             padding,
         ),
-        _ => conv.forward(x),
+        None => conv.forward(x),
     }
 }
 
-/// The zero padding per axis, where it is the same on both sides: `Same` is that only for odd kernels.
-fn symmetric_padding(conv: &Conv3d) -> Option<[usize; 3]> {
-    match conv.padding {
-        PaddingConfig3d::Valid => Some([0; 3]),
-        PaddingConfig3d::Explicit(a, b, c) => Some([a, b, c]),
-        PaddingConfig3d::Same => conv
-            .kernel_size
-            .iter()
-            .all(|k| k % 2 == 1)
-            .then(|| conv.kernel_size.map(|k| k / 2)),
-    }
-}
-
-/// `conv.forward(x)` for a 1x1x1 convolution (stride 1, no padding, one group): `W [cout, cin] @ x [b, cin,
-/// n]` plus the bias.
+/// `conv.forward(x)`, on the fastest path that computes it: a 2D convolution is the 3D one of a grid one voxel
+/// deep.
 ///
 /// # Shapes
-/// `x`: `[batch, cin, X, Y, Z]` -> `[batch, cout, X, Y, Z]`.
+/// `x`: `[batch, cin, H, W]` -> `[batch, cout, H', W']`, as `Conv2d::forward`.
+pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
+    let simple = conv.stride == [1; 2] && conv.dilation == [1; 2] && conv.groups == 1;
+    let padding = match conv.padding {
+        PaddingConfig2d::Valid => Some([0; 2]),
+        PaddingConfig2d::Explicit(top, left, bottom, right) => {
+            (top == bottom && left == right).then_some([top, left])
+        }
+        PaddingConfig2d::Same => same_padding(&conv.kernel_size),
+    };
+    match padding.filter(|_| simple) {
+        Some([ph, pw]) => stride1(
+            x.unsqueeze_dim(2),
+            conv.weight.val().unsqueeze_dim(2),
+            conv.bias.as_ref().map(|b| b.val()),
+            [0, ph, pw],
+        )
+        .squeeze_dim(2),
+        None => conv.forward(x),
+    }
+}
+
+/// `Same` padding is `k / 2` on both sides for odd kernels (at stride 1); even kernels pad one side more.
+fn same_padding<const D: usize>(kernel: &[usize; D]) -> Option<[usize; D]> {
+    kernel
+        .iter()
+        .all(|k| k % 2 == 1)
+        .then(|| kernel.map(|k| k / 2))
+}
+
+/// A stride-1, undilated, single-group convolution: `W [cout, cin] @ x [b, cin, n]` plus the bias for an
+/// unpadded 1x1x1 kernel, ssc-sparse's dense kernels otherwise.
 ///
-/// # Panics
-/// If `conv` is not a 1x1x1, stride-1, unpadded, single-group convolution.
-pub fn pointwise(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
-    assert!(
-        conv.kernel_size == [1, 1, 1]
-            && conv.stride == [1, 1, 1]
-            && conv.groups == 1
-            && symmetric_padding(conv) == Some([0; 3]),
-        "pointwise needs a 1x1x1 stride-1 unpadded convolution, got kernel {:?} stride {:?} groups {} padding {:?}",
-        conv.kernel_size,
-        conv.stride,
-        conv.groups,
-        conv.padding
-    );
-    let [b, cin, d1, d2, d3] = x.dims();
-    let [cout, ..] = conv.weight.dims();
-    let w = conv.weight.val().reshape([1, cout, cin]);
-    let y = w.matmul(x.reshape([b, cin, d1 * d2 * d3]));
-    let y = match &conv.bias {
-        Some(bias) => y + bias.val().reshape([1, cout, 1]),
+/// # Shapes
+/// `x`: `[batch, cin, X, Y, Z]`, `weight`: `[cout, cin, k0, k1, k2]` -> `[batch, cout, X + 2 p0 - k0 + 1, ...]`.
+fn stride1(
+    x: Tensor<5>,
+    weight: Tensor<5>,
+    bias: Option<Tensor<1>>,
+    padding: [usize; 3],
+) -> Tensor<5> {
+    let [cout, cin, k0, k1, k2] = weight.dims();
+    if [k0, k1, k2] != [1; 3] || padding != [0; 3] {
+        return ssc_sparse::dense_conv3d(x, weight, bias, padding);
+    }
+    let [b, _, d1, d2, d3] = x.dims();
+    let y = weight
+        .reshape([1, cout, cin])
+        .matmul(x.reshape([b, cin, d1 * d2 * d3]));
+    let y = match bias {
+        Some(bias) => y + bias.reshape([1, cout, 1]),
         None => y,
     };
     y.reshape([b, cout, d1, d2, d3])
@@ -79,55 +99,13 @@ pub fn pointwise(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
 
 #[cfg(test)]
 mod tests {
-    use burn::nn::PaddingConfig3d;
-    use burn::nn::conv::Conv3dConfig;
+    use burn::nn::conv::{Conv2dConfig, Conv3dConfig};
     use burn::tensor::Distribution;
 
     use super::*;
 
-    /// Equal to `Conv3d::forward` (to float rounding) with and without bias, for a batch of 2 and unequal
-    /// channel counts, and its input and weight gradients equal the convolution's.
-    #[test]
-    fn matches_conv3d_forward_and_gradients() {
-        let device = crate::compute::Compute::Flex
-            .open()
-            .unwrap()
-            .device
-            .autodiff();
-        for bias in [true, false] {
-            let conv = Conv3dConfig::new([5, 7], [1, 1, 1])
-                .with_bias(bias)
-                .init(&device);
-            let x =
-                Tensor::<5>::random([2, 5, 4, 3, 6], Distribution::Default, &device).require_grad();
-            let ours = pointwise(&conv, x.clone());
-            let theirs = conv.forward(x.clone());
-            ours.clone()
-                .into_data()
-                .assert_approx_eq::<f32>(&theirs.clone().into_data(), Default::default());
-            let target = Tensor::<5>::random([2, 7, 4, 3, 6], Distribution::Default, &device);
-            let grads_ours = (ours * target.clone()).sum().backward();
-            let grads_theirs = (theirs * target).sum().backward();
-            x.grad(&grads_ours)
-                .unwrap()
-                .into_data()
-                .assert_approx_eq::<f32>(
-                    &x.grad(&grads_theirs).unwrap().into_data(),
-                    Default::default(),
-                );
-            conv.weight
-                .grad(&grads_ours)
-                .unwrap()
-                .into_data()
-                .assert_approx_eq::<f32>(
-                    &conv.weight.grad(&grads_theirs).unwrap().into_data(),
-                    Default::default(),
-                );
-        }
-    }
-
     /// `conv3d` equals `Conv3d::forward`, and its input and weight gradients the convolution's, on every path:
-    /// 1x1x1, the AIC's anisotropic kernels, 3x3x3 with `Same` padding, and a strided kernel (Flex's).
+    /// 1x1x1 with and without bias, the AIC's anisotropic kernels, 3x3x3 with `Same` padding, and a strided kernel (Flex's).
     #[test]
     fn conv3d_matches_conv3d_forward_on_every_path() {
         let device = crate::compute::Compute::Flex
@@ -137,6 +115,7 @@ mod tests {
             .autodiff();
         let layers = [
             Conv3dConfig::new([5, 7], [1, 1, 1]),
+            Conv3dConfig::new([5, 7], [1, 1, 1]).with_bias(false),
             Conv3dConfig::new([5, 7], [1, 1, 7]).with_padding(PaddingConfig3d::Explicit(0, 0, 3)),
             Conv3dConfig::new([5, 7], [3, 1, 1]).with_padding(PaddingConfig3d::Explicit(1, 0, 0)),
             Conv3dConfig::new([5, 7], [3, 3, 3]).with_padding(PaddingConfig3d::Same),
@@ -153,6 +132,50 @@ mod tests {
                 .into_data()
                 .assert_approx_eq::<f32>(&theirs.clone().into_data(), Default::default());
             let target = Tensor::<5>::random(ours.dims(), Distribution::Default, &device);
+            let grads_ours = (ours * target.clone()).sum().backward();
+            let grads_theirs = (theirs * target).sum().backward();
+            for (a, b) in [
+                (x.grad(&grads_ours), x.grad(&grads_theirs)),
+                (
+                    conv.weight.grad(&grads_ours),
+                    conv.weight.grad(&grads_theirs),
+                ),
+            ] {
+                a.unwrap()
+                    .into_data()
+                    .assert_approx_eq::<f32>(&b.unwrap().into_data(), Default::default());
+            }
+        }
+    }
+
+    /// `conv2d` equals `Conv2d::forward` and its gradients: 1x1, 3x3 `Same`, 7x3 explicit, and the strided
+    /// stem (Flex's).
+    #[test]
+    fn conv2d_matches_conv2d_forward_on_every_path() {
+        let device = crate::compute::Compute::Flex
+            .open()
+            .unwrap()
+            .device
+            .autodiff();
+        let layers = [
+            Conv2dConfig::new([4, 6], [1, 1]),
+            Conv2dConfig::new([4, 6], [3, 3]).with_padding(PaddingConfig2d::Same),
+            Conv2dConfig::new([4, 6], [7, 3])
+                .with_bias(false)
+                .with_padding(PaddingConfig2d::Explicit(3, 1, 3, 1)),
+            Conv2dConfig::new([4, 6], [7, 7])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(3, 3, 3, 3)),
+        ];
+        for config in layers {
+            let conv = config.init(&device);
+            let x =
+                Tensor::<4>::random([2, 4, 9, 11], Distribution::Default, &device).require_grad();
+            let (ours, theirs) = (conv2d(&conv, x.clone()), conv.forward(x.clone()));
+            ours.clone()
+                .into_data()
+                .assert_approx_eq::<f32>(&theirs.clone().into_data(), Default::default());
+            let target = Tensor::<4>::random(ours.dims(), Distribution::Default, &device);
             let grads_ours = (ours * target.clone()).sum().backward();
             let grads_theirs = (theirs * target).sum().backward();
             for (a, b) in [

@@ -12,6 +12,8 @@ use burn::tensor::activation::{relu, sigmoid};
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
+use super::conv::conv2d;
+
 /// SILog variance weight lambda (AdaBins, Bhat et al. CVPR'21, Eq. 3: lambda = 0.85).
 pub const SILOG_LAMBDA: f32 = 0.85;
 /// SILog scale alpha (AdaBins: 10).
@@ -57,7 +59,8 @@ impl DepthHead {
     /// # Shapes
     /// `features`: `[b, F, h, w]`, `image_hw` = `[H, W]` -> depth `[b, H, W]` in metres.
     pub fn forward(&self, features: Tensor<4>, image_hw: [usize; 2]) -> Tensor<3> {
-        let d = sigmoid(self.conv2.forward(relu(self.conv1.forward(features)))) * self.max_depth_m;
+        let d =
+            sigmoid(conv2d(&self.conv2, relu(conv2d(&self.conv1, features)))) * self.max_depth_m;
         let d = interpolate(
             d,
             InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size(image_hw),

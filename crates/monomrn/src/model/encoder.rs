@@ -18,6 +18,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
+use super::conv::conv2d;
 use crate::config::{BlockKind, EncoderConfig};
 
 /// Output stride of the deepest ResNet stage (conv1 2 x maxpool 2 x stages 2, 2, 2).
@@ -27,7 +28,7 @@ pub const DECODER_STRIDE: usize = 4;
 /// Channel expansion of a bottleneck block (torchvision `Bottleneck.expansion`).
 const BOTTLENECK_EXPANSION: usize = 4;
 
-fn conv2d(c_in: usize, c_out: usize, k: usize, stride: usize, device: &Device) -> Conv2d {
+fn conv2d_layer(c_in: usize, c_out: usize, k: usize, stride: usize, device: &Device) -> Conv2d {
     Conv2dConfig::new([c_in, c_out], [k, k])
         .with_stride([stride, stride])
         .with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2))
@@ -75,23 +76,23 @@ impl ResidualBlock {
             BlockKind::Basic => width,
         };
         let downsample = (stride != 1 || c_in != c_out).then(|| Downsample {
-            conv: conv2d(c_in, c_out, 1, stride, device),
+            conv: conv2d_layer(c_in, c_out, 1, stride, device),
             bn: bn(c_out, device),
         });
         match kind {
             BlockKind::Bottleneck => Self {
-                conv1: conv2d(c_in, width, 1, 1, device),
+                conv1: conv2d_layer(c_in, width, 1, 1, device),
                 bn1: bn(width, device),
-                conv2: conv2d(width, width, 3, stride, device),
+                conv2: conv2d_layer(width, width, 3, stride, device),
                 bn2: bn(width, device),
-                conv3: Some(conv2d(width, c_out, 1, 1, device)),
+                conv3: Some(conv2d_layer(width, c_out, 1, 1, device)),
                 bn3: Some(bn(c_out, device)),
                 downsample,
             },
             BlockKind::Basic => Self {
-                conv1: conv2d(c_in, width, 3, stride, device),
+                conv1: conv2d_layer(c_in, width, 3, stride, device),
                 bn1: bn(width, device),
-                conv2: conv2d(width, width, 3, 1, device),
+                conv2: conv2d_layer(width, width, 3, 1, device),
                 bn2: bn(width, device),
                 conv3: None,
                 bn3: None,
@@ -103,13 +104,13 @@ impl ResidualBlock {
     /// # Shapes
     /// `[batch, c_in, h, w]` -> `[batch, c_out, h / stride, w / stride]` (rounded up).
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let y = relu(self.bn1.forward(self.conv1.forward(x.clone())));
-        let mut y = self.bn2.forward(self.conv2.forward(y));
+        let y = relu(self.bn1.forward(conv2d(&self.conv1, x.clone())));
+        let mut y = self.bn2.forward(conv2d(&self.conv2, y));
         if let (Some(conv3), Some(bn3)) = (&self.conv3, &self.bn3) {
-            y = bn3.forward(conv3.forward(relu(y)));
+            y = bn3.forward(conv2d(conv3, relu(y)));
         }
         let skip = match &self.downsample {
-            Some(d) => d.bn.forward(d.conv.forward(x)),
+            Some(d) => d.bn.forward(conv2d(&d.conv, x)),
             None => x,
         };
         relu(y + skip)
@@ -179,7 +180,7 @@ impl EncoderConfig {
         };
         let (layer1, layer2, layer3, layer4) = (stage(0), stage(1), stage(2), stage(3));
         ResNet {
-            conv1: conv2d(3, base, 7, 2, device),
+            conv1: conv2d_layer(3, base, 7, 2, device),
             bn1: bn(base, device),
             maxpool: MaxPool2dConfig::new([3, 3])
                 .with_strides([2, 2])
@@ -201,7 +202,7 @@ impl ResNet {
     pub fn forward(&self, x: Tensor<4>) -> [Tensor<4>; 4] {
         let x = self
             .maxpool
-            .forward(relu(self.bn1.forward(self.conv1.forward(x))));
+            .forward(relu(self.bn1.forward(conv2d(&self.conv1, x))));
         let run =
             |x: Tensor<4>, blocks: &[ResidualBlock]| blocks.iter().fold(x, |x, b| b.forward(x));
         let c1 = run(x, &self.layer1);
@@ -237,7 +238,7 @@ impl FpnDecoder {
                 .iter()
                 .map(|&c| Conv2dConfig::new([c, f], [1, 1]).init(device))
                 .collect(),
-            output: conv2d(f, f, 3, 1, device),
+            output: conv2d_layer(f, f, 3, 1, device),
             output_bn: bn(f, device),
         }
     }
@@ -247,7 +248,7 @@ impl FpnDecoder {
     pub fn forward(&self, stages: [Tensor<4>; 4]) -> Tensor<4> {
         let mut p: Option<Tensor<4>> = None;
         for (c, lat) in stages.into_iter().zip(&self.lateral).rev() {
-            let l = lat.forward(c);
+            let l = conv2d(lat, c);
             let [_, _, h, w] = l.dims();
             p = Some(match p {
                 None => l,
@@ -255,7 +256,7 @@ impl FpnDecoder {
             });
         }
         let p = p.expect("four stages");
-        relu(self.output_bn.forward(self.output.forward(p)))
+        relu(self.output_bn.forward(conv2d(&self.output, p)))
     }
 }
 
