@@ -24,12 +24,14 @@ use rayon::prelude::*;
 
 use super::microkernel::{Isa, MR_MAX, block};
 
-/// Output columns (whole padded rows) a forward task accumulates: its accumulator and each tap's
-/// input panel (`cin x` this many floats) stay in L2.
-const TASK_COLUMNS: usize = 256;
+/// Input floats a forward task reads per tap (`cin` x its output columns, whole padded rows): the
+/// panel stays in L2 while every block of output channels reads it.
+const TASK_PANEL_FLOATS: usize = 16384;
 /// Output columns (whole slabs of the first axis) per weight-gradient task; fixed, so the
 /// partial sums and their order do not depend on the thread count.
 const GRAD_TASK_COLUMNS: usize = 8192;
+/// Output channels per weight-gradient task.
+const GRAD_TASK_CHANNELS: usize = 32;
 
 /// The geometry of a dense stride-1 convolution (no dilation, one group).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -155,7 +157,7 @@ pub fn dense_conv_forward(
     // [tap, cout, cin]: one output channel's weights for one tap are contiguous.
     let w_tap = weights_tap_major(weight, cout, cin, kvol, false);
     let offsets = shape.tap_offsets();
-    let rows_per_task = (TASK_COLUMNS / p2).clamp(1, o1);
+    let rows_per_task = (TASK_PANEL_FLOATS / cin.max(1) / p2).clamp(1, o1);
     let tasks: Vec<(usize, usize, usize)> = (0..batch)
         .flat_map(|b| (0..o0).map(move |i| (b, i)))
         .flat_map(|(b, i)| (0..o1).step_by(rows_per_task).map(move |r| (b, i, r)))
@@ -264,42 +266,52 @@ pub fn dense_conv_backward_weight(shape: &DenseConvShape, x: &[f32], grad_out: &
     let offsets = shape.tap_offsets();
     let slab_len = o1 * p2;
     let slabs_per_task = (GRAD_TASK_COLUMNS / slab_len).clamp(1, o0.max(1));
-    let tasks: Vec<(usize, usize)> = (0..batch)
+    // Tasks also split the output channels, so that a grid of one or two slabs (a 2D convolution,
+    // a small one) still keeps every thread busy; each block of channels has its own partials.
+    let tasks: Vec<(usize, usize, usize)> = (0..batch)
         .flat_map(|b| (0..o0).step_by(slabs_per_task).map(move |i| (b, i)))
+        .flat_map(|(b, i)| {
+            (0..cout)
+                .step_by(GRAD_TASK_CHANNELS)
+                .map(move |co| (b, i, co))
+        })
         .collect();
     let isa = Isa::detect();
     let partials: Vec<Vec<f32>> = tasks
         .par_iter()
-        .map(|&(b, i0)| {
-            let mut part = vec![0f32; kvol * cout * cin];
+        .map(|&(b, i0, co_first)| {
+            let channels = GRAD_TASK_CHANNELS.min(cout - co_first);
+            // [kvol, channels, cin]
+            let mut part = vec![0f32; kvol * channels * cin];
             // One slab of grad_out in padded-row layout: zeros in the columns past o2.
-            let mut dy = vec![0f32; cout * slab_len];
+            let mut dy = vec![0f32; channels * slab_len];
             for i in i0..(i0 + slabs_per_task).min(o0) {
-                for co in 0..cout {
+                for j in 0..channels {
+                    let co = co_first + j;
                     for r in 0..o1 {
                         let src = &grad_out[(((b * cout + co) * o0 + i) * o1 + r) * o2..][..o2];
-                        dy[co * slab_len + r * p2..][..o2].copy_from_slice(src);
+                        dy[j * slab_len + r * p2..][..o2].copy_from_slice(src);
                     }
                 }
                 let first = b * volume + i * p1 * p2;
                 for (tap, &offset) in offsets.iter().enumerate() {
                     let x_tap = x_last[(first + offset) * cin..].as_ptr();
-                    let mut co0 = 0;
-                    while co0 < cout {
-                        let group = MR_MAX.min(cout - co0);
+                    let mut j0 = 0;
+                    while j0 < channels {
+                        let group = MR_MAX.min(channels - j0);
                         let mut a = [std::ptr::null::<f32>(); MR_MAX];
                         let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
                         let part_base = part.as_mut_ptr();
                         for g in 0..group {
-                            a[g] = dy[(co0 + g) * slab_len..].as_ptr();
-                            // SAFETY: row (tap, co0 + g) of the [kvol, cout, cin] partial.
-                            c[g] = unsafe { part_base.add((tap * cout + co0 + g) * cin) };
+                            a[g] = dy[(j0 + g) * slab_len..].as_ptr();
+                            // SAFETY: row (tap, j0 + g) of the [kvol, channels, cin] partial.
+                            c[g] = unsafe { part_base.add((tap * channels + j0 + g) * cin) };
                         }
-                        // SAFETY: a(t) = dy[co, t] for t < slab_len; b(t) = x_last[(first + offset
+                        // SAFETY: a(t) = dy[j, t] for t < slab_len; b(t) = x_last[(first + offset
                         // + t) * cin ..][..cin], inside the buffer by its one-row tail; the c rows
                         // are disjoint rows of `part`.
                         unsafe { block(isa, group, &a, 1, x_tap, cin, slab_len, &c, cin) };
-                        co0 += group;
+                        j0 += group;
                     }
                 }
             }
@@ -307,8 +319,13 @@ pub fn dense_conv_backward_weight(shape: &DenseConvShape, x: &[f32], grad_out: &
         })
         .collect();
     let mut grad_tap = vec![0f32; kvol * cout * cin];
-    for part in &partials {
-        grad_tap.iter_mut().zip(part).for_each(|(g, p)| *g += p);
+    for (&(_, _, co_first), part) in tasks.iter().zip(&partials) {
+        let channels = GRAD_TASK_CHANNELS.min(cout - co_first);
+        for tap in 0..kvol {
+            let dst = &mut grad_tap[(tap * cout + co_first) * cin..][..channels * cin];
+            let src = &part[tap * channels * cin..][..channels * cin];
+            dst.iter_mut().zip(src).for_each(|(g, p)| *g += p);
+        }
     }
     weights_tap_major(&grad_tap, cout, cin, kvol, true)
 }
