@@ -261,7 +261,7 @@ mod tests {
     use super::*;
 
     fn values(t: Tensor<5>) -> Vec<f32> {
-        t.into_data().to_vec::<f32>().unwrap()
+        t.into_data().try_to_vec::<f32>().unwrap()
     }
 
     /// Against Burn's `conv3d` (forward, and the input, weight and bias gradients of a weighted
@@ -326,7 +326,7 @@ mod tests {
             };
             let eps = 0.5;
             let fd = (loss(x.clone() + v.clone() * eps) - loss(x.clone() - v.clone() * eps))
-                / (2.0 * f64::from(eps));
+                / (2.0 * eps);
             let analytic: f64 = values(x.grad(&g_ours).unwrap())
                 .iter()
                 .zip(values(v))
