@@ -211,7 +211,8 @@ pub fn dense_conv_forward(
 }
 
 /// Gradient with respect to the input: [`dense_conv_forward`] of `grad_out` on the
-/// [adjoint](DenseConvShape::adjoint) shape, with each tap's weights transposed and the taps flipped.
+/// adjoint shape (padding `k - 1 - p`, input and output swapped), with each tap's weights transposed
+/// and the taps flipped.
 ///
 /// # Shapes
 /// `grad_out`: `[B, cout, shape.output()]`, `weight`: `[cout, cin, k0, k1, k2]` -> `[B, cin, X, Y, Z]`.
