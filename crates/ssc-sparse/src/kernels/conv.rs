@@ -246,7 +246,8 @@ fn prefetch_row(row: &[f32]) {
     let _ = row;
 }
 
-fn check_len(what: &str, actual: usize, expected: usize) {
+/// Panics naming the slice when its length is not the shapes'.
+pub(super) fn check_len(what: &str, actual: usize, expected: usize) {
     assert_eq!(
         actual, expected,
         "{what}: expected {expected} floats, got {actual}"

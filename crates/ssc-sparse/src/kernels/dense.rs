@@ -22,6 +22,7 @@
 
 use rayon::prelude::*;
 
+use super::conv::check_len;
 use super::microkernel::{Isa, MR_MAX, block};
 
 /// Input floats a forward task reads per tap (`cin` x its output columns, whole padded rows): the
@@ -428,13 +429,6 @@ impl SharedOut {
         // SAFETY: the caller's contract.
         unsafe { std::ptr::copy_nonoverlapping(src.as_ptr(), self.0.add(at), src.len()) };
     }
-}
-
-fn check_len(what: &str, actual: usize, expected: usize) {
-    assert_eq!(
-        actual, expected,
-        "{what}: expected {expected} floats, got {actual}"
-    );
 }
 
 #[cfg(test)]

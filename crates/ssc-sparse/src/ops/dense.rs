@@ -2,11 +2,8 @@
 //! [`crate::kernels`] (a backend extension with a hand-written backward, routed as [`super::fast`]
 //! is), elsewhere Burn's own `conv3d`.
 
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::autodiff::{Autodiff, NodeId};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, Flex, backend_extension};
@@ -14,6 +11,7 @@ use burn::tensor::module::conv3d;
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{DType, Tensor};
 
+use super::autodiff::{ConvGradients, record};
 use super::fast::{contiguous, dims, slice_f32, wrap};
 use super::fast_path_available;
 use crate::kernels::{self, DenseConvShape};
@@ -125,41 +123,31 @@ impl DenseConvGrad for Flex {
     }
 }
 
-/// The backward step recorded by the autodiff implementation.
+/// The gradients of [`DenseConvBackend::dense_conv3d`], for the recorded step.
 #[derive(Debug)]
-struct DenseConvBackward;
+struct DenseConvGradients;
 
-impl<B: DenseConvGrad> Backward<B, 3> for DenseConvBackward {
-    /// Checkpointed `x` (for the weight gradient), `weight` (for the input gradient), and the padding.
-    type State = (Option<NodeId>, Option<NodeId>, [usize; 3]);
+impl<B: DenseConvGrad> ConvGradients<B> for DenseConvGradients {
+    type Geometry = [usize; 3];
 
-    fn backward(
-        self,
-        ops: Ops<Self::State, 3>,
-        grads: &mut Gradients,
-        checkpointer: &mut Checkpointer,
-    ) {
-        let [node_x, node_weight, node_bias] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let (x_state, weight_state, padding) = ops.state;
-        let x = x_state.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
-        let weight =
-            weight_state.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
-        if let (Some(node), Some(weight)) = (node_x, weight) {
-            grads.register::<B>(
-                node.id,
-                B::dense_conv3d_x_grad(grad.clone(), weight, padding),
-            );
-        }
-        if let (Some(node), Some(x)) = (node_weight, x) {
-            grads.register::<B>(
-                node.id,
-                B::dense_conv3d_weight_grad(x, grad.clone(), padding),
-            );
-        }
-        if let Some(node) = node_bias {
-            grads.register::<B>(node.id, B::dense_conv3d_bias_grad(grad));
-        }
+    fn x_grad(
+        grad: FloatTensor<B>,
+        weight: FloatTensor<B>,
+        padding: &[usize; 3],
+    ) -> FloatTensor<B> {
+        B::dense_conv3d_x_grad(grad, weight, *padding)
+    }
+
+    fn weight_grad(
+        x: FloatTensor<B>,
+        grad: FloatTensor<B>,
+        padding: &[usize; 3],
+    ) -> FloatTensor<B> {
+        B::dense_conv3d_weight_grad(x, grad, *padding)
+    }
+
+    fn bias_grad(grad: FloatTensor<B>) -> FloatTensor<B> {
+        B::dense_conv3d_bias_grad(grad)
     }
 }
 
@@ -172,32 +160,7 @@ impl<B: DenseConvBackend + DenseConvGrad, C: CheckpointStrategy> DenseConvBacken
         bias: FloatTensor<Self>,
         padding: [usize; 3],
     ) -> FloatTensor<Self> {
-        let x_tracked = x.is_tracked();
-        let weight_tracked = weight.is_tracked();
-        let prep = DenseConvBackward
-            .prepare::<C>([x.node(), weight.node(), bias.node()])
-            .compute_bound()
-            .stateful();
-        match prep {
-            OpsKind::Tracked(mut prep) => {
-                // x is only needed for the weight gradient, and the weight for the input one.
-                let x_state = weight_tracked.then(|| prep.checkpoint(&x));
-                let weight_state = x_tracked.then(|| prep.checkpoint(&weight));
-                let out = B::dense_conv3d(
-                    x.into_primitive(),
-                    weight.into_primitive(),
-                    bias.into_primitive(),
-                    padding,
-                );
-                prep.finish((x_state, weight_state, padding), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::dense_conv3d(
-                x.into_primitive(),
-                weight.into_primitive(),
-                bias.into_primitive(),
-                padding,
-            )),
-        }
+        record::<B, C, DenseConvGradients>(x, weight, bias, padding, B::dense_conv3d)
     }
 }
 

@@ -3,22 +3,20 @@
 //!
 //! Route (Burn 0.22.1, `extension` feature): `#[backend_extension(Flex, Autodiff)]` generates the
 //! `Dispatch` routing of [`SparseConvBackend`]; it is implemented for [`Flex`] (the kernels) and
-//! for `Autodiff<B, C>` (records a [`Backward`] step whose gradients come from
-//! [`SparseConvGrad`], implemented for `Flex`). Users reach it through
+//! for `Autodiff<B, C>` (records the backward step shared with the dense op, `ops::autodiff`,
+//! whose gradients come from [`SparseConvGrad`], implemented for `Flex`). Users reach it through
 //! `Tensor::from_dispatch(<Dispatch as SparseConvBackend>::sparse_conv3d(..))`.
 
 use std::sync::Arc;
 
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
+use burn::backend::autodiff::Autodiff;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::autodiff::{Autodiff, NodeId};
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, Flex, TensorMetadata, backend_extension};
 use burn::tensor::{Tensor, TensorData};
 
+use super::autodiff::{ConvGradients, record};
 use crate::kernels;
 use crate::rulebook::Rulebook;
 
@@ -143,42 +141,31 @@ impl SparseConvGrad for Flex {
     }
 }
 
-/// The backward step recorded by the autodiff implementation.
+/// The gradients of [`SparseConvBackend::sparse_conv3d`], for the recorded step.
 #[derive(Debug)]
-struct SparseConvBackward;
+struct SparseConvGradients;
 
-impl<B: SparseConvGrad> Backward<B, 3> for SparseConvBackward {
-    /// Checkpointed `x` (needed for the weight gradient), `weight` (for the input gradient) and
-    /// the rulebook.
-    type State = (Option<NodeId>, Option<NodeId>, Arc<Rulebook>);
+impl<B: SparseConvGrad> ConvGradients<B> for SparseConvGradients {
+    type Geometry = Arc<Rulebook>;
 
-    fn backward(
-        self,
-        ops: Ops<Self::State, 3>,
-        grads: &mut Gradients,
-        checkpointer: &mut Checkpointer,
-    ) {
-        let [node_x, node_weight, node_bias] = ops.parents;
-        let grad = grads.consume::<B>(&ops.node);
-        let (x_state, weight_state, rulebook) = ops.state;
-        let x = x_state.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
-        let weight =
-            weight_state.map(|id| checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(id));
-        if let (Some(node), Some(weight)) = (node_x, weight) {
-            grads.register::<B>(
-                node.id,
-                B::sparse_conv3d_x_grad(grad.clone(), weight, &rulebook),
-            );
-        }
-        if let (Some(node), Some(x)) = (node_weight, x) {
-            grads.register::<B>(
-                node.id,
-                B::sparse_conv3d_weight_grad(x, grad.clone(), &rulebook),
-            );
-        }
-        if let Some(node) = node_bias {
-            grads.register::<B>(node.id, B::sparse_conv3d_bias_grad(grad));
-        }
+    fn x_grad(
+        grad: FloatTensor<B>,
+        weight: FloatTensor<B>,
+        rulebook: &Arc<Rulebook>,
+    ) -> FloatTensor<B> {
+        B::sparse_conv3d_x_grad(grad, weight, rulebook)
+    }
+
+    fn weight_grad(
+        x: FloatTensor<B>,
+        grad: FloatTensor<B>,
+        rulebook: &Arc<Rulebook>,
+    ) -> FloatTensor<B> {
+        B::sparse_conv3d_weight_grad(x, grad, rulebook)
+    }
+
+    fn bias_grad(grad: FloatTensor<B>) -> FloatTensor<B> {
+        B::sparse_conv3d_bias_grad(grad)
     }
 }
 
@@ -191,32 +178,7 @@ impl<B: SparseConvBackend + SparseConvGrad, C: CheckpointStrategy> SparseConvBac
         bias: FloatTensor<Self>,
         rulebook: Arc<Rulebook>,
     ) -> FloatTensor<Self> {
-        let x_tracked = x.is_tracked();
-        let weight_tracked = weight.is_tracked();
-        let prep = SparseConvBackward
-            .prepare::<C>([x.node(), weight.node(), bias.node()])
-            .compute_bound()
-            .stateful();
-        match prep {
-            OpsKind::Tracked(mut prep) => {
-                // x is only needed for the weight gradient, and the weight for the input one.
-                let x_state = weight_tracked.then(|| prep.checkpoint(&x));
-                let weight_state = x_tracked.then(|| prep.checkpoint(&weight));
-                let out = B::sparse_conv3d(
-                    x.into_primitive(),
-                    weight.into_primitive(),
-                    bias.into_primitive(),
-                    rulebook.clone(),
-                );
-                prep.finish((x_state, weight_state, rulebook), out)
-            }
-            OpsKind::UnTracked(prep) => prep.finish(B::sparse_conv3d(
-                x.into_primitive(),
-                weight.into_primitive(),
-                bias.into_primitive(),
-                rulebook,
-            )),
-        }
+        record::<B, C, SparseConvGradients>(x, weight, bias, rulebook, B::sparse_conv3d)
     }
 }
 

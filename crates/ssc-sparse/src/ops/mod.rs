@@ -9,6 +9,7 @@
 //! autodiff) in `f32`, to the composed path otherwise. [`dense`] is the dense stride-1
 //! counterpart, on the same micro-kernel, for the model's dense convolutions.
 
+mod autodiff;
 pub mod composed;
 pub mod dense;
 pub mod fast;
