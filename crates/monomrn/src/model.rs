@@ -18,7 +18,6 @@ pub mod mask_updater;
 pub mod mrn;
 pub mod ms_gru;
 pub mod network;
-
 pub mod projection;
 pub mod resample;
 pub mod stats;

@@ -99,20 +99,50 @@ fn stride1(
 
 #[cfg(test)]
 mod tests {
+    use burn::module::Param;
     use burn::nn::conv::{Conv2dConfig, Conv3dConfig};
     use burn::tensor::Distribution;
 
     use super::*;
 
+    fn autodiff_device() -> Device {
+        crate::compute::Compute::Flex
+            .open()
+            .unwrap()
+            .device
+            .autodiff()
+    }
+
+    /// `ours(x)` equals `theirs(x)`, and so do the gradients of a weighted sum of it with respect to `x` and
+    /// the layer's weight.
+    fn assert_same_layer<const D: usize>(
+        x: Tensor<D>,
+        weight: &Param<Tensor<D>>,
+        ours: impl Fn(Tensor<D>) -> Tensor<D>,
+        theirs: impl Fn(Tensor<D>) -> Tensor<D>,
+    ) {
+        let (ours, theirs) = (ours(x.clone()), theirs(x.clone()));
+        ours.clone()
+            .into_data()
+            .assert_approx_eq::<f32>(&theirs.clone().into_data(), Default::default());
+        let target = Tensor::<D>::random(ours.dims(), Distribution::Default, &x.device());
+        let grads_ours = (ours * target.clone()).sum().backward();
+        let grads_theirs = (theirs * target).sum().backward();
+        for (a, b) in [
+            (x.grad(&grads_ours), x.grad(&grads_theirs)),
+            (weight.grad(&grads_ours), weight.grad(&grads_theirs)),
+        ] {
+            a.unwrap()
+                .into_data()
+                .assert_approx_eq::<f32>(&b.unwrap().into_data(), Default::default());
+        }
+    }
+
     /// `conv3d` equals `Conv3d::forward`, and its input and weight gradients the convolution's, on every path:
     /// 1x1x1 with and without bias, the AIC's anisotropic kernels, 3x3x3 with `Same` padding, and a strided kernel (Flex's).
     #[test]
     fn conv3d_matches_conv3d_forward_on_every_path() {
-        let device = crate::compute::Compute::Flex
-            .open()
-            .unwrap()
-            .device
-            .autodiff();
+        let device = autodiff_device();
         let layers = [
             Conv3dConfig::new([5, 7], [1, 1, 1]),
             Conv3dConfig::new([5, 7], [1, 1, 1]).with_bias(false),
@@ -127,24 +157,7 @@ mod tests {
             let conv = config.init(&device);
             let x =
                 Tensor::<5>::random([2, 5, 4, 3, 6], Distribution::Default, &device).require_grad();
-            let (ours, theirs) = (conv3d(&conv, x.clone()), conv.forward(x.clone()));
-            ours.clone()
-                .into_data()
-                .assert_approx_eq::<f32>(&theirs.clone().into_data(), Default::default());
-            let target = Tensor::<5>::random(ours.dims(), Distribution::Default, &device);
-            let grads_ours = (ours * target.clone()).sum().backward();
-            let grads_theirs = (theirs * target).sum().backward();
-            for (a, b) in [
-                (x.grad(&grads_ours), x.grad(&grads_theirs)),
-                (
-                    conv.weight.grad(&grads_ours),
-                    conv.weight.grad(&grads_theirs),
-                ),
-            ] {
-                a.unwrap()
-                    .into_data()
-                    .assert_approx_eq::<f32>(&b.unwrap().into_data(), Default::default());
-            }
+            assert_same_layer(x, &conv.weight, |x| conv3d(&conv, x), |x| conv.forward(x));
         }
     }
 
@@ -152,11 +165,7 @@ mod tests {
     /// stem (Flex's).
     #[test]
     fn conv2d_matches_conv2d_forward_on_every_path() {
-        let device = crate::compute::Compute::Flex
-            .open()
-            .unwrap()
-            .device
-            .autodiff();
+        let device = autodiff_device();
         let layers = [
             Conv2dConfig::new([4, 6], [1, 1]),
             Conv2dConfig::new([4, 6], [3, 3]).with_padding(PaddingConfig2d::Same),
@@ -171,24 +180,7 @@ mod tests {
             let conv = config.init(&device);
             let x =
                 Tensor::<4>::random([2, 4, 9, 11], Distribution::Default, &device).require_grad();
-            let (ours, theirs) = (conv2d(&conv, x.clone()), conv.forward(x.clone()));
-            ours.clone()
-                .into_data()
-                .assert_approx_eq::<f32>(&theirs.clone().into_data(), Default::default());
-            let target = Tensor::<4>::random(ours.dims(), Distribution::Default, &device);
-            let grads_ours = (ours * target.clone()).sum().backward();
-            let grads_theirs = (theirs * target).sum().backward();
-            for (a, b) in [
-                (x.grad(&grads_ours), x.grad(&grads_theirs)),
-                (
-                    conv.weight.grad(&grads_ours),
-                    conv.weight.grad(&grads_theirs),
-                ),
-            ] {
-                a.unwrap()
-                    .into_data()
-                    .assert_approx_eq::<f32>(&b.unwrap().into_data(), Default::default());
-            }
+            assert_same_layer(x, &conv.weight, |x| conv2d(&conv, x), |x| conv.forward(x));
         }
     }
 }

@@ -7,13 +7,13 @@ use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::flex::FlexTensor;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Backend, Dispatch, Flex, backend_extension};
+use burn::tensor::Tensor;
 use burn::tensor::module::conv3d;
 use burn::tensor::ops::ConvOptions;
-use burn::tensor::{DType, Tensor};
 
 use super::autodiff::{ConvGradients, record};
+use super::conv_fast_path_available;
 use super::fast::{contiguous, dims, slice_f32, wrap};
-use super::fast_path_available;
 use crate::kernels::{self, DenseConvShape};
 
 /// The dense-convolution forward as a backend operation.
@@ -196,10 +196,8 @@ pub fn dense_conv3d(
             shape.cout
         );
     }
-    let fast = shape.unsupported().is_none()
-        && fast_path_available(&x)
-        && weight.dtype() == DType::F32
-        && bias.as_ref().is_none_or(|b| b.dtype() == DType::F32);
+    let fast =
+        shape.unsupported().is_none() && conv_fast_path_available(&x, &weight, bias.as_ref());
     if !fast {
         return conv3d(
             x,

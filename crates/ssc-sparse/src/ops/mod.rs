@@ -38,6 +38,18 @@ pub fn fast_path_available<const D: usize>(x: &Tensor<D>) -> bool {
     matches!(device.as_dispatch(), DispatchDevice::Flex(_)) && x.dtype() == DType::F32
 }
 
+/// True when a convolution's input, weight and bias can all go to the fast kernels: `x` on Flex as
+/// `f32` ([`fast_path_available`]), the weight and the bias `f32` too.
+fn conv_fast_path_available<const D: usize, const W: usize>(
+    x: &Tensor<D>,
+    weight: &Tensor<W>,
+    bias: Option<&Tensor<1>>,
+) -> bool {
+    fast_path_available(x)
+        && weight.dtype() == DType::F32
+        && bias.is_none_or(|b| b.dtype() == DType::F32)
+}
+
 /// Sparse 3D convolution of feature rows through a rulebook, differentiable in all inputs.
 ///
 /// # Shapes
@@ -90,10 +102,7 @@ pub fn sparse_conv3d_with(
     if let Some(b) = &bias {
         assert_eq!(b.dims(), [cout], "bias must have {cout} elements");
     }
-    let fast = path == ConvPath::Auto
-        && fast_path_available(&x)
-        && weight.dtype() == DType::F32
-        && bias.as_ref().is_none_or(|b| b.dtype() == DType::F32);
+    let fast = path == ConvPath::Auto && conv_fast_path_available(&x, &weight, bias.as_ref());
     if fast {
         fast::sparse_conv3d(x, weight, bias, rulebook)
     } else {
