@@ -88,6 +88,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
 
 fn main() -> ExitCode {
     restore_default_sigpipe();
+    keep_large_blocks_in_the_heap();
     let cli = Cli::parse();
     if let Some(message) = cli.command.usage_error() {
         Cli::command()
@@ -102,6 +103,21 @@ fn main() -> ExitCode {
             eprintln!("error: {err:#}");
             ExitCode::from(1)
         }
+    }
+}
+
+/// glibc's malloc gives every block above 32 MiB its own `mmap` and unmaps it when freed, so each of the
+/// model's large activations (a 192-channel feature of the 60x36x60 grid is 100 MB) comes back as fresh pages
+/// that the kernel faults in and zeroes, on every pass. Served from the heap and kept there when freed, they
+/// are reused: `bench model` on nyu.toml took 3.8 M page faults and 10 s of system time with the default, 0.27 M
+/// and 1.4 s this way, for a peak RSS about 8 % higher (949 against 882 MB). Other threads' arenas still map
+/// blocks larger than their heaps, as glibc does when `mmap` is off.
+fn keep_large_blocks_in_the_heap() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: called in `main` before any allocation of a tensor; both are valid mallopt parameters.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_MAX, 0);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
 }
 

@@ -1,19 +1,23 @@
 //! Criterion benchmarks of Flex's `conv3d` (`.../conv3d`) beside the path the model takes,
 //! [`monomrn::model::conv::conv3d`] (`.../ours`: a matrix product for 1x1x1, ssc-sparse's dense kernels for the
 //! other stride-1 shapes), forward + backward, for the kernel shapes of the coarse network, the AIC modules and
-//! the GRU; and Flex's `conv2d` beside [`monomrn::model::conv::conv2d`] for ResNet-50's 3x3 convolutions.
-//! Ids: `conv3d/<kernel>/c16/30x18x30/b2/<path>`, `conv2d/3x3/c<C>/<H>x<W>/b1/<path>`; inputs are drawn
-//! outside the timed loop.
+//! the GRU; the coarse network's stride-2 3x3x3 conv (`.../phases`: ssc-sparse's kernels over the stride
+//! phases, which the model does not take) and 4x4x4 transposed conv; Flex's `conv2d` beside
+//! [`monomrn::model::conv::conv2d`] for ResNet-50's 3x3 convolutions; and the strided and transposed
+//! convolutions of `configs/nyu.toml` at their sizes, forward and forward + backward.
+//! Ids: `conv3d/<kernel>/c16/30x18x30/b2/<path>`, `conv3d/3x3x3s2/c16/30x18x30/b2/<path>`,
+//! `conv_transpose3d/4x4x4s2/c16/15x9x15/b2/<path>`, `conv2d/3x3/c<C>/<H>x<W>/b1/<path>`,
+//! `nyu/<layer>/<path>[-backward]`; inputs are drawn outside the timed loop.
 
 use std::hint::black_box;
 
 use burn::nn::PaddingConfig2d;
 use burn::nn::PaddingConfig3d;
-use burn::nn::conv::{Conv2dConfig, Conv3d, Conv3dConfig};
+use burn::nn::conv::{Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use criterion::{Criterion, criterion_main};
-use monomrn::model::conv::{conv2d, conv3d};
+use monomrn::model::conv::{conv_transpose3d, conv2d, conv3d};
 
 const DIMS: [usize; 5] = [2, 16, 30, 18, 30];
 
@@ -53,6 +57,37 @@ fn bench(c: &mut Criterion) {
             b.iter(|| forward_backward(&x, |x| conv3d(&layer, x)))
         });
     }
+    let strided = Conv3dConfig::new([DIMS[1], DIMS[1]], [3, 3, 3])
+        .with_stride([2; 3])
+        .with_padding(PaddingConfig3d::Explicit(1, 1, 1))
+        .init(&device);
+    let id = "3x3x3s2/c16/30x18x30/b2";
+    group.bench_function(format!("{id}/conv3d"), |b| {
+        b.iter(|| forward_backward(&x, |x| strided.forward(x)))
+    });
+    group.bench_function(format!("{id}/phases"), |b| {
+        b.iter(|| {
+            forward_backward(&x, |x| {
+                let bias = strided.bias.as_ref().map(|b| b.val());
+                ssc_sparse::dense_conv3d(x, strided.weight.val(), bias, [2; 3], [1; 3])
+            })
+        })
+    });
+    group.finish();
+    let mut group = c.benchmark_group("conv_transpose3d");
+    group.sample_size(10);
+    let deconv = ConvTranspose3dConfig::new([DIMS[1], DIMS[1]], [4, 4, 4])
+        .with_stride([2; 3])
+        .with_padding([1; 3])
+        .init(&device);
+    let half = Tensor::<5>::random([2, 16, 15, 9, 15], Distribution::Default, &device);
+    let id = "4x4x4s2/c16/15x9x15/b2";
+    group.bench_function(format!("{id}/conv_transpose3d"), |b| {
+        b.iter(|| forward_backward(&half, |x| deconv.forward(x)))
+    });
+    group.bench_function(format!("{id}/ours"), |b| {
+        b.iter(|| forward_backward(&half, |x| conv_transpose3d(&deconv, x)))
+    });
     group.finish();
     // ResNet-50's 3x3 convolutions on a 480 x 640 image (strides 4 to 32), one sample.
     let mut group = c.benchmark_group("conv2d");
@@ -78,9 +113,99 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
+/// At the sizes of `configs/nyu.toml`, the coarse network's strided and transposed convs and ResNet-50's
+/// strided ones, Flex's against the stride phases on ssc-sparse's kernels: forward alone (inference) and
+/// forward and backward (`-backward`). This group is why [`conv3d`] leaves strided convolutions to Flex and
+/// [`conv_transpose3d`] takes the phases. Ids: `nyu/<layer>/<path>[-backward]`.
+fn bench_nyu_strided(c: &mut Criterion) {
+    let device = monomrn::compute::Compute::Flex.open().expect("Flex").device;
+    let autodiff = device.clone().autodiff();
+    let mut group = c.benchmark_group("nyu");
+    group.sample_size(10);
+    // (cin, cout, input, kernel, stride, padding): a 2D layer is a grid one voxel deep.
+    type Layer = (usize, usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3]);
+    let convs: [Layer; 7] = [
+        (32, 64, [60, 36, 60], [3; 3], [2; 3], [1; 3]),
+        (64, 128, [30, 18, 30], [3; 3], [2; 3], [1; 3]),
+        (3, 64, [1, 480, 640], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
+        (128, 128, [1, 120, 160], [1, 3, 3], [1, 2, 2], [0, 1, 1]),
+        (512, 512, [1, 30, 40], [1, 3, 3], [1, 2, 2], [0, 1, 1]),
+        (256, 512, [1, 120, 160], [1; 3], [1, 2, 2], [0; 3]),
+        (1024, 2048, [1, 30, 40], [1; 3], [1, 2, 2], [0; 3]),
+    ];
+    for (cin, cout, [d0, d1, d2], kernel, stride, [p0, p1, p2]) in convs {
+        let layer = Conv3dConfig::new([cin, cout], kernel)
+            .with_stride(stride)
+            .with_padding(PaddingConfig3d::Explicit(p0, p1, p2))
+            .init(&device);
+        let x = Tensor::<5>::random([1, cin, d0, d1, d2], Distribution::Default, &device);
+        let id = format!(
+            "{}x{}x{}s{}/c{cin}-{cout}/{d0}x{d1}x{d2}",
+            kernel[0], kernel[1], kernel[2], stride[2]
+        );
+        let phases = |layer: &Conv3d, x: Tensor<5>| {
+            ssc_sparse::dense_conv3d(
+                x,
+                layer.weight.val(),
+                layer.bias.as_ref().map(|b| b.val()),
+                stride,
+                [p0, p1, p2],
+            )
+        };
+        group.bench_function(format!("{id}/flex"), |b| {
+            b.iter(|| black_box(layer.forward(x.clone()).into_data()))
+        });
+        group.bench_function(format!("{id}/phases"), |b| {
+            b.iter(|| black_box(phases(&layer, x.clone()).into_data()))
+        });
+        let trained = layer.clone().fork(&autodiff);
+        let x = Tensor::<5>::from_data(x.into_data(), &autodiff);
+        group.bench_function(format!("{id}/flex-backward"), |b| {
+            b.iter(|| forward_backward(&x, |x| trained.forward(x)))
+        });
+        group.bench_function(format!("{id}/phases-backward"), |b| {
+            b.iter(|| forward_backward(&x, |x| phases(&trained, x)))
+        });
+    }
+    for (cin, cout, [d0, d1, d2]) in [(128, 64, [15, 9, 15]), (64, 32, [30, 18, 30])] {
+        let layer = ConvTranspose3dConfig::new([cin, cout], [4, 4, 4])
+            .with_stride([2; 3])
+            .with_padding([1; 3])
+            .init(&device);
+        let x = Tensor::<5>::random([1, cin, d0, d1, d2], Distribution::Default, &device);
+        let id = format!("t4x4x4s2/c{cin}-{cout}/{d0}x{d1}x{d2}");
+        let phases = |layer: &ConvTranspose3d, x: Tensor<5>| {
+            ssc_sparse::dense_conv_transpose3d(
+                x,
+                layer.weight.val(),
+                layer.bias.as_ref().map(|b| b.val()),
+                [2; 3],
+                [1; 3],
+                [0; 3],
+            )
+        };
+        group.bench_function(format!("{id}/flex"), |b| {
+            b.iter(|| black_box(layer.forward(x.clone()).into_data()))
+        });
+        group.bench_function(format!("{id}/phases"), |b| {
+            b.iter(|| black_box(phases(&layer, x.clone()).into_data()))
+        });
+        let trained = layer.clone().fork(&autodiff);
+        let x = Tensor::<5>::from_data(x.into_data(), &autodiff);
+        group.bench_function(format!("{id}/flex-backward"), |b| {
+            b.iter(|| forward_backward(&x, |x| trained.forward(x)))
+        });
+        group.bench_function(format!("{id}/phases-backward"), |b| {
+            b.iter(|| forward_backward(&x, |x| phases(&trained, x)))
+        });
+    }
+    group.finish();
+}
+
 fn benches() {
     let mut c = Criterion::default().configure_from_args();
     bench(&mut c);
+    bench_nyu_strided(&mut c);
 }
 
 criterion_main!(benches);

@@ -16,9 +16,10 @@
 //! - [`SubmConv3d`] / [`SparseConv3d`]: Burn modules (`Conv3d` weight layout). On Flex they run
 //!   the hand-written kernels of [`kernels`] with a custom backward ([`ops::fast`]); on any other
 //!   backend the same maths is composed from Burn ops ([`ops::composed`]).
-//! - [`dense_conv3d`]: dense stride-1 3D convolution of any kernel shape on the same micro-kernel
-//!   ([`kernels`]), with its own backward ([`ops::dense`]): MonoMRN's AIC modules, dense GRU and
-//!   encoder run their stride-1 convolutions through it instead of Flex's im2col.
+//! - [`dense_conv3d`] / [`dense_conv_transpose3d`]: dense 3D convolution of any kernel shape and
+//!   stride, and its transpose, on the same micro-kernel ([`kernels`]; strided ones over their
+//!   stride phases), with their own backward ([`ops::dense`]): MonoMRN runs its dense
+//!   convolutions through them instead of Flex's im2col.
 //! - [`reference`](mod@reference): the dense, slow oracle every test compares against.
 //!
 //! # Example: one MS-GRU-like step
@@ -80,7 +81,7 @@ pub use active_set::{ActiveSet, IndexKind};
 pub use conv3d::{SparseConv3d, SparseConv3dConfig, SubmConv3d, SubmConv3dConfig, offset_major};
 pub use error::SparseError;
 pub use ops::composed::index_tensor;
-pub use ops::dense::dense_conv3d;
+pub use ops::dense::{dense_conv_transpose3d, dense_conv3d};
 pub use ops::{ConvPath, sparse_conv3d};
 pub use rulebook::{MacCount, Rulebook, RulebookKind};
 pub use sparse_tensor::{SparseTensor, active_set_from_mask, host_bools};

@@ -17,7 +17,7 @@ use burn::prelude::*;
 use burn::tensor::activation::{relu, tanh};
 
 use super::aic::{AicModule, AicModuleConfig, ChannelAttention3d, ChannelAttention3dConfig};
-use super::conv::conv3d;
+use super::conv::{conv_transpose3d, conv3d};
 use crate::config::CoarseConfig;
 
 /// 3x3x3 conv + batch norm + ReLU, optionally strided.
@@ -90,7 +90,7 @@ impl UpBnRelu3d {
     /// # Shapes
     /// `[b, c_in, X, Y, Z]` -> `[b, c_out, dims...]` with `dims <= 2 [X, Y, Z]`.
     pub fn forward(&self, x: Tensor<5>, dims: [usize; 3]) -> Tensor<5> {
-        let y = relu(self.bn.forward(self.deconv.forward(x)));
+        let y = relu(self.bn.forward(conv_transpose3d(&self.deconv, x)));
         y.narrow(2, 0, dims[0])
             .narrow(3, 0, dims[1])
             .narrow(4, 0, dims[2])

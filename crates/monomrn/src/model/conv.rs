@@ -9,9 +9,14 @@
 //!   and the coarse network's full-resolution stages, the encoder's 3x3 convs as `1 x 3 x 3`):
 //!   [`ssc_sparse::dense_conv3d`], ssc-sparse's dense kernels with their own backward, which build no im2col
 //!   matrix.
-//! - Strided or dilated convolutions: Flex's.
+//! - Transposed convolutions (the coarse network's up-sampling): the same kernels, over the stride phases
+//!   ([`ssc_sparse::dense_conv_transpose3d`]).
+//! - Strided convolutions (the coarse network's and the mask updater's down-sampling, ResNet's stem and stride-2
+//!   convs) and dilated ones: Flex's. ssc-sparse runs strided ones too (a transposed convolution is a strided
+//!   one's adjoint), but at nyu.toml's sizes Flex's im2col was as fast or faster, forward and backward (`cargo
+//!   bench -p monomrn --bench conv3d_shapes`, group `nyu`).
 
-use burn::nn::conv::{Conv2d, Conv3d};
+use burn::nn::conv::{Conv2d, Conv3d, ConvTranspose3d};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
 use burn::prelude::*;
 
@@ -63,6 +68,25 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     }
 }
 
+/// `deconv.forward(x)`, on the fastest path that computes it: the transposed convolution's stride phases as
+/// stride-1 convolutions.
+///
+/// # Shapes
+/// `x`: `[batch, cin, X, Y, Z]` -> `[batch, cout, X', Y', Z']`, as `ConvTranspose3d::forward`.
+pub fn conv_transpose3d(deconv: &ConvTranspose3d, x: Tensor<5>) -> Tensor<5> {
+    if deconv.dilation != [1; 3] || deconv.groups != 1 {
+        return deconv.forward(x);
+    }
+    ssc_sparse::dense_conv_transpose3d(
+        x,
+        deconv.weight.val(),
+        deconv.bias.as_ref().map(|b| b.val()),
+        deconv.stride,
+        deconv.padding,
+        deconv.padding_out,
+    )
+}
+
 /// `Same` padding is `k / 2` on both sides for odd kernels (at stride 1); even kernels pad one side more.
 fn same_padding<const D: usize>(kernel: &[usize; D]) -> Option<[usize; D]> {
     kernel
@@ -84,7 +108,7 @@ fn stride1(
 ) -> Tensor<5> {
     let [cout, cin, k0, k1, k2] = weight.dims();
     if [k0, k1, k2] != [1; 3] || padding != [0; 3] {
-        return ssc_sparse::dense_conv3d(x, weight, bias, padding);
+        return ssc_sparse::dense_conv3d(x, weight, bias, [1; 3], padding);
     }
     let [b, _, d1, d2, d3] = x.dims();
     let y = weight
@@ -100,7 +124,7 @@ fn stride1(
 #[cfg(test)]
 mod tests {
     use burn::module::Param;
-    use burn::nn::conv::{Conv2dConfig, Conv3dConfig};
+    use burn::nn::conv::{Conv2dConfig, Conv3dConfig, ConvTranspose3dConfig};
     use burn::tensor::Distribution;
 
     use super::*;
@@ -181,6 +205,34 @@ mod tests {
             let x =
                 Tensor::<4>::random([2, 4, 9, 11], Distribution::Default, &device).require_grad();
             assert_same_layer(x, &conv.weight, |x| conv2d(&conv, x), |x| conv.forward(x));
+        }
+    }
+
+    /// `conv_transpose3d` equals `ConvTranspose3d::forward` and its gradients: the coarse network's 4x4x4
+    /// stride-2 up-sampling and a 3x3x3 one with an output padding.
+    #[test]
+    fn conv_transpose3d_matches_conv_transpose3d_forward() {
+        let device = autodiff_device();
+        let layers = [
+            ConvTranspose3dConfig::new([5, 7], [4, 4, 4])
+                .with_stride([2, 2, 2])
+                .with_padding([1, 1, 1])
+                .with_bias(false),
+            ConvTranspose3dConfig::new([5, 7], [3, 3, 3])
+                .with_stride([2, 2, 2])
+                .with_padding([1, 1, 1])
+                .with_padding_out([1, 1, 1]),
+        ];
+        for config in layers {
+            let deconv = config.init(&device);
+            let x =
+                Tensor::<5>::random([2, 5, 4, 3, 5], Distribution::Default, &device).require_grad();
+            assert_same_layer(
+                x,
+                &deconv.weight,
+                |x| conv_transpose3d(&deconv, x),
+                |x| deconv.forward(x),
+            );
         }
     }
 }

@@ -1,5 +1,7 @@
-//! Dense stride-1 3D convolution of channels-first `f32` grids (Burn's `[B, C, X, Y, Z]` and
-//! `[Cout, Cin, k0, k1, k2]` layouts), forward and backward, on the sparse kernels' micro-kernel.
+//! Dense 3D convolution of channels-first `f32` grids (Burn's `[B, C, X, Y, Z]` and
+//! `[Cout, Cin, k0, k1, k2]` layouts), forward and backward, on the sparse kernels' micro-kernel;
+//! strided convolutions (and so transposed ones, their input gradients) as sums of stride-1 ones
+//! over the stride phases ([`super::strided`]).
 //!
 //! Why not Flex's `conv3d`: it lowers every convolution to im2col plus a matrix product, and for
 //! the anisotropic `k x 1 x 1` kernels of the AIC modules the im2col copies cost more than the
@@ -24,6 +26,7 @@ use rayon::prelude::*;
 
 use super::conv::check_len;
 use super::microkernel::{Isa, MR_MAX, block};
+use super::strided;
 
 /// Input floats a forward task reads per tap (`cin` x its output columns, whole padded rows): the
 /// panel stays in L2 while every block of output channels reads it.
@@ -34,7 +37,7 @@ const GRAD_TASK_COLUMNS: usize = 8192;
 /// Output channels per weight-gradient task.
 const GRAD_TASK_CHANNELS: usize = 32;
 
-/// The geometry of a dense stride-1 convolution (no dilation, one group).
+/// The geometry of a dense convolution (no dilation, one group).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct DenseConvShape {
     /// Batch size.
@@ -49,17 +52,27 @@ pub struct DenseConvShape {
     pub kernel: [usize; 3],
     /// Zero padding per axis, on both sides.
     pub padding: [usize; 3],
+    /// Stride per axis.
+    pub stride: [usize; 3],
 }
 
 impl DenseConvShape {
-    /// Why these kernels cannot run this convolution, if they cannot: an empty kernel, a padding
-    /// of `k` or more (its adjoint would need a negative padding), or no output at all.
+    /// Why these kernels cannot run this convolution, if they cannot: an empty kernel, a stride of
+    /// 0, a stride-1 padding of `k` or more (its adjoint would need a negative padding), or no
+    /// output at all.
     pub fn unsupported(&self) -> Option<String> {
         (0..3).find_map(|i| {
-            let (k, p, d) = (self.kernel[i], self.padding[i], self.input[i]);
+            let (k, p, d, s) = (
+                self.kernel[i],
+                self.padding[i],
+                self.input[i],
+                self.stride[i],
+            );
             if k == 0 {
                 Some(format!("kernel size 0 on axis {i}"))
-            } else if p >= k {
+            } else if s == 0 {
+                Some(format!("stride 0 on axis {i}"))
+            } else if s == 1 && p >= k {
                 Some(format!("padding {p} >= kernel size {k} on axis {i}"))
             } else if d + 2 * p < k {
                 Some(format!(
@@ -71,16 +84,28 @@ impl DenseConvShape {
         })
     }
 
-    /// Output grid: `input + 2 padding - kernel + 1` per axis.
+    /// Output grid: `(input + 2 padding - kernel) / stride + 1` per axis.
     pub fn output(&self) -> [usize; 3] {
-        std::array::from_fn(|i| self.input[i] + 2 * self.padding[i] + 1 - self.kernel[i])
+        std::array::from_fn(|i| {
+            (self.input[i] + 2 * self.padding[i] - self.kernel[i]) / self.stride[i] + 1
+        })
+    }
+
+    /// Floats of the input, the weight and the output.
+    fn lengths(&self) -> [usize; 3] {
+        let cells = |dims: [usize; 3]| dims.iter().product::<usize>();
+        [
+            self.batch * self.cin * cells(self.input),
+            self.cout * self.cin * self.kernel_volume(),
+            self.batch * self.cout * cells(self.output()),
+        ]
     }
 
     fn padded(&self) -> [usize; 3] {
         std::array::from_fn(|i| self.input[i] + 2 * self.padding[i])
     }
 
-    fn kernel_volume(&self) -> usize {
+    pub(super) fn kernel_volume(&self) -> usize {
         self.kernel.iter().product()
     }
 
@@ -93,6 +118,7 @@ impl DenseConvShape {
             input: self.output(),
             kernel: self.kernel,
             padding: std::array::from_fn(|i| self.kernel[i] - 1 - self.padding[i]),
+            stride: [1; 3],
         }
     }
 
@@ -133,19 +159,30 @@ pub fn dense_conv_forward(
     bias: Option<&[f32]>,
 ) -> Vec<f32> {
     shape.panic_if_unsupported();
+    let [x_len, w_len, _] = shape.lengths();
+    check_len("x", x.len(), x_len);
+    check_len("weight", weight.len(), w_len);
+    if let Some(b) = bias {
+        check_len("bias", b.len(), shape.cout);
+    }
+    if shape.stride == [1; 3] {
+        forward_stride1(shape, x, weight, bias)
+    } else {
+        strided::forward(shape, x, weight, bias)
+    }
+}
+
+/// [`dense_conv_forward`] at stride 1, on lengths already checked.
+pub(super) fn forward_stride1(
+    shape: &DenseConvShape,
+    x: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
     let DenseConvShape {
         batch, cin, cout, ..
     } = *shape;
     let kvol = shape.kernel_volume();
-    check_len(
-        "x",
-        x.len(),
-        batch * cin * shape.input.iter().product::<usize>(),
-    );
-    check_len("weight", weight.len(), cout * cin * kvol);
-    if let Some(b) = bias {
-        check_len("bias", b.len(), cout);
-    }
     let [o0, o1, o2] = shape.output();
     let mut out = vec![0f32; batch * cout * o0 * o1 * o2];
     if out.is_empty() {
@@ -211,9 +248,9 @@ pub fn dense_conv_forward(
     out
 }
 
-/// Gradient with respect to the input: [`dense_conv_forward`] of `grad_out` on the
+/// Gradient with respect to the input: at stride 1, [`dense_conv_forward`] of `grad_out` on the
 /// adjoint shape (padding `k - 1 - p`, input and output swapped), with each tap's weights transposed
-/// and the taps flipped.
+/// and the taps flipped; strided, that of every stride phase.
 ///
 /// # Shapes
 /// `grad_out`: `[B, cout, shape.output()]`, `weight`: `[cout, cin, k0, k1, k2]` -> `[B, cin, X, Y, Z]`.
@@ -226,8 +263,23 @@ pub fn dense_conv_backward_input(
     weight: &[f32],
 ) -> Vec<f32> {
     shape.panic_if_unsupported();
+    let [_, w_len, y_len] = shape.lengths();
+    check_len("grad_out", grad_out.len(), y_len);
+    check_len("weight", weight.len(), w_len);
+    if shape.stride == [1; 3] {
+        backward_input_stride1(shape, grad_out, weight)
+    } else {
+        strided::backward_input(shape, grad_out, weight)
+    }
+}
+
+/// [`dense_conv_backward_input`] at stride 1, on lengths already checked.
+pub(super) fn backward_input_stride1(
+    shape: &DenseConvShape,
+    grad_out: &[f32],
+    weight: &[f32],
+) -> Vec<f32> {
     let kvol = shape.kernel_volume();
-    check_len("weight", weight.len(), shape.cout * shape.cin * kvol);
     let (cin, cout) = (shape.cin, shape.cout);
     let mut adjoint = vec![0f32; weight.len()];
     for co in 0..cout {
@@ -238,11 +290,41 @@ pub fn dense_conv_backward_input(
             }
         }
     }
-    dense_conv_forward(&shape.adjoint(), grad_out, &adjoint, None)
+    forward_stride1(&shape.adjoint(), grad_out, &adjoint, None)
+}
+
+/// The transposed convolution whose adjoint is `shape`'s convolution (Burn's `conv_transpose3d`
+/// with `shape`'s stride and padding, and the output padding that makes its output `shape.input`):
+/// [`dense_conv_backward_input`] of `x`, plus the bias.
+///
+/// # Shapes
+/// `x`: `[B, cout, shape.output()]`, `weight`: `[cout, cin, k0, k1, k2]` (Burn's transposed
+/// layout `[in, out, ...]` of the transposed convolution), `bias`: `[cin]` -> `[B, cin, X, Y, Z]`.
+///
+/// # Panics
+/// As [`dense_conv_forward`].
+pub fn dense_conv_transpose_forward(
+    shape: &DenseConvShape,
+    x: &[f32],
+    weight: &[f32],
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
+    let mut y = dense_conv_backward_input(shape, x, weight);
+    if let Some(bias) = bias {
+        check_len("bias", bias.len(), shape.cin);
+        let cells: usize = shape.input.iter().product();
+        y.par_chunks_mut(cells.max(1))
+            .enumerate()
+            .for_each(|(n, channel)| {
+                let b = bias[n % shape.cin];
+                channel.iter_mut().for_each(|v| *v += b);
+            });
+    }
+    y
 }
 
 /// Gradient with respect to the weights: `dW[co, ci, tap] = sum over outputs o of
-/// grad_out[co, o] x_padded[ci, o + tap]`.
+/// grad_out[co, o] x_padded[ci, stride o + tap]`.
 ///
 /// # Shapes
 /// `x`: `[B, cin, X, Y, Z]`, `grad_out`: `[B, cout, shape.output()]` -> `[cout, cin, k0, k1, k2]`.
@@ -251,17 +333,27 @@ pub fn dense_conv_backward_input(
 /// As [`dense_conv_forward`].
 pub fn dense_conv_backward_weight(shape: &DenseConvShape, x: &[f32], grad_out: &[f32]) -> Vec<f32> {
     shape.panic_if_unsupported();
+    let [x_len, _, y_len] = shape.lengths();
+    check_len("x", x.len(), x_len);
+    check_len("grad_out", grad_out.len(), y_len);
+    if shape.stride == [1; 3] {
+        backward_weight_stride1(shape, x, grad_out)
+    } else {
+        strided::backward_weight(shape, x, grad_out)
+    }
+}
+
+/// [`dense_conv_backward_weight`] at stride 1, on lengths already checked.
+pub(super) fn backward_weight_stride1(
+    shape: &DenseConvShape,
+    x: &[f32],
+    grad_out: &[f32],
+) -> Vec<f32> {
     let DenseConvShape {
         batch, cin, cout, ..
     } = *shape;
     let kvol = shape.kernel_volume();
     let [o0, o1, o2] = shape.output();
-    check_len(
-        "x",
-        x.len(),
-        batch * cin * shape.input.iter().product::<usize>(),
-    );
-    check_len("grad_out", grad_out.len(), batch * cout * o0 * o1 * o2);
     let [_, p1, p2] = shape.padded();
     let volume = shape.padded().iter().product::<usize>();
     let x_last = channels_last(&pad_channels_first(x, shape, 1), batch, cin, volume);
@@ -442,6 +534,7 @@ mod tests {
         let [o0, o1, o2] = shape.output();
         let [k0, k1, k2] = shape.kernel;
         let [q0, q1, q2] = shape.padding.map(|p| p as isize);
+        let [s0, s1, s2] = shape.stride.map(|s| s as isize);
         let mut out = vec![0f32; shape.batch * shape.cout * o0 * o1 * o2];
         for b in 0..shape.batch {
             for co in 0..shape.cout {
@@ -449,9 +542,9 @@ mod tests {
                     let mut s = bias.map_or(0.0, |bias| bias[co]);
                     for ci in 0..shape.cin {
                         for (a0, a1, a2) in grid([k0, k1, k2]) {
-                            let u = i as isize + a0 as isize - q0;
-                            let v = j as isize + a1 as isize - q1;
-                            let z = l as isize + a2 as isize - q2;
+                            let u = s0 * i as isize + a0 as isize - q0;
+                            let v = s1 * j as isize + a1 as isize - q1;
+                            let z = s2 * l as isize + a2 as isize - q2;
                             let inside = (0..d0 as isize).contains(&u)
                                 && (0..d1 as isize).contains(&v)
                                 && (0..d2 as isize).contains(&z);
@@ -476,8 +569,10 @@ mod tests {
         (0..n0).flat_map(move |i| (0..n1).flat_map(move |j| (0..n2).map(move |l| (i, j, l))))
     }
 
-    /// The kernel shapes of the model (AIC's `k x 1 x 1` on each axis, 3x3x3) and odd ones:
-    /// unpadded, under-padded, a padding of `k - 1`, channel counts with vector tails.
+    /// The kernel shapes of the model (AIC's `k x 1 x 1` on each axis, 3x3x3, the coarse network's
+    /// 3x3x3 and 4x4x4 stride 2, ResNet's 7x7 stride-2 stem and 1x1 stride-2 shortcut as grids one
+    /// voxel deep) and odd ones: unpadded, under-padded, a padding of `k - 1` or of `k` (strided),
+    /// kernels shorter than their stride, mixed strides, channel counts with vector tails.
     fn shapes() -> Vec<DenseConvShape> {
         let s = |batch, cin, cout, input, kernel, padding| DenseConvShape {
             batch,
@@ -486,7 +581,9 @@ mod tests {
             input,
             kernel,
             padding,
+            stride: [1; 3],
         };
+        let strided = |shape: DenseConvShape, stride| DenseConvShape { stride, ..shape };
         vec![
             s(2, 5, 7, [6, 5, 7], [3, 1, 1], [1, 0, 0]),
             s(1, 8, 9, [5, 6, 7], [1, 5, 1], [0, 2, 0]),
@@ -494,6 +591,12 @@ mod tests {
             s(1, 16, 16, [6, 5, 7], [3, 3, 3], [1, 1, 1]),
             s(1, 4, 3, [5, 4, 6], [2, 3, 4], [0, 2, 1]),
             s(2, 2, 33, [3, 40, 5], [3, 3, 3], [2, 0, 1]),
+            strided(s(2, 5, 7, [9, 6, 7], [3, 3, 3], [1, 1, 1]), [2, 2, 2]),
+            strided(s(1, 6, 4, [8, 6, 10], [4, 4, 4], [1, 1, 1]), [2, 2, 2]),
+            strided(s(1, 3, 9, [1, 13, 10], [1, 7, 7], [0, 3, 3]), [1, 2, 2]),
+            strided(s(2, 6, 5, [1, 8, 9], [1, 1, 1], [0, 0, 0]), [1, 2, 2]),
+            strided(s(1, 4, 3, [7, 8, 5], [1, 2, 1], [0, 2, 0]), [3, 3, 2]),
+            strided(s(2, 3, 6, [10, 5, 6], [4, 3, 2], [1, 1, 0]), [3, 1, 2]),
         ]
     }
 
@@ -557,43 +660,46 @@ mod tests {
         }
     }
 
-    /// 1 and 2 threads give bit-identical forward and backward results.
+    /// 1 and 2 threads give bit-identical forward and backward results, at stride 1 and 2.
     #[test]
     fn results_are_identical_for_one_and_two_threads() {
-        let shape = DenseConvShape {
-            batch: 2,
-            cin: 8,
-            cout: 24,
-            input: [12, 10, 9],
-            kernel: [3, 3, 3],
-            padding: [1, 1, 1],
-        };
-        let cells: usize = shape.input.iter().product();
-        let x = random_values(1, shape.batch * shape.cin * cells);
-        let w = random_values(2, shape.cout * shape.cin * 27);
-        let b = random_values(3, shape.cout);
-        let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
-                let y = dense_conv_forward(&shape, &x, &w, Some(&b));
-                let gx = dense_conv_backward_input(&shape, &y, &w);
-                let gw = dense_conv_backward_weight(&shape, &x, &y);
-                let gb = dense_conv_backward_bias(&y, shape.batch, shape.cout);
-                [y, gx, gw, gb]
-            })
-        };
-        let (one, two) = (run(1), run(2));
-        for (what, (a, b)) in ["forward", "input grad", "weight grad", "bias grad"]
-            .iter()
-            .zip(one.iter().zip(&two))
-        {
-            assert!(
-                a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()),
-                "{what}"
-            );
+        for stride in [[1; 3], [2; 3]] {
+            let shape = DenseConvShape {
+                batch: 2,
+                cin: 8,
+                cout: 24,
+                input: [12, 10, 9],
+                kernel: [3, 3, 3],
+                padding: [1, 1, 1],
+                stride,
+            };
+            let [x_len, w_len, _] = shape.lengths();
+            let x = random_values(1, x_len);
+            let w = random_values(2, w_len);
+            let b = random_values(3, shape.cout);
+            let run = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                pool.install(|| {
+                    let y = dense_conv_forward(&shape, &x, &w, Some(&b));
+                    let gx = dense_conv_backward_input(&shape, &y, &w);
+                    let gw = dense_conv_backward_weight(&shape, &x, &y);
+                    let gb = dense_conv_backward_bias(&y, shape.batch, shape.cout);
+                    [y, gx, gw, gb]
+                })
+            };
+            let (one, two) = (run(1), run(2));
+            for (what, (a, b)) in ["forward", "input grad", "weight grad", "bias grad"]
+                .iter()
+                .zip(one.iter().zip(&two))
+            {
+                assert!(
+                    a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()),
+                    "{what} at stride {stride:?}"
+                );
+            }
         }
     }
 
@@ -606,6 +712,7 @@ mod tests {
             input: [4, 4, 2],
             kernel: [3, 3, 5],
             padding: [3, 1, 1],
+            stride: [1; 3],
         };
         assert_eq!(
             shape.unsupported().as_deref(),

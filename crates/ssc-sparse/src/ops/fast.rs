@@ -70,7 +70,7 @@ pub fn slice_f32(t: &FlexTensor) -> &[f32] {
         .expect("the router sends only f32 tensors to the fast path")
 }
 
-pub(crate) fn dims<const D: usize>(t: &FlexTensor) -> [usize; D] {
+pub(crate) fn dims<const D: usize>(t: &impl TensorMetadata) -> [usize; D] {
     let shape = t.shape();
     assert_eq!(
         shape.num_dims(),

@@ -6,8 +6,8 @@
 //!   run and differentiate on any backend (wgpu, CUDA, ...).
 //!
 //! [`sparse_conv3d`] routes to the fast path when the tensors live on Flex (with or without
-//! autodiff) in `f32`, to the composed path otherwise. [`dense`] is the dense stride-1
-//! counterpart, on the same micro-kernel, for the model's dense convolutions.
+//! autodiff) in `f32`, to the composed path otherwise. [`dense`] is the dense counterpart, on the
+//! same micro-kernel, for the model's dense convolutions (strided and transposed ones included).
 
 mod autodiff;
 pub mod composed;
