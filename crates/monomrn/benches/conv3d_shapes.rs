@@ -16,7 +16,8 @@ use burn::nn::PaddingConfig3d;
 use burn::nn::conv::{Conv2dConfig, Conv3d, Conv3dConfig, ConvTranspose3d, ConvTranspose3dConfig};
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use criterion::{Criterion, criterion_main};
+use criterion::measurement::WallTime;
+use criterion::{BenchmarkGroup, Criterion, criterion_main};
 use monomrn::model::conv::{conv_transpose3d, conv2d, conv3d};
 
 const DIMS: [usize; 5] = [2, 16, 30, 18, 30];
@@ -152,20 +153,15 @@ fn bench_nyu_strided(c: &mut Criterion) {
                 [p0, p1, p2],
             )
         };
-        group.bench_function(format!("{id}/flex"), |b| {
-            b.iter(|| black_box(layer.forward(x.clone()).into_data()))
-        });
-        group.bench_function(format!("{id}/phases"), |b| {
-            b.iter(|| black_box(phases(&layer, x.clone()).into_data()))
-        });
-        let trained = layer.clone().fork(&autodiff);
-        let x = Tensor::<5>::from_data(x.into_data(), &autodiff);
-        group.bench_function(format!("{id}/flex-backward"), |b| {
-            b.iter(|| forward_backward(&x, |x| trained.forward(x)))
-        });
-        group.bench_function(format!("{id}/phases-backward"), |b| {
-            b.iter(|| forward_backward(&x, |x| phases(&trained, x)))
-        });
+        flex_against_phases(
+            &mut group,
+            &id,
+            &layer,
+            x,
+            &autodiff,
+            |l, x| l.forward(x),
+            phases,
+        );
     }
     for (cin, cout, [d0, d1, d2]) in [(128, 64, [15, 9, 15]), (64, 32, [30, 18, 30])] {
         let layer = ConvTranspose3dConfig::new([cin, cout], [4, 4, 4])
@@ -184,22 +180,44 @@ fn bench_nyu_strided(c: &mut Criterion) {
                 [0; 3],
             )
         };
-        group.bench_function(format!("{id}/flex"), |b| {
-            b.iter(|| black_box(layer.forward(x.clone()).into_data()))
-        });
-        group.bench_function(format!("{id}/phases"), |b| {
-            b.iter(|| black_box(phases(&layer, x.clone()).into_data()))
-        });
-        let trained = layer.clone().fork(&autodiff);
-        let x = Tensor::<5>::from_data(x.into_data(), &autodiff);
-        group.bench_function(format!("{id}/flex-backward"), |b| {
-            b.iter(|| forward_backward(&x, |x| trained.forward(x)))
-        });
-        group.bench_function(format!("{id}/phases-backward"), |b| {
-            b.iter(|| forward_backward(&x, |x| phases(&trained, x)))
-        });
+        flex_against_phases(
+            &mut group,
+            &id,
+            &layer,
+            x,
+            &autodiff,
+            |l, x| l.forward(x),
+            phases,
+        );
     }
     group.finish();
+}
+
+/// `<id>/flex` and `<id>/phases` forward on Flex, then the same with their backward (`-backward`) on its
+/// autodiff device.
+fn flex_against_phases<M: Module + Clone>(
+    group: &mut BenchmarkGroup<'_, WallTime>,
+    id: &str,
+    layer: &M,
+    x: Tensor<5>,
+    autodiff: &Device,
+    flex: impl Fn(&M, Tensor<5>) -> Tensor<5>,
+    phases: impl Fn(&M, Tensor<5>) -> Tensor<5>,
+) {
+    group.bench_function(format!("{id}/flex"), |b| {
+        b.iter(|| black_box(flex(layer, x.clone()).into_data()))
+    });
+    group.bench_function(format!("{id}/phases"), |b| {
+        b.iter(|| black_box(phases(layer, x.clone()).into_data()))
+    });
+    let trained = layer.clone().fork(autodiff);
+    let x = Tensor::<5>::from_data(x.into_data(), autodiff);
+    group.bench_function(format!("{id}/flex-backward"), |b| {
+        b.iter(|| forward_backward(&x, |x| flex(&trained, x)))
+    });
+    group.bench_function(format!("{id}/phases-backward"), |b| {
+        b.iter(|| forward_backward(&x, |x| phases(&trained, x)))
+    });
 }
 
 fn benches() {

@@ -259,7 +259,7 @@ mod tests {
     use super::*;
     use crate::active_set::IndexKind;
     use crate::reference;
-    use crate::testutil::{max_abs_diff, random_set, random_values};
+    use crate::testutil::{max_abs_diff, on_threads, random_set, random_values};
 
     const OCCUPANCIES: [f64; 4] = [0.0, 0.01, 0.3, 1.0];
 
@@ -356,11 +356,7 @@ mod tests {
         let w = random_values(9, 27 * cin * cout);
         let b = random_values(10, cout);
         let run = |threads: usize| {
-            let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
-                .build()
-                .unwrap();
-            pool.install(|| {
+            on_threads(threads, || {
                 rulebooks(&set, 3)
                     .iter()
                     .map(|rb| {

@@ -526,7 +526,7 @@ impl SharedOut {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testutil::{max_abs_diff, random_values};
+    use crate::testutil::{max_abs_diff, on_threads, random_values};
 
     /// Plain loops, the definition of the convolution Burn's `conv3d` computes.
     fn reference(shape: &DenseConvShape, x: &[f32], w: &[f32], bias: Option<&[f32]>) -> Vec<f32> {
@@ -678,11 +678,7 @@ mod tests {
             let w = random_values(2, w_len);
             let b = random_values(3, shape.cout);
             let run = |threads: usize| {
-                let pool = rayon::ThreadPoolBuilder::new()
-                    .num_threads(threads)
-                    .build()
-                    .unwrap();
-                pool.install(|| {
+                on_threads(threads, || {
                     let y = dense_conv_forward(&shape, &x, &w, Some(&b));
                     let gx = dense_conv_backward_input(&shape, &y, &w);
                     let gw = dense_conv_backward_weight(&shape, &x, &y);
