@@ -1,6 +1,8 @@
-//! Strided dense convolutions as sums of stride-1 ones over the stride phases, so that the
-//! coarse network's down-sampling convs, ResNet's strided convs and (through the input gradient)
-//! the transposed convs run on the stride-1 kernels of [`super::dense`] instead of im2col.
+//! Strided dense convolutions as sums of stride-1 ones over the stride phases, so that strided
+//! convolutions and (through the input gradient) transposed ones run on the stride-1 kernels of
+//! [`super::dense`] without im2col. MonoMRN takes this path for its transposed convolutions; at
+//! its strided convolutions' channel counts Flex's im2col product was faster (the phases' rows are
+//! short there).
 //!
 //! Along an axis of stride `s`, output `o` reads the padded input at `s o + t` for the taps
 //! `t < k`. Split the taps by phase, `t = s u + r` with `r < s`: phase `r` reads `x_pad[s (o + u) +
