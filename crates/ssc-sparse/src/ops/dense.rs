@@ -102,13 +102,9 @@ fn adjoint_of_transposed(
     output: [usize; 3],
 ) -> DenseConvShape {
     DenseConvShape {
-        batch: x[0],
         cin: weight[1],
-        cout: weight[0],
         input: output,
-        kernel: [weight[2], weight[3], weight[4]],
-        padding,
-        stride,
+        ..shape_of(x, weight, stride, padding)
     }
 }
 
@@ -354,20 +350,23 @@ pub fn dense_conv_transpose3d(
         wd[0], xd[1]
     );
     check_bias(bias.as_ref(), wd[1]);
-    let output: Option<[usize; 3]> = (0..3)
-        .map(|i| {
-            ((xd[2 + i].checked_sub(1)? * stride[i] + wd[2 + i] + output_padding[i])
-                .checked_sub(2 * padding[i]))
-            .filter(|&o| o > 0 && output_padding[i] < stride[i])
-        })
-        .collect::<Option<Vec<_>>>()
-        .map(|o| [o[0], o[1], o[2]]);
-    // The adjoint convolution must map the output grid back onto x's grid exactly.
-    let adjoint = output.map(|o| adjoint_of_transposed(xd, wd, stride, padding, o));
-    let fast = adjoint
-        .is_some_and(|a| a.unsupported().is_none() && a.output() == [xd[2], xd[3], xd[4]])
-        && conv_fast_path_available(&x, &weight, bias.as_ref());
-    let (Some(output), true) = (output, fast) else {
+    let output: [Option<usize>; 3] = std::array::from_fn(|i| {
+        (xd[2 + i].checked_sub(1)? * stride[i] + wd[2 + i] + output_padding[i])
+            .checked_sub(2 * padding[i])
+            .filter(|&o| o > 0)
+    });
+    // The adjoint convolution must map the output grid back onto x's grid exactly (which also
+    // rules out an output padding of the stride or more).
+    let output = match output {
+        [Some(o0), Some(o1), Some(o2)] => Some([o0, o1, o2]),
+        _ => None,
+    }
+    .filter(|&output| {
+        let adjoint = adjoint_of_transposed(xd, wd, stride, padding, output);
+        adjoint.unsupported().is_none() && adjoint.output() == [xd[2], xd[3], xd[4]]
+    });
+    let (Some(output), true) = (output, conv_fast_path_available(&x, &weight, bias.as_ref()))
+    else {
         return conv_transpose3d(
             x,
             weight,
