@@ -96,7 +96,7 @@ fn main() -> ExitCode {
             .exit();
     }
     output::init_logging();
-    match run(cli) {
+    match on_a_pool_worker(|| run(cli)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(err) if output::is_broken_pipe(&err) => ExitCode::SUCCESS,
         Err(err) => {
@@ -119,6 +119,22 @@ fn keep_large_blocks_in_the_heap() {
         libc::mallopt(libc::M_MMAP_MAX, 0);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
     }
+}
+
+/// Runs `command` on a worker thread of rayon's global pool rather than on the main thread.
+///
+/// Every parallel op (Flex's and our kernels') started from outside the pool queues its job, wakes a worker
+/// and sleeps on a lock until it is done; started from a worker, it splits in place. A training step starts
+/// thousands of them: on the main thread, synth-tiny spent 5 % of its samples in the kernel's futex
+/// wake-ups and context switches alone. The workers get the main thread's 8 MiB stack instead of the
+/// default 2 MiB, so the commands keep the stack they had.
+fn on_a_pool_worker<T: Send>(command: impl FnOnce() -> T + Send) -> T {
+    const MAIN_THREAD_STACK: usize = 8 << 20;
+    // Only fails if the global pool already exists, which is then used as it is.
+    let _ = rayon::ThreadPoolBuilder::new()
+        .stack_size(MAIN_THREAD_STACK)
+        .build_global();
+    rayon::scope(|_| command())
 }
 
 /// Rust ignores SIGPIPE, so a write to a closed pipe returns an error, and `println!` panics on it. The default

@@ -44,12 +44,88 @@ pub enum DownsampleError {
     },
 }
 
-/// Runs `rule` on the 256-bin label histogram of every `ds³` block, C order over the output grid.
+/// The label counts of one block, and the labels that occur in it (each once).
+///
+/// The rules only look at the labels present, so that a block costs its `ds³` voxels rather than a scan and a
+/// clearing of all 256 bins: data loading downsamples every training sample twice.
+struct BlockHistogram {
+    counts: [u32; 256],
+    present: Vec<u8>,
+    /// The label being counted and how many of it, not yet in `counts`: long runs of one label then cost
+    /// a register increment per voxel rather than a dependent store.
+    run: (u8, u32),
+}
+
+impl BlockHistogram {
+    fn new() -> Self {
+        Self {
+            counts: [0; 256],
+            present: Vec::new(),
+            run: (0, 0),
+        }
+    }
+
+    fn add(&mut self, label: u8, n: u32) {
+        if label == self.run.0 {
+            self.run.1 += n;
+        } else {
+            self.flush();
+            self.run = (label, n);
+        }
+    }
+
+    /// Moves the pending run into `counts`.
+    fn flush(&mut self) {
+        let (label, n) = std::mem::take(&mut self.run);
+        if n > 0 {
+            let count = &mut self.counts[usize::from(label)];
+            if *count == 0 {
+                self.present.push(label);
+            }
+            *count += n;
+        }
+    }
+
+    /// Empties the histogram for the next block.
+    fn clear(&mut self) {
+        for l in self.present.drain(..) {
+            self.counts[usize::from(l)] = 0;
+        }
+    }
+
+    fn count(&self, label: u8) -> u32 {
+        self.counts[usize::from(label)]
+    }
+
+    /// The most frequent label in `1..=254` (ties to the smallest id), or `None` if the block has none.
+    fn most_frequent_semantic(&self) -> Option<u8> {
+        self.present
+            .iter()
+            .copied()
+            .filter(|&l| l != 0 && l != IGNORE_LABEL)
+            .map(|l| (self.count(l), std::cmp::Reverse(l)))
+            .max()
+            .map(|(_, std::cmp::Reverse(l))| l)
+    }
+}
+
+/// Whether every value of `row` is `label`, compared eight and four bytes at a time.
+fn is_filled_with(row: &[u8], label: u8) -> bool {
+    let mut words = row.chunks_exact(8);
+    let mut rest = words.remainder().chunks_exact(4);
+    let word = |w: &[u8]| u64::from_ne_bytes(w.try_into().expect("chunks of 8"));
+    let half = |w: &[u8]| u32::from_ne_bytes(w.try_into().expect("chunks of 4"));
+    words.all(|w| word(w) == u64::from_ne_bytes([label; 8]))
+        && rest.all(|w| half(w) == u32::from_ne_bytes([label; 4]))
+        && rest.remainder().iter().all(|&l| l == label)
+}
+
+/// Runs `rule` on the label histogram of every `ds³` block, C order over the output grid.
 fn pool_blocks(
     labels: &[u8],
     dims: [usize; 3],
     ds: usize,
-    rule: impl Fn(&[u32; 256]) -> u8,
+    rule: impl Fn(&BlockHistogram) -> u8,
 ) -> Result<Vec<u8>, DownsampleError> {
     if ds == 0 || dims.iter().any(|d| d % ds != 0) {
         return Err(DownsampleError::NotDivisible { dims, factor: ds });
@@ -62,36 +138,34 @@ fn pool_blocks(
     }
     let out_dims = dims.map(|d| d / ds);
     let mut out = Vec::with_capacity(out_dims.iter().product());
-    let mut hist = [0u32; 256];
+    // One output z-row of blocks at a time, reading its input rows whole: the grid is read front to back
+    // (NYU's is 8.3 MB, beyond the caches), where block by block it would jump between 16 rows per block.
+    let mut hists: Vec<BlockHistogram> = (0..out_dims[2]).map(|_| BlockHistogram::new()).collect();
     for a in 0..out_dims[0] {
         for b in 0..out_dims[1] {
-            for c in 0..out_dims[2] {
-                hist.fill(0);
-                for x in a * ds..(a + 1) * ds {
-                    for y in b * ds..(b + 1) * ds {
-                        let row = flat_index(dims, [x, y, c * ds]);
-                        for &l in &labels[row..row + ds] {
-                            hist[usize::from(l)] += 1;
+            for x in a * ds..(a + 1) * ds {
+                for y in b * ds..(b + 1) * ds {
+                    let start = flat_index(dims, [x, y, 0]);
+                    let line = &labels[start..start + dims[2]];
+                    for (hist, row) in hists.iter_mut().zip(line.chunks_exact(ds)) {
+                        if is_filled_with(row, row[0]) {
+                            hist.add(row[0], ds as u32);
+                        } else {
+                            for &l in row {
+                                hist.add(l, 1);
+                            }
                         }
                     }
                 }
-                out.push(rule(&hist));
+            }
+            for hist in &mut hists {
+                hist.flush();
+                out.push(rule(hist));
+                hist.clear();
             }
         }
     }
     Ok(out)
-}
-
-/// The most frequent label in `1..=254` (ties to the smallest id), or `None` if the block has none.
-fn most_frequent_semantic(hist: &[u32; 256]) -> Option<u8> {
-    let mut best: Option<(u8, u32)> = None;
-    for label in 1..IGNORE_LABEL {
-        let n = hist[usize::from(label)];
-        if n > 0 && best.is_none_or(|(_, m)| n > m) {
-            best = Some((label, n));
-        }
-    }
-    best.map(|(l, _)| l)
 }
 
 /// MonoScene/AICNet `_downsample_label`: the 95% rule (see the module docs).
@@ -108,12 +182,12 @@ pub fn downsample_label(
 ) -> Result<Vec<u8>, DownsampleError> {
     let threshold = EMPTY_FRACTION * (ds * ds * ds) as f64;
     pool_blocks(labels, dims, ds, |hist| {
-        let (n0, n255) = (hist[0], hist[usize::from(IGNORE_LABEL)]);
+        let (n0, n255) = (hist.count(0), hist.count(IGNORE_LABEL));
         if f64::from(n0 + n255) > threshold {
             if n0 > n255 { 0 } else { IGNORE_LABEL }
         } else {
             // Fewer than 95% empty/unknown voxels means at least one semantic voxel exists.
-            most_frequent_semantic(hist).unwrap_or(IGNORE_LABEL)
+            hist.most_frequent_semantic().unwrap_or(IGNORE_LABEL)
         }
     })
 }
@@ -131,7 +205,8 @@ pub fn majority_pooling(
     ds: usize,
 ) -> Result<Vec<u8>, DownsampleError> {
     pool_blocks(labels, dims, ds, |hist| {
-        most_frequent_semantic(hist).unwrap_or(if hist[0] > 0 { 0 } else { IGNORE_LABEL })
+        hist.most_frequent_semantic()
+            .unwrap_or(if hist.count(0) > 0 { 0 } else { IGNORE_LABEL })
     })
 }
 
@@ -190,6 +265,59 @@ mod tests {
         assert_eq!(mp(block(&[(0, 63), (9, 1)])), 9);
         assert_eq!(mp(block(&[(255, 64)])), 255);
         assert_eq!(mp(block(&[(255, 63), (0, 1)])), 0);
+    }
+
+    /// Every block's histogram, as the row-run traversal counts it, equals a plain count of its voxels, on a
+    /// grid of random runs (as label volumes come) at factors 2 to 16: filled and mixed rows of every width.
+    #[test]
+    fn block_histograms_match_a_plain_count() {
+        let dims = [16, 16, 48];
+        let n: usize = dims.iter().product();
+        let mut labels = Vec::with_capacity(n);
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        while labels.len() < n {
+            state = state
+                .wrapping_mul(6_364_136_223_846_793_005)
+                .wrapping_add(1_442_695_040_888_963_407);
+            let label = [0, 0, 0, 255, 255, 1, 2, 7][(state >> 61) as usize];
+            let run = 1 + (state >> 20) as usize % 40;
+            labels.extend(std::iter::repeat_n(label, run));
+        }
+        labels.truncate(n);
+        for ds in [2, 4, 8, 16] {
+            let counted = std::cell::RefCell::new(Vec::new());
+            pool_blocks(&labels, dims, ds, |hist| {
+                let mut present: Vec<(u8, u32)> =
+                    hist.present.iter().map(|&l| (l, hist.count(l))).collect();
+                present.sort_unstable();
+                counted.borrow_mut().push(present);
+                0
+            })
+            .unwrap();
+            let out = dims.map(|d| d / ds);
+            let mut plain = Vec::new();
+            for a in 0..out[0] {
+                for b in 0..out[1] {
+                    for c in 0..out[2] {
+                        let mut counts = [0u32; 256];
+                        for x in a * ds..(a + 1) * ds {
+                            for y in b * ds..(b + 1) * ds {
+                                for z in c * ds..(c + 1) * ds {
+                                    counts[usize::from(labels[flat_index(dims, [x, y, z])])] += 1;
+                                }
+                            }
+                        }
+                        plain.push(
+                            (0..=255u8)
+                                .filter(|&l| counts[usize::from(l)] > 0)
+                                .map(|l| (l, counts[usize::from(l)]))
+                                .collect::<Vec<_>>(),
+                        );
+                    }
+                }
+            }
+            assert_eq!(counted.into_inner(), plain, "factor {ds}");
+        }
     }
 
     #[test]

@@ -297,18 +297,29 @@ pub fn targets(vol: &NyuVolume) -> Result<(Vec<u8>, Vec<u8>), NyuError> {
             actual: vol.labels.len(),
         });
     }
-    let mapped = vol
+    // One table lookup per voxel, the check folded in: the volume has 8.3 M voxels, and every training sample
+    // maps them anew. The table marks a raw label without a class as `UNMAPPED`, no class's id.
+    const UNMAPPED: u8 = IGNORE_LABEL - 1;
+    let table: [u8; 256] =
+        std::array::from_fn(|raw| map_nyu_37_to_12(raw as u8).unwrap_or(UNMAPPED));
+    let mut unmapped = false;
+    let mapped: Vec<u8> = vol
         .labels
         .iter()
-        .enumerate()
-        .map(|(index, &l)| {
-            map_nyu_37_to_12(l).ok_or(NyuError::BadLabel {
-                path: PathBuf::new(),
-                index,
-                value: u32::from(l),
-            })
+        .map(|&l| {
+            let class = table[usize::from(l)];
+            unmapped |= class == UNMAPPED;
+            class
         })
-        .collect::<Result<Vec<u8>, _>>()?;
+        .collect();
+    if unmapped {
+        let index = mapped.iter().position(|&c| c == UNMAPPED).unwrap_or(0);
+        return Err(NyuError::BadLabel {
+            path: PathBuf::new(),
+            index,
+            value: u32::from(vol.labels[index]),
+        });
+    }
     let t4 = downsample_label(&mapped, NYU_FULL_DIMS, NYU_TARGET_DOWNSCALE)?;
     let t16 = downsample_label(&mapped, NYU_FULL_DIMS, NYU_CRP_DOWNSCALE)?;
     Ok((t4, t16))
@@ -438,6 +449,22 @@ mod tests {
             (26..=30).map(|b| count_at(1, b)).sum::<usize>() > 100,
             "ceiling near the top"
         );
+    }
+
+    /// A raw label without a class (37..=254) is refused with its flat index, however deep in the volume.
+    #[test]
+    fn targets_name_the_first_unmapped_voxel() {
+        let mut vol = read_bin(&demo_path()).unwrap();
+        vol.labels[5_000_000] = 40;
+        vol.labels[6_000_000] = 200;
+        assert!(matches!(
+            targets(&vol),
+            Err(NyuError::BadLabel {
+                index: 5_000_000,
+                value: 40,
+                ..
+            })
+        ));
     }
 
     #[test]

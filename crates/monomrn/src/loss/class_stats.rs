@@ -143,52 +143,37 @@ impl LabelGrid {
         }
     }
 
-    /// The softmax of voxel `fz` of an interpolated line into `p`; returns `ln p[label]`.
-    fn softmax_at(&self, line: &[f32], fz: usize, label: usize, p: &mut [f32]) -> f32 {
-        self.up.voxel(line, fz, p);
-        let max = p.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-        let logit_label = p[label] - max;
-        let mut sum = 0.0f32;
-        for pc in p.iter_mut() {
-            *pc = (*pc - max).exp();
-            sum += *pc;
-        }
-        for pc in p.iter_mut() {
-            *pc /= sum;
-        }
-        logit_label - sum.ln()
-    }
-
-    fn label(&self, b: usize, fx: usize, fy: usize, fz: usize) -> u8 {
+    /// The labels of evaluation-grid line `(b, fx, fy, ·)`.
+    fn line_labels(&self, b: usize, fx: usize, fy: usize) -> &[u8] {
         let [x, y, z] = self.up.fine;
-        self.labels[((b * x + fx) * y + fy) * z + fz]
+        &self.labels[((b * x + fx) * y + fy) * z..][..z]
     }
 
     /// Forward: `[3 * C]` = log-likelihood, true-positive and predicted sums.
     fn stats(&self, logits: &[f32]) -> Vec<f32> {
-        let [batch, classes, _, _, cz] = self.up.coarse;
+        let [batch, classes, ..] = self.up.coarse;
         let [fxs, fys, fzs] = self.up.fine;
         let slabs: Vec<Vec<f64>> = (0..batch * fxs)
             .into_par_iter()
             .map(|slab| {
                 let (b, fx) = (slab / fxs, slab % fxs);
                 let mut sums = vec![0.0f64; 3 * classes];
-                let mut line = vec![0.0f32; classes * cz];
-                let mut p = vec![0.0f32; classes];
+                let mut line = LineSoftmax::new(&self.up);
                 for fy in 0..fys {
-                    self.up.xy_line(logits, b, fx, fy, &mut line);
-                    for fz in 0..fzs {
-                        let label = self.label(b, fx, fy, fz);
-                        if label == IGNORE_LABEL {
-                            continue;
+                    let labels = self.line_labels(b, fx, fy);
+                    if !line.compute(&self.up, logits, b, fx, fy, labels) {
+                        continue;
+                    }
+                    for (fz, &label) in labels.iter().enumerate() {
+                        if label != IGNORE_LABEL {
+                            let y = usize::from(label);
+                            sums[y] += f64::from(line.log_p_label[fz]);
+                            sums[classes + y] += f64::from(line.p[y * fzs + fz]);
                         }
-                        let y = usize::from(label);
-                        let log_p = self.softmax_at(&line, fz, y, &mut p);
-                        sums[y] += f64::from(log_p);
-                        sums[classes + y] += f64::from(p[y]);
-                        for (s, &pc) in sums[2 * classes..].iter_mut().zip(&p) {
-                            *s += f64::from(pc);
-                        }
+                    }
+                    for (s, p) in sums[2 * classes..].iter_mut().zip(line.p.chunks(fzs)) {
+                        let row: f32 = p.iter().zip(&line.valid).map(|(p, v)| p * v).sum();
+                        *s += f64::from(row);
                     }
                 }
                 sums
@@ -219,33 +204,42 @@ impl LabelGrid {
             .map(|slab| {
                 let (b, fx) = (slab / fxs, slab % fxs);
                 let mut out = vec![0.0f32; classes * cy * cz];
-                let mut line = vec![0.0f32; classes * cz];
+                let mut line = LineSoftmax::new(&self.up);
                 let mut line_grad = vec![0.0f32; classes * cz];
-                let mut p = vec![0.0f32; classes];
+                let mut a = vec![0.0f32; fzs];
+                let mut s = vec![0.0f32; fzs];
                 for fy in 0..fys {
-                    self.up.xy_line(logits, b, fx, fy, &mut line);
-                    line_grad.fill(0.0);
-                    let mut any = false;
-                    for fz in 0..fzs {
-                        let label = self.label(b, fx, fy, fz);
-                        if label == IGNORE_LABEL {
-                            continue;
-                        }
-                        any = true;
-                        let y = usize::from(label);
-                        self.softmax_at(&line, fz, y, &mut p);
-                        let a = g_ll[y] + g_tp[y] * p[y];
-                        let s: f32 = g_pred.iter().zip(&p).map(|(g, pc)| g * pc).sum();
-                        for (c, &pc) in p.iter().enumerate() {
-                            let g = pc * (g_pred[c] - s - a) + if c == y { a } else { 0.0 };
-                            for &(iz, wz) in &self.up.taps(2)[fz] {
-                                line_grad[c * cz + iz] += wz * g;
-                            }
-                        }
-                    }
-                    if !any {
+                    let labels = self.line_labels(b, fx, fy);
+                    if !line.compute(&self.up, logits, b, fx, fy, labels) {
                         continue;
                     }
+                    s.fill(0.0);
+                    for (&g, p) in g_pred.iter().zip(line.p.chunks(fzs)) {
+                        for (s, &p) in s.iter_mut().zip(p) {
+                            *s += g * p;
+                        }
+                    }
+                    for (fz, &label) in labels.iter().enumerate() {
+                        a[fz] = if label == IGNORE_LABEL {
+                            0.0
+                        } else {
+                            let y = usize::from(label);
+                            g_ll[y] + g_tp[y] * line.p[y * fzs + fz]
+                        };
+                    }
+                    // The voxels' logit gradients, in place of their probabilities.
+                    for (&g, p) in g_pred.iter().zip(line.p.chunks_mut(fzs)) {
+                        for (((p, &s), &a), &v) in p.iter_mut().zip(&s).zip(&a).zip(&line.valid) {
+                            *p *= v * (g - s - a);
+                        }
+                    }
+                    for (fz, &label) in labels.iter().enumerate() {
+                        if label != IGNORE_LABEL {
+                            line.p[usize::from(label) * fzs + fz] += a[fz];
+                        }
+                    }
+                    line_grad.fill(0.0);
+                    self.up.z_line_adjoint(&line.p, &mut line_grad);
                     for &(iy, wy) in &self.up.taps(1)[fy] {
                         for c in 0..classes {
                             let dst = &mut out[(c * cy + iy) * cz..][..cz];
@@ -288,6 +282,89 @@ impl LabelGrid {
             }
         }
         grad_logits
+    }
+}
+
+/// One evaluation-grid line's softmax, class-major (`p[c * Z + fz]`), with the scratch that computes it.
+struct LineSoftmax {
+    /// The line interpolated in x and y, `[C, Zc]`.
+    xy: Vec<f32>,
+    /// The upsampled logits, then their softmax over the classes.
+    p: Vec<f32>,
+    /// Per voxel: the largest logit.
+    max: Vec<f32>,
+    /// Per voxel: `Σ_c exp(z_c − max)`.
+    sum: Vec<f32>,
+    /// Per voxel: `ln p_y` of its label `y` (0 where ignored).
+    log_p_label: Vec<f32>,
+    /// Per voxel: 1 where its label is valid, 0 where ignored.
+    valid: Vec<f32>,
+}
+
+impl LineSoftmax {
+    fn new(up: &LineUpsampler) -> Self {
+        let [_, classes, _, _, cz] = up.coarse;
+        let fzs = up.fine[2];
+        Self {
+            xy: vec![0.0; classes * cz],
+            p: vec![0.0; classes * fzs],
+            max: vec![0.0; fzs],
+            sum: vec![0.0; fzs],
+            log_p_label: vec![0.0; fzs],
+            valid: vec![0.0; fzs],
+        }
+    }
+
+    /// The softmax of line `(b, fx, fy, ·)` of the upsampled `logits`, unless none of its `labels` is valid
+    /// (returns false). Each class runs along the line, so that the per-voxel loops vectorise.
+    fn compute(
+        &mut self,
+        up: &LineUpsampler,
+        logits: &[f32],
+        b: usize,
+        fx: usize,
+        fy: usize,
+        labels: &[u8],
+    ) -> bool {
+        if labels.iter().all(|&l| l == IGNORE_LABEL) {
+            return false;
+        }
+        let fzs = labels.len();
+        up.xy_line(logits, b, fx, fy, &mut self.xy);
+        up.z_line(&self.xy, &mut self.p);
+        self.max.fill(f32::NEG_INFINITY);
+        for class in self.p.chunks(fzs) {
+            for (m, &z) in self.max.iter_mut().zip(class) {
+                *m = m.max(z);
+            }
+        }
+        for (fz, &label) in labels.iter().enumerate() {
+            let valid = label != IGNORE_LABEL;
+            self.valid[fz] = f32::from(u8::from(valid));
+            self.log_p_label[fz] = if valid {
+                self.p[usize::from(label) * fzs + fz] - self.max[fz]
+            } else {
+                0.0
+            };
+        }
+        self.sum.fill(0.0);
+        for class in self.p.chunks_mut(fzs) {
+            for ((z, &m), s) in class.iter_mut().zip(&self.max).zip(&mut self.sum) {
+                *z = (*z - m).exp();
+                *s += *z;
+            }
+        }
+        for class in self.p.chunks_mut(fzs) {
+            for (p, &s) in class.iter_mut().zip(&self.sum) {
+                *p /= s;
+            }
+        }
+        for ((l, &s), &label) in self.log_p_label.iter_mut().zip(&self.sum).zip(labels) {
+            if label != IGNORE_LABEL {
+                *l -= s.ln();
+            }
+        }
+        true
     }
 }
 

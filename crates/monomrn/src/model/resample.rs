@@ -140,14 +140,30 @@ impl LineUpsampler {
         }
     }
 
-    /// The values of upsampled voxel `fz` of an [`Self::xy_line`], one per class, into `out`.
-    pub fn voxel(&self, line: &[f32], fz: usize, out: &mut [f32]) {
-        let cz = self.coarse[4];
-        for (c, o) in out.iter_mut().enumerate() {
-            *o = self.taps[2][fz]
-                .iter()
-                .map(|&(iz, w)| w * line[c * cz + iz])
-                .sum();
+    /// An [`Self::xy_line`] interpolated in z too: the upsampled line of every class, `fine[c * Z + fz]` with
+    /// `Z` the upsampled length. Class-major, so that per-voxel work over the classes runs along z.
+    pub fn z_line(&self, line: &[f32], fine: &mut [f32]) {
+        let [_, classes, _, _, cz] = self.coarse;
+        let fzs = self.fine[2];
+        for c in 0..classes {
+            let src = &line[c * cz..][..cz];
+            for (o, taps) in fine[c * fzs..][..fzs].iter_mut().zip(&self.taps[2]) {
+                *o = taps.iter().map(|&(iz, w)| w * src[iz]).sum();
+            }
+        }
+    }
+
+    /// The adjoint of [`Self::z_line`]: adds the gradient of `fine` to that of `line`.
+    pub fn z_line_adjoint(&self, fine: &[f32], line: &mut [f32]) {
+        let [_, classes, _, _, cz] = self.coarse;
+        let fzs = self.fine[2];
+        for c in 0..classes {
+            let dst = &mut line[c * cz..][..cz];
+            for (&g, taps) in fine[c * fzs..][..fzs].iter().zip(&self.taps[2]) {
+                for &(iz, w) in taps {
+                    dst[iz] += w * g;
+                }
+            }
         }
     }
 
@@ -164,18 +180,21 @@ impl LineUpsampler {
             .for_each(|(slab, out)| {
                 let (b, fx) = (slab / fxs, slab % fxs);
                 let mut line = vec![0.0f32; classes * cz];
-                let mut v = vec![0.0f32; classes];
+                let mut fine = vec![0.0f32; classes * fzs];
+                let mut best = vec![0.0f32; fzs];
                 for (fy, row) in out.chunks_mut(fzs).enumerate() {
                     self.xy_line(values, b, fx, fy, &mut line);
-                    for (fz, label) in row.iter_mut().enumerate() {
-                        self.voxel(&line, fz, &mut v);
-                        let mut best = 0;
-                        for c in 1..classes {
-                            if v[c] > v[best] {
-                                best = c;
+                    self.z_line(&line, &mut fine);
+                    best.copy_from_slice(&fine[..fzs]);
+                    row.fill(0);
+                    for c in 1..classes {
+                        let class = &fine[c * fzs..][..fzs];
+                        for ((label, top), &v) in row.iter_mut().zip(&mut best).zip(class) {
+                            if v > *top {
+                                *top = v;
+                                *label = c as u8;
                             }
                         }
-                        *label = best as u8;
                     }
                 }
             });

@@ -100,14 +100,8 @@ pub fn conv_backward_weight(
             |(a_buf, g_buf), &(k, lo, hi)| {
                 let (ins, outs) = rb.pairs(k);
                 let p = hi - lo;
-                a_buf.clear();
-                g_buf.clear();
-                for e in lo..hi {
-                    let i = ins[e] as usize;
-                    let o = outs[e] as usize;
-                    a_buf.extend_from_slice(&x[i * cin..(i + 1) * cin]);
-                    g_buf.extend_from_slice(&grad_out[o * cout..(o + 1) * cout]);
-                }
+                gather_rows(a_buf, x, cin, &ins[lo..hi]);
+                gather_rows(g_buf, grad_out, cout, &outs[lo..hi]);
                 let mut part = vec![0f32; cin * cout];
                 let mut ci0 = 0;
                 while ci0 < cin {
@@ -135,6 +129,33 @@ pub fn conv_backward_weight(
         dst.iter_mut().zip(part).for_each(|(d, s)| *d += s);
     }
     grad
+}
+
+/// `buf` = the rows `rows` of `src`, each `width` floats, one after the other.
+///
+/// The MS-GRU's rows are 8 to 64 floats, where a `memcpy` call per row cost more than the copy (4 % of a
+/// synth-tiny training step): at those widths the copy has a fixed length and is inlined.
+fn gather_rows(buf: &mut Vec<f32>, src: &[f32], width: usize, rows: &[u32]) {
+    fn copy<const W: usize>(buf: &mut [f32], src: &[f32], rows: &[u32]) {
+        for (dst, &i) in buf.chunks_exact_mut(W).zip(rows) {
+            let i = i as usize;
+            dst.copy_from_slice(&src[i * W..(i + 1) * W]);
+        }
+    }
+    buf.clear();
+    buf.resize(rows.len() * width, 0.0);
+    match width {
+        8 => copy::<8>(buf, src, rows),
+        16 => copy::<16>(buf, src, rows),
+        32 => copy::<32>(buf, src, rows),
+        64 => copy::<64>(buf, src, rows),
+        _ => {
+            for (dst, &i) in buf.chunks_exact_mut(width.max(1)).zip(rows) {
+                let i = i as usize;
+                dst.copy_from_slice(&src[i * width..(i + 1) * width]);
+            }
+        }
+    }
 }
 
 /// Gradient with respect to the bias: the column sums of `grad_out`.
@@ -309,7 +330,8 @@ mod tests {
     /// `x` and in `w` without bias), and the bias gradient is the column sum of `g`.
     #[test]
     fn backward_kernels_are_adjoints_of_the_forward() {
-        for (k, cin, cout) in [(1, 3, 5), (3, 6, 17), (5, 2, 3)] {
+        // 8 to 64 channels take the weight gradient's fixed-width row copies, the others the general one.
+        for (k, cin, cout) in [(1, 3, 5), (3, 6, 17), (5, 2, 3), (3, 8, 16), (1, 32, 64)] {
             for (n, &occ) in OCCUPANCIES.iter().enumerate() {
                 let set = random_set(100 + n as u64, 1, [5, 6, 4], occ, IndexKind::Auto);
                 for rb in rulebooks(&set, k) {
