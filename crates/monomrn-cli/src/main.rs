@@ -110,14 +110,17 @@ fn main() -> ExitCode {
 /// model's large activations (a 192-channel feature of the 60x36x60 grid is 100 MB) comes back as fresh pages
 /// that the kernel faults in and zeroes, on every pass. Served from the heap and kept there when freed, they
 /// are reused: `bench model` on nyu.toml took 3.8 M page faults and 10 s of system time with the default, 0.27 M
-/// and 1.4 s this way, for a peak RSS about 8 % higher (949 against 882 MB). Other threads' arenas still map
-/// blocks larger than their heaps, as glibc does when `mmap` is off.
+/// and 1.4 s this way, for a peak RSS about 8 % higher (949 against 882 MB). Every thread allocates from the
+/// main heap: the commands run on a pool worker ([`on_a_pool_worker`]), and a thread's own arena is at most
+/// 64 MiB, beyond which glibc maps blocks again whatever `M_MMAP_MAX` says (2.6 M page faults on the same
+/// benchmark).
 fn keep_large_blocks_in_the_heap() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
-    // SAFETY: called in `main` before any allocation of a tensor; both are valid mallopt parameters.
+    // SAFETY: called in `main` before any allocation of a tensor; all three are valid mallopt parameters.
     unsafe {
         libc::mallopt(libc::M_MMAP_MAX, 0);
         libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX);
+        libc::mallopt(libc::M_ARENA_MAX, 1);
     }
 }
 
