@@ -123,7 +123,7 @@ impl LineUpsampler {
     }
 
     /// Upsampled line `(b, fx, fy, ·)` interpolated in x and y only, every class: `line[c * Zc + iz]` (the z
-    /// interpolation is [`Self::voxel`]'s).
+    /// interpolation is [`Self::z_line`]'s).
     pub fn xy_line(&self, values: &[f32], b: usize, fx: usize, fy: usize, line: &mut [f32]) {
         let [_, classes, cx, cy, cz] = self.coarse;
         line.fill(0.0);
