@@ -313,7 +313,10 @@ pub fn targets(vol: &NyuVolume) -> Result<(Vec<u8>, Vec<u8>), NyuError> {
         })
         .collect();
     if unmapped {
-        let index = mapped.iter().position(|&c| c == UNMAPPED).unwrap_or(0);
+        let index = mapped
+            .iter()
+            .position(|&c| c == UNMAPPED)
+            .expect("the flag is set only by an unmapped voxel");
         return Err(NyuError::BadLabel {
             path: PathBuf::new(),
             index,
