@@ -12,23 +12,21 @@ use crate::geometry::Shape;
 use crate::material::{Material, Pattern};
 use crate::scene::SceneBuilder;
 
-/// Everything on one side of the road, from the road edge `edge_y` outward (`side` = +1 left, -1 right).
-pub(super) fn roadside(
-    b: &mut SceneBuilder,
-    rng: &mut ChaCha8Rng,
+/// One side of the street: the pieces along x it spans (two when a cross street cuts it), the direction it
+/// grows in and the ground height.
+struct Side {
+    /// Pieces along x, split by the cross street if any.
+    pieces: Vec<(f32, f32)>,
+    /// +1 left of the road, -1 right.
     side: f32,
-    edge_y: f32,
+    /// Ground height, metres.
     ground: f32,
-    cross: Option<(f32, f32)>,
-) {
-    let (x0, x1) = STREET_X_M;
-    // Pieces along x, split by the cross street if any.
-    let pieces: Vec<(f32, f32)> = match cross {
-        Some((cx, cw)) => vec![(x0, cx - cw / 2.0), (cx + cw / 2.0, x1)],
-        None => vec![(x0, x1)],
-    };
-    let band = |b: &mut SceneBuilder, y_a: f32, y_b: f32, top: f32, label: u16, m: Material| {
-        for &(xa, xb) in &pieces {
+}
+
+impl Side {
+    /// A ground band from `y_a` to `y_b` (either order) up to `top`, over every piece.
+    fn band(&self, b: &mut SceneBuilder, y_a: f32, y_b: f32, top: f32, label: u16, m: Material) {
+        for &(xa, xb) in &self.pieces {
             let (ya, yb) = (y_a.min(y_b), y_a.max(y_b));
             let shape = Shape::Box {
                 center_m: Vec3::new(
@@ -45,48 +43,97 @@ pub(super) fn roadside(
             };
             b.solid(shape, label, m);
         }
+    }
+
+    /// True when `x` lies at least `margin` metres inside a piece.
+    fn inside(&self, x: f32, margin: f32) -> bool {
+        self.pieces
+            .iter()
+            .any(|&(a, bb)| x > a + margin && x < bb - margin)
+    }
+}
+
+/// Everything on one side of the road, from the road edge `edge_y` outward (`side` = +1 left, -1 right).
+pub(super) fn roadside(
+    b: &mut SceneBuilder,
+    rng: &mut ChaCha8Rng,
+    side: f32,
+    edge_y: f32,
+    ground: f32,
+    cross: Option<(f32, f32)>,
+) {
+    let (x0, x1) = STREET_X_M;
+    let pieces = match cross {
+        Some((cx, cw)) => vec![(x0, cx - cw / 2.0), (cx + cw / 2.0, x1)],
+        None => vec![(x0, x1)],
+    };
+    let s = Side {
+        pieces,
+        side,
+        ground,
     };
     let mut y = edge_y;
-    let mut parked = Strip::default();
     if rng.random_bool(0.45) {
-        let w = uni(rng, 2.2, 2.7);
-        let m = mat(
-            rng,
-            Pattern::Road { lane_width_m: 0.0 },
-            &[[0.2, 0.2, 0.21], [0.25, 0.23, 0.22]],
-            Vec3::splat(0.8),
-        );
-        band(b, y, y + side * w, ground, raw::PARKING, m);
-        for _ in 0..rng.random_range(1..7) {
-            let x = uni(rng, 3.0, 60.0);
-            let moto = rng.random_bool(0.15);
-            let len = if moto { 2.2 } else { 5.2 };
-            if pieces
-                .iter()
-                .all(|&(a, bb)| x - len / 2.0 > a && x + len / 2.0 < bb)
-                && parked.take(x - len / 2.0, x + len / 2.0)
-            {
-                let c = Vec3::new(x, y + side * w / 2.0, ground);
-                if moto {
-                    let mut g = Group {
-                        builder: b,
-                        origin_m: c,
-                        yaw_rad: uni(rng, -0.3, 0.3),
-                    };
-                    two_wheeler(&mut g, rng, true, false, raw::MOTORCYCLE);
+        y = parking(b, rng, &s, y);
+    }
+    let walk_w = sidewalk(b, rng, &s, y);
+    y += side * walk_w;
+    // Beyond the sidewalk: buildings (with a strip of other-ground or terrain), or open land with vegetation.
+    if rng.random_bool(0.6) {
+        buildings(b, rng, &s, y);
+    } else {
+        open_land(b, rng, &s, y);
+    }
+}
+
+/// A parking lane from `y` with parked cars, other vehicles and motorcycles; returns its outer edge.
+fn parking(b: &mut SceneBuilder, rng: &mut ChaCha8Rng, s: &Side, y: f32) -> f32 {
+    let side = s.side;
+    let ground = s.ground;
+    let mut parked = Strip::default();
+    let w = uni(rng, 2.2, 2.7);
+    let m = mat(
+        rng,
+        Pattern::Road { lane_width_m: 0.0 },
+        &[[0.2, 0.2, 0.21], [0.25, 0.23, 0.22]],
+        Vec3::splat(0.8),
+    );
+    s.band(b, y, y + side * w, ground, raw::PARKING, m);
+    for _ in 0..rng.random_range(1..7) {
+        let x = uni(rng, 3.0, 60.0);
+        let moto = rng.random_bool(0.15);
+        let len = if moto { 2.2 } else { 5.2 };
+        if s.pieces
+            .iter()
+            .all(|&(a, bb)| x - len / 2.0 > a && x + len / 2.0 < bb)
+            && parked.take(x - len / 2.0, x + len / 2.0)
+        {
+            let c = Vec3::new(x, y + side * w / 2.0, ground);
+            if moto {
+                let mut g = Group {
+                    builder: b,
+                    origin_m: c,
+                    yaw_rad: uni(rng, -0.3, 0.3),
+                };
+                two_wheeler(&mut g, rng, true, false, raw::MOTORCYCLE);
+            } else {
+                let label = if rng.random_bool(0.85) {
+                    raw::CAR
                 } else {
-                    let label = if rng.random_bool(0.85) {
-                        raw::CAR
-                    } else {
-                        raw::OTHER_VEHICLE
-                    };
-                    let yaw = uni(rng, -0.06, 0.06);
-                    vehicle(b, rng, c, yaw, label);
-                }
+                    raw::OTHER_VEHICLE
+                };
+                let yaw = uni(rng, -0.06, 0.06);
+                vehicle(b, rng, c, yaw, label);
             }
         }
-        y += side * w;
     }
+    y + side * w
+}
+
+/// The raised sidewalk from `y`, with what stands on it (kerb furniture, then people and bicycles); returns
+/// its width.
+fn sidewalk(b: &mut SceneBuilder, rng: &mut ChaCha8Rng, s: &Side, y: f32) -> f32 {
+    let side = s.side;
     let walk_w = uni(rng, 1.8, 4.0);
     let tile_m = uni(rng, 0.3, 0.6);
     let paving = mat(
@@ -95,23 +142,36 @@ pub(super) fn roadside(
         &[[0.45, 0.45, 0.44], [0.55, 0.5, 0.45], [0.35, 0.35, 0.37]],
         Vec3::splat(0.25),
     );
-    band(
+    s.band(
         b,
         y,
         y + side * walk_w,
-        ground + KERB_M,
+        s.ground + KERB_M,
         raw::SIDEWALK,
         paving,
     );
-    let walk_z = ground + KERB_M;
+    let mut walk = Strip::default();
+    kerb_furniture(b, rng, s, y, walk_w, &mut walk);
+    pedestrians(b, rng, s, y, walk_w, &mut walk);
+    walk_w
+}
+
+/// Poles with signs, street lamps and trees at the kerb of the sidewalk that starts at `y`.
+fn kerb_furniture(
+    b: &mut SceneBuilder,
+    rng: &mut ChaCha8Rng,
+    s: &Side,
+    y: f32,
+    walk_w: f32,
+    walk: &mut Strip,
+) {
+    let side = s.side;
+    let walk_z = s.ground + KERB_M;
     let kerb_y = y + side * 0.4;
     let mid_walk = y + side * walk_w * 0.6;
-    let mut walk = Strip::default();
-    // Poles with signs, street lamps and trees at the kerb.
     let mut x = uni(rng, 2.0, 12.0);
     while x < 80.0 {
-        if pieces.iter().any(|&(a, bb)| x > a + 1.0 && x < bb - 1.0) && walk.take(x - 0.8, x + 0.8)
-        {
+        if s.inside(x, 1.0) && walk.take(x - 0.8, x + 0.8) {
             let metal = Material::new(
                 Pattern::Metal,
                 Vec3::splat(uni(rng, 0.3, 0.6)),
@@ -164,12 +224,22 @@ pub(super) fn roadside(
         }
         x += uni(rng, 6.0, 18.0);
     }
-    // Pedestrians and parked bicycles on the sidewalk.
+}
+
+/// Pedestrians and parked bicycles on the sidewalk that starts at `y`.
+fn pedestrians(
+    b: &mut SceneBuilder,
+    rng: &mut ChaCha8Rng,
+    s: &Side,
+    y: f32,
+    walk_w: f32,
+    walk: &mut Strip,
+) {
+    let side = s.side;
+    let walk_z = s.ground + KERB_M;
     for _ in 0..rng.random_range(0..6) {
         let x = uni(rng, 3.0, 50.0);
-        if !(pieces.iter().any(|&(a, bb)| x > a + 1.0 && x < bb - 1.0)
-            && walk.take(x - 0.6, x + 0.6))
-        {
+        if !(s.inside(x, 1.0) && walk.take(x - 0.6, x + 0.6)) {
             continue;
         }
         let p = Vec3::new(x, y + side * uni(rng, 0.8, walk_w - 0.5), walk_z);
@@ -190,134 +260,136 @@ pub(super) fn roadside(
             two_wheeler(&mut g, rng, false, false, raw::BICYCLE);
         }
     }
-    y += side * walk_w;
-    // Beyond the sidewalk: buildings (with a strip of other-ground or terrain), or open land with vegetation.
+}
+
+/// Buildings set back from `y`, in front of a strip of other-ground or terrain, with trees in their gaps.
+fn buildings(b: &mut SceneBuilder, rng: &mut ChaCha8Rng, s: &Side, y: f32) {
+    let (side, ground) = (s.side, s.ground);
     let far = y + side * 40.0;
-    if rng.random_bool(0.6) {
-        let set_back = uni(rng, 0.0, 4.0);
-        let (label, m) = if rng.random_bool(0.5) {
-            (
-                raw::OTHER_GROUND,
-                mat(
-                    rng,
-                    Pattern::Tiles { size_m: 0.8 },
-                    &[[0.5, 0.42, 0.38], [0.42, 0.42, 0.4]],
-                    Vec3::splat(0.3),
-                ),
-            )
-        } else {
-            (
-                raw::TERRAIN,
-                mat(
-                    rng,
-                    Pattern::Grass,
-                    &[[0.22, 0.3, 0.1], [0.35, 0.32, 0.15]],
-                    Vec3::new(0.3, 0.25, 0.12),
-                ),
-            )
-        };
-        band(b, y, far, ground + 0.02, label, m);
-        let face = y + side * set_back;
-        let mut x = STREET_X_M.0;
-        while x < STREET_X_M.1 {
-            let w = uni(rng, 8.0, 25.0);
-            let gap = if rng.random_bool(0.3) {
-                uni(rng, 2.0, 8.0)
-            } else {
-                0.0
-            };
-            let (xa, xb) = (x, x + w);
-            if pieces.iter().any(|&(a, bb)| xa >= a && xb <= bb) {
-                let depth = uni(rng, 8.0, 18.0);
-                let h = uni(rng, 5.0, 22.0);
-                let floor_m = uni(rng, 2.8, 3.4);
-                let facade = mat(
-                    rng,
-                    Pattern::Facade { floor_m },
-                    &[
-                        [0.7, 0.62, 0.5],
-                        [0.55, 0.3, 0.22],
-                        [0.8, 0.8, 0.75],
-                        [0.45, 0.45, 0.47],
-                        [0.75, 0.6, 0.35],
-                    ],
-                    Vec3::new(0.08, 0.1, 0.14),
-                );
-                let yaw = uni(rng, -0.03, 0.03);
-                let c = Vec3::new(
-                    0.5 * (xa + xb),
-                    face + side * depth / 2.0,
-                    ground + h / 2.0 - 0.2,
-                );
-                b.solid(
-                    Shape::Box {
-                        center_m: c,
-                        half_m: Vec3::new(w / 2.0, depth / 2.0, h / 2.0 + 0.2),
-                        yaw_rad: yaw,
-                    },
-                    raw::BUILDING,
-                    facade,
-                );
-            }
-            if gap > 0.0 && rng.random_bool(0.6) {
-                tree(b, rng, Vec3::new(xb + gap / 2.0, face + side * 2.0, ground));
-            }
-            x = xb + gap;
-        }
-    } else {
-        let grass = mat(
-            rng,
-            Pattern::Grass,
-            &[[0.22, 0.3, 0.1], [0.35, 0.32, 0.15], [0.28, 0.35, 0.12]],
-            Vec3::new(0.3, 0.25, 0.12),
-        );
-        band(b, y, far, ground + 0.05, raw::TERRAIN, grass);
-        if rng.random_bool(0.6) {
-            let slats = mat(
+    let set_back = uni(rng, 0.0, 4.0);
+    let (label, m) = if rng.random_bool(0.5) {
+        (
+            raw::OTHER_GROUND,
+            mat(
                 rng,
-                Pattern::Slats,
-                &[[0.5, 0.35, 0.2], [0.55, 0.55, 0.55], [0.2, 0.3, 0.2]],
-                Vec3::ZERO,
+                Pattern::Tiles { size_m: 0.8 },
+                &[[0.5, 0.42, 0.38], [0.42, 0.42, 0.4]],
+                Vec3::splat(0.3),
+            ),
+        )
+    } else {
+        (
+            raw::TERRAIN,
+            mat(
+                rng,
+                Pattern::Grass,
+                &[[0.22, 0.3, 0.1], [0.35, 0.32, 0.15]],
+                Vec3::new(0.3, 0.25, 0.12),
+            ),
+        )
+    };
+    s.band(b, y, far, ground + 0.02, label, m);
+    let face = y + side * set_back;
+    let mut x = STREET_X_M.0;
+    while x < STREET_X_M.1 {
+        let w = uni(rng, 8.0, 25.0);
+        let gap = if rng.random_bool(0.3) {
+            uni(rng, 2.0, 8.0)
+        } else {
+            0.0
+        };
+        let (xa, xb) = (x, x + w);
+        if s.pieces.iter().any(|&(a, bb)| xa >= a && xb <= bb) {
+            let depth = uni(rng, 8.0, 18.0);
+            let h = uni(rng, 5.0, 22.0);
+            let floor_m = uni(rng, 2.8, 3.4);
+            let facade = mat(
+                rng,
+                Pattern::Facade { floor_m },
+                &[
+                    [0.7, 0.62, 0.5],
+                    [0.55, 0.3, 0.22],
+                    [0.8, 0.8, 0.75],
+                    [0.45, 0.45, 0.47],
+                    [0.75, 0.6, 0.35],
+                ],
+                Vec3::new(0.08, 0.1, 0.14),
             );
-            let fy = y + side * uni(rng, 0.3, 1.5);
-            let fh = uni(rng, 0.9, 2.0);
-            for &(xa, xb) in &pieces {
-                let shape = Shape::Box {
-                    center_m: Vec3::new(0.5 * (xa + xb), fy, ground + fh / 2.0),
-                    half_m: Vec3::new(0.5 * (xb - xa), 0.04, fh / 2.0),
-                    yaw_rad: 0.0,
-                };
-                b.solid(shape, raw::FENCE, slats);
-            }
+            let yaw = uni(rng, -0.03, 0.03);
+            let c = Vec3::new(
+                0.5 * (xa + xb),
+                face + side * depth / 2.0,
+                ground + h / 2.0 - 0.2,
+            );
+            b.solid(
+                Shape::Box {
+                    center_m: c,
+                    half_m: Vec3::new(w / 2.0, depth / 2.0, h / 2.0 + 0.2),
+                    yaw_rad: yaw,
+                },
+                raw::BUILDING,
+                facade,
+            );
         }
-        let hedge_y = y + side * uni(rng, 2.0, 6.0);
-        let leaves = mat(
+        if gap > 0.0 && rng.random_bool(0.6) {
+            tree(b, rng, Vec3::new(xb + gap / 2.0, face + side * 2.0, ground));
+        }
+        x = xb + gap;
+    }
+}
+
+/// Open land from `y`: grass, sometimes a fence, then trees and bushes.
+fn open_land(b: &mut SceneBuilder, rng: &mut ChaCha8Rng, s: &Side, y: f32) {
+    let (side, ground) = (s.side, s.ground);
+    let far = y + side * 40.0;
+    let grass = mat(
+        rng,
+        Pattern::Grass,
+        &[[0.22, 0.3, 0.1], [0.35, 0.32, 0.15], [0.28, 0.35, 0.12]],
+        Vec3::new(0.3, 0.25, 0.12),
+    );
+    s.band(b, y, far, ground + 0.05, raw::TERRAIN, grass);
+    if rng.random_bool(0.6) {
+        let slats = mat(
             rng,
-            Pattern::Leaves,
-            &[[0.06, 0.2, 0.04], [0.1, 0.25, 0.06]],
-            Vec3::new(0.2, 0.4, 0.1),
+            Pattern::Slats,
+            &[[0.5, 0.35, 0.2], [0.55, 0.55, 0.55], [0.2, 0.3, 0.2]],
+            Vec3::ZERO,
         );
-        for _ in 0..rng.random_range(2..10) {
-            let x = uni(rng, -5.0, 100.0);
-            if rng.random_bool(0.5) {
-                let ty = hedge_y + side * uni(rng, 0.0, 15.0);
-                tree(b, rng, Vec3::new(x, ty, ground));
-            } else {
-                let r = Vec3::new(uni(rng, 1.0, 4.0), uni(rng, 0.6, 1.5), uni(rng, 0.6, 1.5));
-                b.solid(
-                    Shape::Ellipsoid {
-                        center_m: Vec3::new(
-                            x,
-                            hedge_y + side * uni(rng, 0.0, 8.0),
-                            ground + r.z * 0.7,
-                        ),
-                        radii_m: r,
-                        yaw_rad: uni(rng, -0.3, 0.3),
-                    },
-                    raw::VEGETATION,
-                    leaves,
-                );
-            }
+        let fy = y + side * uni(rng, 0.3, 1.5);
+        let fh = uni(rng, 0.9, 2.0);
+        for &(xa, xb) in &s.pieces {
+            let shape = Shape::Box {
+                center_m: Vec3::new(0.5 * (xa + xb), fy, ground + fh / 2.0),
+                half_m: Vec3::new(0.5 * (xb - xa), 0.04, fh / 2.0),
+                yaw_rad: 0.0,
+            };
+            b.solid(shape, raw::FENCE, slats);
+        }
+    }
+    let hedge_y = y + side * uni(rng, 2.0, 6.0);
+    let leaves = mat(
+        rng,
+        Pattern::Leaves,
+        &[[0.06, 0.2, 0.04], [0.1, 0.25, 0.06]],
+        Vec3::new(0.2, 0.4, 0.1),
+    );
+    for _ in 0..rng.random_range(2..10) {
+        let x = uni(rng, -5.0, 100.0);
+        if rng.random_bool(0.5) {
+            let ty = hedge_y + side * uni(rng, 0.0, 15.0);
+            tree(b, rng, Vec3::new(x, ty, ground));
+        } else {
+            let r = Vec3::new(uni(rng, 1.0, 4.0), uni(rng, 0.6, 1.5), uni(rng, 0.6, 1.5));
+            b.solid(
+                Shape::Ellipsoid {
+                    center_m: Vec3::new(x, hedge_y + side * uni(rng, 0.0, 8.0), ground + r.z * 0.7),
+                    radii_m: r,
+                    yaw_rad: uni(rng, -0.3, 0.3),
+                },
+                raw::VEGETATION,
+                leaves,
+            );
         }
     }
 }
