@@ -8,6 +8,10 @@
 //! Ids: `conv3d/<kernel>/c16/30x18x30/b2/<path>`, `conv3d/3x3x3s2/c16/30x18x30/b2/<path>`,
 //! `conv_transpose3d/4x4x4s2/c16/15x9x15/b2/<path>`, `conv2d/3x3/c<C>/<H>x<W>/b1/<path>`,
 //! `nyu/<layer>/<path>[-backward]`; inputs are drawn outside the timed loop.
+#![allow(
+    clippy::disallowed_methods,
+    reason = "the benchmark times Burn's own convolutions beside the router's"
+)]
 
 use std::hint::black_box;
 

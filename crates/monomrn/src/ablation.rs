@@ -21,8 +21,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::MonoMrnConfig;
 use crate::data::{Split, SscDataset};
-use crate::mask_stats::MaskReport;
-use crate::model::stats::{model_stats, trainable_params};
+use crate::mask_report::MaskReport;
+use crate::model::cost::{model_cost, trainable_params};
 use crate::train::{
     Checkpoint, InitialMask, LATEST_CHECKPOINT, NoEvents, RunInfo, TrainError, TrainEvents,
     TrainOptions, evaluate, evaluate_with, load_model, train,
@@ -504,7 +504,7 @@ pub fn run_variant(
         None
     };
 
-    let stats = model_stats(&model, None).map_err(|source| AblationError::Stats {
+    let stats = model_cost(&model, None).map_err(|source| AblationError::Stats {
         id: variant.id,
         source,
     })?;
@@ -724,7 +724,7 @@ mod tests {
         }
     }
 
-    /// The brief's ablation switches are all exercised: projection (3), GRU, convolution, weights, iterations,
+    /// The paper's ablation switches (Tables 3-6) are all exercised: projection (3), GRU, convolution, weights, iterations,
     /// mask updating, initialisation and loss.
     #[test]
     fn the_study_covers_every_switch_of_the_paper() {
@@ -780,7 +780,7 @@ mod tests {
             gru_params: 1000,
             gru_macs: 2_500_000_000,
             mask: MaskReport {
-                m0: crate::mask_stats::MaskQuality {
+                m0: crate::mask_report::MaskQuality {
                     coverage: 0.4,
                     precision: Some(0.6),
                     recall: Some(0.9),

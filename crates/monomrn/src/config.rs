@@ -6,6 +6,11 @@
 //! [`ProjectionKind`] (Table 4), [`GruKind`], [`ConvKind`], [`WeightSharing`] and `mrn.iterations` (Table 5),
 //! `mask.{update, init, loss}` (appendix Table 7; the printed table has its With/W/O labels swapped, the text is
 //! followed). The `[train]` section is read by [`crate::train`].
+//!
+//! Names: [`MonoMrnConfig`] is the whole file; each `[table]` of it is a `*Section` ([`EncoderSection`],
+//! [`MrnSection`], ...), serde data that the model's builders read; what a built module keeps of them is its `*Settings`
+//! ([`ModelSettings`], [`crate::model::mrn::MrnSettings`]). The `*Config` types of [`crate::model`] are Burn
+//! module builders (`XConfig::init(device)`), as in Burn itself.
 
 use std::path::{Path, PathBuf};
 
@@ -91,49 +96,49 @@ pub enum ConfigError {
 #[serde(deny_unknown_fields)]
 pub struct MonoMrnConfig {
     /// Dataset, classes and image size.
-    pub dataset: DatasetConfig,
+    pub dataset: DatasetSection,
     /// The model grid (resolution the 3D network runs at) and the evaluation upsampling.
-    pub grid: GridConfig,
+    pub grid: GridSection,
     /// 2D image encoder and decoder.
-    pub encoder: EncoderConfig,
+    pub encoder: EncoderSection,
     /// Where the depth used by the projections comes from.
-    pub depth: DepthConfig,
+    pub depth: DepthSection,
     /// 2D -> 3D projections.
-    pub projection: ProjectionConfig,
+    pub projection: ProjectionSection,
     /// The coarse MSSC 3D network (appendix A).
-    pub coarse: CoarseConfig,
+    pub coarse: CoarseSection,
     /// The Masked Recurrent Network (MS-GRU).
-    pub mrn: MrnConfig,
+    pub mrn: MrnSection,
     /// Mask initialisation, updating and loss.
-    pub mask: MaskConfig,
+    pub mask: MaskSection,
     /// Training hyper-parameters (consumed by [`crate::train`]).
-    pub train: TrainConfig,
+    pub train: TrainSection,
 }
 
 /// What a built model reads of its config: every section but `[train]`. A [`crate::model::MonoMrn`] keeps
 /// this, not the whole [`MonoMrnConfig`], so that the optimiser's settings do not travel inside the network;
 /// the checkpoint stores the whole config beside it.
 #[derive(Debug, Clone, PartialEq)]
-pub struct ModelConfig {
+pub struct ModelSettings {
     /// As [`MonoMrnConfig::dataset`].
-    pub dataset: DatasetConfig,
+    pub dataset: DatasetSection,
     /// As [`MonoMrnConfig::grid`].
-    pub grid: GridConfig,
+    pub grid: GridSection,
     /// As [`MonoMrnConfig::encoder`].
-    pub encoder: EncoderConfig,
+    pub encoder: EncoderSection,
     /// As [`MonoMrnConfig::depth`].
-    pub depth: DepthConfig,
+    pub depth: DepthSection,
     /// As [`MonoMrnConfig::projection`].
-    pub projection: ProjectionConfig,
+    pub projection: ProjectionSection,
     /// As [`MonoMrnConfig::coarse`].
-    pub coarse: CoarseConfig,
+    pub coarse: CoarseSection,
     /// As [`MonoMrnConfig::mrn`].
-    pub mrn: MrnConfig,
+    pub mrn: MrnSection,
     /// As [`MonoMrnConfig::mask`].
-    pub mask: MaskConfig,
+    pub mask: MaskSection,
 }
 
-impl From<&MonoMrnConfig> for ModelConfig {
+impl From<&MonoMrnConfig> for ModelSettings {
     fn from(c: &MonoMrnConfig) -> Self {
         Self {
             dataset: c.dataset.clone(),
@@ -180,7 +185,7 @@ impl std::fmt::Display for DatasetKind {
 /// `[dataset]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct DatasetConfig {
+pub struct DatasetSection {
     /// Dataset convention.
     pub kind: DatasetKind,
     /// Number of classes including empty (NYU 12, KITTI 20).
@@ -192,7 +197,7 @@ pub struct DatasetConfig {
 /// `[grid]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct GridConfig {
+pub struct GridSection {
     /// Model-grid voxels per tensor axis (NYU [60, 36, 60]; KITTI [128, 128, 16]).
     pub dims: [usize; 3],
     /// Model-grid voxel edge in metres (NYU 0.08; KITTI 0.4).
@@ -203,7 +208,7 @@ pub struct GridConfig {
     pub eval_upsample: usize,
 }
 
-impl GridConfig {
+impl GridSection {
     /// The evaluation grid: the labels' voxels per axis.
     pub fn eval_dims(&self) -> [usize; 3] {
         self.dims.map(|d| d * self.eval_upsample)
@@ -223,7 +228,7 @@ pub enum BlockKind {
 /// `[encoder]`: a torchvision-shaped ResNet plus a light FPN decoder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct EncoderConfig {
+pub struct EncoderSection {
     /// Block type (ResNet-50: bottleneck).
     pub block: BlockKind,
     /// Blocks per stage (ResNet-50: [3, 4, 6, 3]; ResNet-18: [2, 2, 2, 2]).
@@ -258,7 +263,7 @@ pub enum DepthSource {
 /// `[depth]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct DepthConfig {
+pub struct DepthSection {
     /// Where the depth comes from.
     pub source: DepthSource,
     /// RMS error of the depth source in metres: the delta of the distance attention (NYU with AdaBins:
@@ -283,7 +288,7 @@ pub enum ProjectionKind {
 /// `[projection]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ProjectionConfig {
+pub struct ProjectionSection {
     /// Projection feeding the MRN (the coarse stage always uses the surface projection, paper Sec. 3.2).
     pub mrn: ProjectionKind,
     /// Distance attention weight of the voxels in front of the observed surface (Eq. 3's third case).
@@ -306,7 +311,7 @@ pub enum DapFront {
 /// `[coarse]`: the 3D network of appendix A.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct CoarseConfig {
+pub struct CoarseSection {
     /// Channels at full grid resolution, after the first stride-2 stage, and after the second:
     /// `[c1, c2, c3]`.
     pub channels: [usize; 3],
@@ -361,7 +366,7 @@ pub enum GrowRule {
 /// `[mrn]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct MrnConfig {
+pub struct MrnSection {
     /// Recurrent iterations (paper: 2; 0 = coarse baseline only).
     pub iterations: usize,
     /// Hidden channels of h (paper-size: 64).
@@ -455,7 +460,7 @@ impl TopK {
 /// `[mask]` (paper Sec. 3.3.3 and appendix C).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct MaskConfig {
+pub struct MaskSection {
     /// Mask initialisation m0 = [1 - P(y0 = 0) >= threshold]. Off: m0 comes from the mask updater alone
     /// (its argmax on y0), the paper's "only used the mask updating module".
     pub init: bool,
@@ -515,7 +520,7 @@ pub enum SequenceWeighting {
 /// `[train]`: hyper-parameters for [`crate::train`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct TrainConfig {
+pub struct TrainSection {
     /// Optimizer.
     pub optimizer: OptimizerKind,
     /// Initial learning rate (paper: 0.1).

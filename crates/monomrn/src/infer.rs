@@ -34,11 +34,11 @@ use ssc_core::grid::VoxelGrid;
 use crate::config::{DatasetKind, DepthSource, MonoMrnConfig};
 use crate::data::normalize_chw;
 use crate::loss::GridOccupancy;
-use crate::mask_stats::{MaskReport, MaskStats, host_masks};
+use crate::mask_report::{MaskReport, MaskTally, host_masks};
 use crate::model::geometry::standard_geometry;
-use crate::model::ms_gru::GruStepStats;
+use crate::model::ms_gru::GruStepCost;
 use crate::model::{
-    BatchError, GeometryError, LogitGrid, MonoMrn, SceneBatch, SceneGeometry, model_grid,
+    BatchError, ForwardOptions, GeometryError, MonoMrn, SceneBatch, SceneGeometry, model_grid,
 };
 mod fit;
 mod scene;
@@ -419,15 +419,15 @@ pub struct Prediction {
     /// The masks `m0..mN` on the model grid (storage order).
     pub masks: Vec<Vec<bool>>,
     /// What each MS-GRU step ran (active voxels, MACs).
-    pub gru_steps: Vec<GruStepStats>,
+    pub gru_steps: Vec<GruStepCost>,
     /// Stage timings.
     pub timings: StageTimings,
 }
 
 impl Prediction {
-    /// The masks' statistics, against the ground-truth occupancy when known ([`crate::mask_stats`]).
+    /// The masks' statistics, against the ground-truth occupancy when known ([`crate::mask_report`]).
     pub fn mask_report(&self, truth: Option<&GridOccupancy>) -> MaskReport {
-        let mut stats = MaskStats::new();
+        let mut stats = MaskTally::new();
         stats.add_host(1, &self.masks, &self.gru_steps, truth);
         stats.report()
     }
@@ -459,7 +459,8 @@ pub fn run_inference(
     model.check_batch(&batch)?;
     let upload_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let (out, stats) = model.forward_at(&batch, None, LogitGrid::Model);
+    let out = model.forward(&batch, ForwardOptions::model_grid());
+    let stats = out.gru_steps.clone();
     let forward_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
     let upsample = model.config().grid.eval_upsample;

@@ -6,22 +6,24 @@
 //!
 //! Labels are prepared once per batch on the host ([`SscTarget`]): the checked labels and the per-class voxel
 //! counts. The CE and the scene-class affinity losses are functions of three per-class sums of each prediction
-//! ([`ClassStats`]), which a fused op computes on the evaluation grid from the model-grid logits. The counts
+//! ([`ClassSums`]), which a fused op computes on the evaluation grid from the model-grid logits. The counts
 //! are constants of the loss (they carry no gradient), so the guards of the reference code ("only classes
 //! present in the batch") are decided on the host.
 
 mod affinity;
 mod ce;
-mod class_stats;
+mod class_sums;
+mod depth;
 mod frustum;
 mod sequence;
 mod target;
 #[cfg(test)]
 mod testutil;
 
-pub use affinity::{geo_scal_from_stats, geo_scal_loss, sem_scal_from_stats, sem_scal_loss};
-pub use ce::{ce_from_stats, ce_ssc_loss};
-pub use class_stats::ClassStats;
+pub use affinity::{geo_scal_from_sums, geo_scal_loss, sem_scal_from_sums, sem_scal_loss};
+pub use ce::{ce_from_sums, ce_ssc_loss};
+pub use class_sums::ClassSums;
+pub use depth::{SILOG_ALPHA, SILOG_LAMBDA, depth_loss, predicted_depth_loss};
 pub use frustum::{FrustumSample, FrustumTarget, frustum_proportion_loss};
 pub use sequence::{
     MaskTarget, SequenceLossConfig, SequenceLosses, mask_wbce_loss, monomrn_loss, sequence_ce_loss,

@@ -18,7 +18,7 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::loss::GridOccupancy;
-use crate::model::ms_gru::GruStepStats;
+use crate::model::ms_gru::GruStepCost;
 
 /// Confusion counts of masks against occupancy, summed over samples.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -156,15 +156,15 @@ pub fn host_masks(masks: &[Tensor<5, Bool>]) -> Vec<Vec<bool>> {
 
 /// Accumulates [`MaskReport`]s over batches.
 #[derive(Debug, Clone, Default)]
-pub struct MaskStats {
+pub struct MaskTally {
     samples: u64,
     /// Index t: counts of `m_t`.
     masks: Vec<MaskCounts>,
     /// Index t: step t's operation counts summed over samples.
-    steps: Vec<GruStepStats>,
+    steps: Vec<GruStepCost>,
 }
 
-impl MaskStats {
+impl MaskTally {
     /// An empty accumulator.
     pub fn new() -> Self {
         Self::default()
@@ -179,7 +179,7 @@ impl MaskStats {
     pub fn add_batch(
         &mut self,
         masks: &[Tensor<5, Bool>],
-        gru: &[GruStepStats],
+        gru: &[GruStepCost],
         truth: Option<&GridOccupancy>,
     ) {
         let Some(first) = masks.first() else {
@@ -196,12 +196,12 @@ impl MaskStats {
         &mut self,
         batch: usize,
         masks: &[Vec<bool>],
-        gru: &[GruStepStats],
+        gru: &[GruStepCost],
         truth: Option<&GridOccupancy>,
     ) {
         if self.masks.is_empty() {
             self.masks = vec![MaskCounts::default(); masks.len()];
-            self.steps = vec![GruStepStats::default(); gru.len()];
+            self.steps = vec![GruStepCost::default(); gru.len()];
         }
         assert_eq!(self.masks.len(), masks.len(), "masks per batch");
         assert_eq!(self.steps.len(), gru.len(), "GRU steps per batch");
@@ -301,14 +301,14 @@ mod tests {
     #[test]
     fn split_pools_counts_and_averages_steps() {
         let (mask, truth) = hand_made();
-        let step = |active, macs| GruStepStats {
+        let step = |active, macs| GruStepCost {
             active,
             candidate_outputs: 2 * active,
             macs,
             dense_macs: 1000,
-            ..GruStepStats::default()
+            ..GruStepCost::default()
         };
-        let mut stats = MaskStats::new();
+        let mut stats = MaskTally::new();
         stats.add_host(1, &[mask.clone(), mask], &[step(4, 100)], Some(&truth));
         stats.add_host(
             1,
@@ -359,7 +359,7 @@ mod tests {
         let device = Device::flex();
         let (mask, truth) = hand_made();
         let m = Tensor::<5, Bool>::from_data(TensorData::new(mask, [1, 1, 1, 2, 3]), &device);
-        let mut stats = MaskStats::new();
+        let mut stats = MaskTally::new();
         stats.add_batch(&[m], &[], Some(&truth));
         assert_eq!(stats.report().m0.iou, Some(0.5));
         assert!(stats.report().steps.is_empty());

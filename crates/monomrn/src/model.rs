@@ -4,12 +4,16 @@
 //! [`depth`] (depth head and its loss), [`projection`] (surface / sight / distance attention, [3.2], [3.3.2]),
 //! [`aic`] (AIC module and 3D channel attention, appendix A), [`coarse`] (the coarse 3D network and MSSC head),
 //! [`ms_gru`] (dense and masked-sparse GRU, [3.3.1]), [`mask_updater`] ([3.3.3]), [`mrn`] (the Masked Recurrent
-//! Network that runs them, [3.3]), [`network`] (the whole model);
-//! [`io`] holds the batch and output types, [`geometry`] builds a sample's geometry with ssc-core's vox2pix.
+//! Network that runs them, [3.3]), [`coarse_stage`] (the coarse stage that runs the first five, [3.2]),
+//! [`network`] (the whole model: the coarse stage, then the MRN); [`io`] holds the batch and output types,
+//! [`geometry`] builds a sample's geometry with ssc-core's vox2pix, [`conv`] routes every convolution to its
+//! fastest path, [`cost`] counts parameters and MACs.
 
 pub mod aic;
 pub mod coarse;
+pub mod coarse_stage;
 pub mod conv;
+pub mod cost;
 pub mod depth;
 pub mod encoder;
 pub mod geometry;
@@ -20,11 +24,12 @@ pub mod ms_gru;
 pub mod network;
 pub mod projection;
 pub mod resample;
-pub mod stats;
 pub mod weights;
 
+pub use coarse_stage::{CoarseOutput, CoarseStage};
 pub use geometry::{GeometryError, model_grid};
 pub use io::{
     EMPTY_CHANNEL, LogitGrid, MonoMrnOutput, OCCUPIED_CHANNEL, SceneBatch, SceneGeometry,
 };
-pub use network::{BatchError, MonoMrn};
+pub use mrn::Mrn;
+pub use network::{BatchError, ForwardOptions, MonoMrn};

@@ -19,7 +19,7 @@ use ssc_core::labels::LabelSet;
 use crate::config::DatasetKind;
 use crate::data::{HostBatch, Sample, SscDataset};
 use crate::infer::{CameraPlacement, ImageFit, PlacementSource, SceneDescription};
-use crate::model::{LogitGrid, MonoMrn};
+use crate::model::{ForwardOptions, MonoMrn};
 use crate::train::{RunLock, TrainError, argmax_labels};
 
 /// Errors that stop a whole run (a bad frame does not: it is a [`FailedFrame`]).
@@ -159,7 +159,7 @@ pub fn predict(
                     first_sample: batch.names[0].clone(),
                     source,
                 })?;
-            let (output, _) = model.forward_at(&input, None, LogitGrid::Model);
+            let output = model.forward(&input, ForwardOptions::model_grid());
             let predicted = argmax_labels(output.final_logits().clone(), config.grid.eval_upsample);
             let per_frame = predicted.len() / cameras.len();
             for ((name, camera), frame_labels) in cameras.iter().zip(predicted.chunks(per_frame)) {
@@ -201,7 +201,7 @@ fn write_frame(
     camera: &crate::data::SampleCamera,
     predicted: &[u8],
     label_set: &LabelSet,
-    config: &crate::config::ModelConfig,
+    config: &crate::config::ModelSettings,
 ) -> Result<(), String> {
     let placement = CameraPlacement {
         cam_from_world: camera.cam_from_world,

@@ -8,14 +8,18 @@
 //! `--resume` continues exactly: same LR schedule position, optimizer state, sample order and augmentation
 //! streams, device RNG, step counter. Reports go through [`TrainEvents`]; the library never prints.
 
+mod budget;
 mod checkpoint;
 mod evaluate;
 mod events;
 mod lock;
+mod metrics_log;
 mod plot;
+mod run_files;
 mod schedule;
 mod trainer;
 
+pub use budget::TimeBudget;
 pub use checkpoint::{
     CHECKPOINT_MAGIC, CHECKPOINT_VERSION, Checkpoint, CheckpointError, CheckpointHeader,
     load_checkpoint, load_checkpoint_bytes, load_model, resolve_checkpoint,
@@ -24,14 +28,14 @@ pub use evaluate::{InitialMask, argmax_labels, class_names, evaluate, evaluate_w
 pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, TrainEvents};
 pub use lock::{LOCK_FILE, RunLock};
 pub use plot::write_plot;
-pub use schedule::PolyLr;
-pub use trainer::{
-    BEST_CHECKPOINT, BURN_VERSION, EpochEnd, LATEST_CHECKPOINT, METRICS_LOG, PLOT_FILE, RUN_CONFIG,
-    RUN_FILES, RUN_INFO, RunInfo, TimeBudget, TrainOptions, TrainSummary, Trainer,
-    parameter_values, train,
+pub use run_files::{
+    BEST_CHECKPOINT, BURN_VERSION, LATEST_CHECKPOINT, METRICS_LOG, PLOT_FILE, RUN_CONFIG,
+    RUN_FILES, RUN_INFO, RunInfo,
 };
+pub use schedule::PolyLr;
+pub use trainer::{EpochEnd, TrainOptions, TrainSummary, Trainer, parameter_values, train};
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Errors of training and evaluation.
 #[derive(Debug, thiserror::Error)]
@@ -124,4 +128,12 @@ pub enum TrainError {
         #[source]
         source: image::ImageError,
     },
+}
+
+/// The map of an I/O error on `path` into [`TrainError::Io`] (the run directory's files, the lock).
+fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io {
+        path: path.to_path_buf(),
+        source,
+    }
 }

@@ -18,8 +18,8 @@ use monomrn::compute::Compute;
 use monomrn::config::{GruKind, MonoMrnConfig, ProjectionKind};
 use monomrn::data::{HostBatch, Split, SscDataset};
 use monomrn::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
-use monomrn::model::stats::for_each_trainable;
-use monomrn::model::{LogitGrid, MonoMrn};
+use monomrn::model::cost::for_each_trainable;
+use monomrn::model::{ForwardOptions, MonoMrn};
 use monomrn::train::{METRICS_LOG, NoEvents, RunInfo, TrainOptions, train};
 
 /// Burn's device RNG is global to the process: the tests take turns so that each draws the same numbers.
@@ -84,7 +84,7 @@ struct Pass {
 fn pass(model: &MonoMrn, config: &MonoMrnConfig, host: &HostBatch, device: &Device) -> Pass {
     let device = device.clone().autodiff();
     let model = model.clone().fork(&device);
-    let (out, _) = model.forward_at(&host.to_scene_batch(&device), None, LogitGrid::Model);
+    let out = model.forward(&host.to_scene_batch(&device), ForwardOptions::model_grid());
     let target =
         SscTarget::from_labels(&host.labels, host.label_dims, config.dataset.num_classes).unwrap();
     let occupancy =

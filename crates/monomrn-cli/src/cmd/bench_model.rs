@@ -17,15 +17,15 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use monomrn::config::{GruKind, MonoMrnConfig};
 use monomrn::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
+use monomrn::model::cost::occupancy_from_labels;
 use monomrn::model::geometry::standard_geometry;
 use monomrn::model::ms_gru::StepOptions;
 use monomrn::model::projection::surface_projection;
-use monomrn::model::stats::occupancy_from_labels;
-use monomrn::model::{LogitGrid, MonoMrn, MonoMrnOutput, SceneBatch};
+use monomrn::model::{ForwardOptions, MonoMrn, MonoMrnOutput, SceneBatch};
 use monomrn::train::argmax_labels;
 use serde::Serialize;
 
-use super::stats::scene_labels;
+use super::cost::scene_labels;
 use crate::output::write_json;
 
 /// Depth of the synthetic input's wall, metres from the camera, per dataset scale: a plausible mid-range
@@ -239,12 +239,12 @@ fn bench_parts(
     let logits = random(config.dataset.num_classes);
     let input = random(config.mrn.input_channels);
     // The image features at the encoder's output size, and h in tanh's range as the coarse stage gives it.
-    let [b, c, fh, fw] = model.encoder.forward(image.clone()).dims();
+    let [b, c, fh, fw] = model.coarse.encoder.forward(image.clone()).dims();
     let image_features = part_input(
         Tensor::<4>::random([b, c, fh, fw], Distribution::Normal(0.0, 1.0), &device),
         args.backward,
     );
-    let stride = model.encoder.output_stride();
+    let stride = model.coarse.encoder.output_stride();
     let depth = batch
         .depth_m
         .clone()
@@ -270,28 +270,30 @@ fn bench_parts(
             &device,
         ))
     };
-    let shapes = model
-        .forward_at(batch, Some(mask.clone()), LogitGrid::Model)
-        .0;
+    let shapes = model.forward(
+        batch,
+        ForwardOptions::model_grid().with_initial_mask(Some(mask.clone())),
+    );
     let loss_inputs = MonoMrnOutput {
         logits: shapes.logits.iter().map(like).collect(),
         mask_logits: shapes.mask_logits.iter().map(like).collect(),
         masks: Vec::new(),
         depth_m: depth.clone(),
         depth_predicted: false,
+        gru_steps: Vec::new(),
     };
     let mut parts: Vec<(&'static str, PartFn<'_>)> = vec![
         (
             "encoder",
-            Box::new(|| vec![model.encoder.forward(image.clone()).unsqueeze_dim(4)]),
+            Box::new(|| vec![model.coarse.encoder.forward(image.clone()).unsqueeze_dim(4)]),
         ),
         (
             "coarse",
-            Box::new(|| vec![model.coarse.forward(features.clone())]),
+            Box::new(|| vec![model.coarse.net.forward(features.clone())]),
         ),
         (
             "head",
-            Box::new(|| vec![model.head.forward(hidden.clone())]),
+            Box::new(|| vec![model.coarse.head.forward(hidden.clone())]),
         ),
         (
             "losses",
@@ -434,7 +436,9 @@ fn bench_config(
         for i in 0..=args.repeat {
             let t0 = Instant::now();
             // The logits stay at the model grid, as in training and inference: both upsample as they read.
-            let (out, stats) = model.forward_at(&batch, Some(mask.clone()), LogitGrid::Model);
+            let options = ForwardOptions::model_grid().with_initial_mask(Some(mask.clone()));
+            let out = model.forward(&batch, options);
+            let stats = out.gru_steps.clone();
             if args.backward {
                 let loss = out
                     .logits

@@ -1,5 +1,5 @@
 //! `monomrn stats`: trainable parameters and MACs per module of a config's model, and the MS-GRU's dense and
-//! actual sparse MACs per iteration on a scene ([`monomrn::model::stats`]).
+//! actual sparse MACs per iteration on a scene ([`monomrn::model::cost`]).
 //!
 //! The sparse MACs need a mask: the model grid's ground-truth occupancy of a scene (what a trained model's mask
 //! approximates). `--scene` takes an NYU `.bin`, a SemanticKITTI `.label` or a label `.npy` at the evaluation
@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, bail};
 use monomrn::config::{DatasetKind, MonoMrnConfig};
 use monomrn::model::MonoMrn;
-use monomrn::model::stats::{ModelStats, model_stats, occupancy_from_labels};
+use monomrn::model::cost::{ModelCost, model_cost, occupancy_from_labels};
 
 use crate::output::write_json;
 
@@ -112,7 +112,7 @@ fn mega(v: usize) -> f64 {
 }
 
 /// The human-readable table.
-pub fn table(s: &ModelStats) -> String {
+pub fn table(s: &ModelCost) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
@@ -183,7 +183,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let occupancy = occupancy_from_labels(&labels, config.grid.dims, config.grid.eval_upsample);
     let device = burn::prelude::Device::flex();
     let model = MonoMrn::init(&config, &device);
-    let stats = model_stats(&model, Some(&occupancy)).context("building the MS-GRU rulebooks")?;
+    let stats = model_cost(&model, Some(&occupancy)).context("building the MS-GRU rulebooks")?;
     let mut out = std::io::stdout().lock();
     out.write_all(table(&stats).as_bytes())?;
     if let Some(path) = &args.json {
@@ -210,7 +210,7 @@ mod tests {
         assert_eq!(labels.len(), 60 * 36 * 60);
         let occ = occupancy_from_labels(&labels, config.grid.dims, 1);
         let model = MonoMrn::init(&config, &burn::prelude::Device::flex());
-        let stats = model_stats(&model, Some(&occ)).unwrap();
+        let stats = model_cost(&model, Some(&occ)).unwrap();
         let sparse = stats.gru.sparse_macs_per_iteration.unwrap();
         assert!(sparse > 0 && sparse < stats.gru.dense_macs_per_iteration / 2);
         let json = serde_json::to_value(&stats).unwrap();

@@ -4,7 +4,7 @@
 use burn::prelude::*;
 
 use super::bce_against_one;
-use super::{ClassStats, SscTarget};
+use super::{ClassSums, SscTarget};
 
 /// `sem_scal_loss`: for every class `c` present in the batch ground truth (**empty class included**),
 /// `L_c = BCE1(prec_c) + BCE1(rec_c) + BCE1(spec_c)` on the valid voxels V, and `L_sem = Σ_c L_c / K` with `K`
@@ -18,12 +18,12 @@ use super::{ClassStats, SscTarget};
 /// # Shapes
 /// `logits`: `[batch, C, X, Y, Z]` -> `[1]`
 pub fn sem_scal_loss(logits: Tensor<5>, target: &SscTarget) -> Tensor<1> {
-    sem_scal_from_stats(&ClassStats::of_logits(logits, target), target)
+    sem_scal_from_sums(&ClassSums::of_logits(logits, target), target)
 }
 
 /// [`sem_scal_loss`] from a prediction's class statistics; the true negatives are
 /// `#V − #c − predicted[c] + true_positive[c]`.
-pub fn sem_scal_from_stats(stats: &ClassStats, target: &SscTarget) -> Tensor<1> {
+pub fn sem_scal_from_sums(stats: &ClassSums, target: &SscTarget) -> Tensor<1> {
     let true_positive = stats.true_positive.clone();
     let predicted = stats.predicted.clone();
     let device = predicted.device();
@@ -82,12 +82,12 @@ pub fn sem_scal_from_stats(stats: &ClassStats, target: &SscTarget) -> Tensor<1> 
 /// # Shapes
 /// `logits`: `[batch, C, X, Y, Z]` -> `[1]`
 pub fn geo_scal_loss(logits: Tensor<5>, target: &SscTarget) -> Tensor<1> {
-    geo_scal_from_stats(&ClassStats::of_logits(logits, target), target)
+    geo_scal_from_sums(&ClassSums::of_logits(logits, target), target)
 }
 
 /// [`geo_scal_loss`] from a prediction's class statistics: with class 0 = empty, `Σ_V q = #V − predicted[0]`,
 /// `Σ t·q = #occupied − predicted[0] + true_positive[0]` and `Σ (1−t)·p_empty = true_positive[0]`.
-pub fn geo_scal_from_stats(stats: &ClassStats, target: &SscTarget) -> Tensor<1> {
+pub fn geo_scal_from_sums(stats: &ClassSums, target: &SscTarget) -> Tensor<1> {
     let predicted_empty = stats.predicted.clone().narrow(0, 0, 1);
     let true_empty = stats.true_positive.clone().narrow(0, 0, 1);
     let n_empty = target.class_counts[0];

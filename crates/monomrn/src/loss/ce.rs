@@ -2,7 +2,7 @@
 
 use burn::prelude::*;
 
-use super::{ClassStats, LossError, SscTarget};
+use super::{ClassSums, LossError, SscTarget};
 
 /// `L_ce = Σ_{v∈V} w_{y_v}·(−ln p_{v,y_v}) / Σ_{v∈V} w_{y_v}`: torch's `CrossEntropyLoss(weight, ignore_index=255,
 /// reduction="mean")`, which normalises by the **sum of the weights** of the counted voxels, not their number.
@@ -25,19 +25,15 @@ pub fn ce_ssc_loss(
     target: &SscTarget,
     class_weights: &[f32],
 ) -> Result<Tensor<1>, LossError> {
-    ce_from_stats(
-        &ClassStats::of_logits(logits, target),
-        target,
-        class_weights,
-    )
+    ce_from_sums(&ClassSums::of_logits(logits, target), target, class_weights)
 }
 
 /// [`ce_ssc_loss`] from a prediction's class statistics: `−Σ_c w_c·log_likelihood[c] / Σ_c w_c·#c`.
 ///
 /// # Errors
 /// [`LossError::WeightCount`] if `class_weights` does not have `C` entries.
-pub fn ce_from_stats(
-    stats: &ClassStats,
+pub fn ce_from_sums(
+    stats: &ClassSums,
     target: &SscTarget,
     class_weights: &[f32],
 ) -> Result<Tensor<1>, LossError> {

@@ -1,4 +1,4 @@
-//! [`ClassStats`]: the three per-class sums over the valid voxels that the CE and the scene-class affinity
+//! [`ClassSums`]: the three per-class sums over the valid voxels that the CE and the scene-class affinity
 //! losses are functions of, and a fused CPU op that computes them on the **evaluation grid** straight from the
 //! model-grid logits.
 //!
@@ -19,8 +19,8 @@
 //! and the true negatives of `sem_scal` and `geo_scal` follow from them:
 //! `Σ_V (1 − p_c)·[y ≠ c] = #V − #c − predicted[c] + true_positive[c]`.
 //!
-//! The fused op runs on Flex `f32` tensors (with or without autodiff); elsewhere [`ClassStats::of_upsampled`]
-//! composes [`upsample_trilinear`] and [`ClassStats::of_logits`]. Both give the same sums, tested to float
+//! The fused op runs on Flex `f32` tensors (with or without autodiff); elsewhere [`ClassSums::of_upsampled`]
+//! composes [`upsample_trilinear`] and [`ClassSums::of_logits`]. Both give the same sums, tested to float
 //! rounding, and the fused gradients are tested against the composed ones and against finite differences.
 //! Partial sums are taken per evaluation-grid x-slab in a fixed order, so the result is bit-identical for any
 //! number of threads.
@@ -47,7 +47,7 @@ use crate::model::resample::{LineUpsampler, upsample_trilinear};
 
 /// Per-class sums over the valid voxels of a batch, each `[C]` and differentiable (see the module docs).
 #[derive(Debug, Clone)]
-pub struct ClassStats {
+pub struct ClassSums {
     /// `Σ_{v: y_v = c} ln p_{v,c}`.
     pub log_likelihood: Tensor<1>,
     /// `Σ_{v: y_v = c} p_{v,c}`.
@@ -56,7 +56,7 @@ pub struct ClassStats {
     pub predicted: Tensor<1>,
 }
 
-impl ClassStats {
+impl ClassSums {
     /// The sums of logits on the target's own grid, composed from tensor ops (any backend).
     ///
     /// # Shapes
@@ -98,11 +98,9 @@ impl ClassStats {
             return Self::of_logits(upsample_trilinear(logits, factor), target);
         }
         let grid = Arc::new(LabelGrid::new(target, factor));
-        let stats: Tensor<2> =
-            Tensor::from_dispatch(<Dispatch as UpsampledStatsBackend>::upsampled_class_stats(
-                logits.into_dispatch(),
-                grid,
-            ));
+        let stats: Tensor<2> = Tensor::from_dispatch(
+            <Dispatch as UpsampledSumsBackend>::upsampled_class_sums(logits.into_dispatch(), grid),
+        );
         let row = |i: usize| stats.clone().narrow(0, i, 1).reshape([c]);
         Self {
             log_likelihood: row(0),
@@ -370,24 +368,24 @@ impl LineSoftmax {
 
 /// The fused forward as a backend operation.
 #[backend_extension(Flex, Autodiff)]
-pub trait UpsampledStatsBackend: Backend {
+pub trait UpsampledSumsBackend: Backend {
     /// # Shapes
     /// `logits`: `[batch, C, Xc, Yc, Zc]` -> `[3, C]` (log-likelihood, true-positive, predicted sums).
-    fn upsampled_class_stats(logits: FloatTensor<Self>, grid: Arc<LabelGrid>) -> FloatTensor<Self>;
+    fn upsampled_class_sums(logits: FloatTensor<Self>, grid: Arc<LabelGrid>) -> FloatTensor<Self>;
 }
 
-/// The gradient of [`UpsampledStatsBackend::upsampled_class_stats`] on a concrete backend.
-pub trait UpsampledStatsGrad: Backend {
+/// The gradient of [`UpsampledSumsBackend::upsampled_class_sums`] on a concrete backend.
+pub trait UpsampledSumsGrad: Backend {
     /// `[batch, C, Xc, Yc, Zc]`, `[3, C]` -> `[batch, C, Xc, Yc, Zc]`.
-    fn upsampled_class_stats_grad(
+    fn upsampled_class_sums_grad(
         logits: FloatTensor<Self>,
         grad: FloatTensor<Self>,
         grid: &LabelGrid,
     ) -> FloatTensor<Self>;
 }
 
-impl UpsampledStatsBackend for Flex {
-    fn upsampled_class_stats(logits: FlexTensor, grid: Arc<LabelGrid>) -> FlexTensor {
+impl UpsampledSumsBackend for Flex {
+    fn upsampled_class_sums(logits: FlexTensor, grid: Arc<LabelGrid>) -> FlexTensor {
         let shape: Vec<usize> = (0..5).map(|i| logits.shape()[i]).collect();
         assert_eq!(shape, grid.up.coarse, "logits do not match the label grid");
         let logits = contiguous(&logits);
@@ -396,8 +394,8 @@ impl UpsampledStatsBackend for Flex {
     }
 }
 
-impl UpsampledStatsGrad for Flex {
-    fn upsampled_class_stats_grad(
+impl UpsampledSumsGrad for Flex {
+    fn upsampled_class_sums_grad(
         logits: FlexTensor,
         grad: FlexTensor,
         grid: &LabelGrid,
@@ -410,9 +408,9 @@ impl UpsampledStatsGrad for Flex {
 
 /// The backward step recorded by the autodiff implementation.
 #[derive(Debug)]
-struct UpsampledStatsBackward;
+struct UpsampledSumsBackward;
 
-impl<B: UpsampledStatsGrad> Backward<B, 1> for UpsampledStatsBackward {
+impl<B: UpsampledSumsGrad> Backward<B, 1> for UpsampledSumsBackward {
     /// The checkpointed logits and the labels.
     type State = (NodeId, Arc<LabelGrid>);
 
@@ -427,27 +425,27 @@ impl<B: UpsampledStatsGrad> Backward<B, 1> for UpsampledStatsBackward {
         let (logits_state, grid) = ops.state;
         let logits = checkpointer.retrieve_node_output::<B::FloatTensorPrimitive>(logits_state);
         if let Some(node) = node_logits {
-            grads.register::<B>(node.id, B::upsampled_class_stats_grad(logits, grad, &grid));
+            grads.register::<B>(node.id, B::upsampled_class_sums_grad(logits, grad, &grid));
         }
     }
 }
 
-impl<B: UpsampledStatsBackend + UpsampledStatsGrad, C: CheckpointStrategy> UpsampledStatsBackend
+impl<B: UpsampledSumsBackend + UpsampledSumsGrad, C: CheckpointStrategy> UpsampledSumsBackend
     for Autodiff<B, C>
 {
-    fn upsampled_class_stats(logits: FloatTensor<Self>, grid: Arc<LabelGrid>) -> FloatTensor<Self> {
-        match UpsampledStatsBackward
+    fn upsampled_class_sums(logits: FloatTensor<Self>, grid: Arc<LabelGrid>) -> FloatTensor<Self> {
+        match UpsampledSumsBackward
             .prepare::<C>([logits.node()])
             .compute_bound()
             .stateful()
         {
             OpsKind::Tracked(mut prep) => {
                 let state = prep.checkpoint(&logits);
-                let out = B::upsampled_class_stats(logits.into_primitive(), grid.clone());
+                let out = B::upsampled_class_sums(logits.into_primitive(), grid.clone());
                 prep.finish((state, grid), out)
             }
             OpsKind::UnTracked(prep) => {
-                prep.finish(B::upsampled_class_stats(logits.into_primitive(), grid))
+                prep.finish(B::upsampled_class_sums(logits.into_primitive(), grid))
             }
         }
     }
@@ -490,7 +488,7 @@ mod tests {
     }
 
     /// A weighted sum of the three statistics, so that every one of them carries gradient.
-    fn scalar(stats: &ClassStats) -> Tensor<1> {
+    fn scalar(stats: &ClassSums) -> Tensor<1> {
         let c = stats.predicted.dims()[0];
         let device = stats.predicted.device();
         let w = |s: f32| {
@@ -512,9 +510,9 @@ mod tests {
             let (logits, target) = case(factor, &device);
             let fused_in = logits.clone().require_grad();
             let composed_in = logits.require_grad();
-            let fused = ClassStats::of_upsampled(fused_in.clone(), factor, &target);
+            let fused = ClassSums::of_upsampled(fused_in.clone(), factor, &target);
             let composed =
-                ClassStats::of_logits(upsample_trilinear(composed_in.clone(), factor), &target);
+                ClassSums::of_logits(upsample_trilinear(composed_in.clone(), factor), &target);
             for (a, b, what) in [
                 (
                     &fused.log_likelihood,
@@ -550,11 +548,11 @@ mod tests {
         let dims = logits.dims();
         let at = |v: &[f32]| -> f64 {
             let t = Tensor::<5>::from_data(TensorData::new(v.to_vec(), dims), &device);
-            f64::from(scalar(&ClassStats::of_upsampled(t, 2, &target)).into_scalar::<f32>())
+            f64::from(scalar(&ClassSums::of_upsampled(t, 2, &target)).into_scalar::<f32>())
         };
         let input = logits.require_grad();
         let grad: Vec<f32> = input
-            .grad(&scalar(&ClassStats::of_upsampled(input.clone(), 2, &target)).backward())
+            .grad(&scalar(&ClassSums::of_upsampled(input.clone(), 2, &target)).backward())
             .unwrap()
             .into_data()
             .try_to_vec()
@@ -585,7 +583,7 @@ mod tests {
                 .unwrap()
                 .install(|| {
                     let input = logits.clone().require_grad();
-                    let stats = ClassStats::of_upsampled(input.clone(), 4, &target);
+                    let stats = ClassSums::of_upsampled(input.clone(), 4, &target);
                     let value = scalar(&stats);
                     let grad = input.grad(&value.backward()).unwrap();
                     (

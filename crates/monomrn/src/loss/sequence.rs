@@ -21,8 +21,8 @@ use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
 
 use super::{
-    ClassStats, FrustumTarget, GridOccupancy, LossError, SscTarget, ce_from_stats,
-    frustum_proportion_loss, geo_scal_from_stats, sem_scal_from_stats,
+    ClassSums, FrustumTarget, GridOccupancy, LossError, SscTarget, ce_from_sums,
+    frustum_proportion_loss, geo_scal_from_sums, sem_scal_from_sums,
 };
 use crate::config::{MonoMrnConfig, ScalOutputs, SequenceWeighting};
 use crate::model::resample::upsample_trilinear;
@@ -51,7 +51,7 @@ pub fn step_weights(count: usize, gamma: f64, weighting: SequenceWeighting) -> V
 /// # Panics
 /// If `stats` is empty.
 pub fn sequence_ce_loss(
-    stats: &[ClassStats],
+    stats: &[ClassSums],
     target: &SscTarget,
     class_weights: &[f32],
     gamma: f64,
@@ -61,7 +61,7 @@ pub fn sequence_ce_loss(
     let weights = step_weights(stats.len(), gamma, weighting);
     let mut total: Option<Tensor<1>> = None;
     for (s, w) in stats.iter().zip(weights) {
-        let term = ce_from_stats(s, target, class_weights)?.mul_scalar(w);
+        let term = ce_from_sums(s, target, class_weights)?.mul_scalar(w);
         total = Some(match total {
             Some(t) => t + term,
             None => term,
@@ -253,10 +253,10 @@ pub fn monomrn_loss(
     frustum_target: Option<&FrustumTarget>,
     config: &SequenceLossConfig,
 ) -> Result<SequenceLosses, LossError> {
-    let stats: Vec<ClassStats> = output
+    let stats: Vec<ClassSums> = output
         .logits
         .iter()
-        .map(|y| ClassStats::of_upsampled(y.clone(), config.upsample, target))
+        .map(|y| ClassSums::of_upsampled(y.clone(), config.upsample, target))
         .collect();
     let mssc = sequence_ce_loss(
         &stats,
@@ -275,7 +275,7 @@ pub fn monomrn_loss(
         ),
         _ => None,
     };
-    let scal_of = |s: &ClassStats| sem_scal_from_stats(s, target) + geo_scal_from_stats(s, target);
+    let scal_of = |s: &ClassSums| sem_scal_from_sums(s, target) + geo_scal_from_sums(s, target);
     let scal = config.scal_loss.then(|| match config.scal_outputs {
         ScalOutputs::Final => scal_of(stats.last().expect("forward always produces y0")),
         ScalOutputs::Sequence => {
@@ -343,8 +343,8 @@ mod tests {
             .into_scalar::<f32>() as f64;
         let seq = sequence_ce_loss(
             &[
-                ClassStats::of_logits(y0, &target),
-                ClassStats::of_logits(y1, &target),
+                ClassSums::of_logits(y0, &target),
+                ClassSums::of_logits(y1, &target),
             ],
             &target,
             &w,
@@ -415,6 +415,7 @@ mod tests {
             masks: vec![],
             depth_m: Tensor::zeros([1, 1, 1], &device),
             depth_predicted: false,
+            gru_steps: vec![],
         };
         let mut config = SequenceLossConfig {
             class_weights: vec![0.05, 1.0, 1.0],

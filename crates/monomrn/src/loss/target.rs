@@ -11,7 +11,7 @@ use super::LossError;
 pub const IGNORE_LABEL: u8 = 255;
 
 /// Ground-truth occupancy of a batch on the model grid, host side: what the mask loss is trained on and what
-/// the mask statistics ([`crate::mask_stats`]) score the masks against.
+/// the mask statistics ([`crate::mask_report`]) score the masks against.
 ///
 /// Labels at the evaluation grid are pooled by an integer `factor` per axis: a block is occupied if any voxel
 /// holds a class `1..`, known (`valid`) unless every voxel is 255 (LMSCNet's majority-pooling rule restricted
@@ -80,7 +80,7 @@ impl GridOccupancy {
 /// `class_counts[c]` is the number of voxels of the whole batch labelled `c` and `num_valid` their sum
 /// (docs/data-formats.md §1c: the batch is flattened, with no per-sample normalisation). The one-hot and
 /// validity tensors are built only when a composed loss asks for them: the fused statistics
-/// ([`super::ClassStats::of_upsampled`]) read the labels directly.
+/// ([`super::ClassSums::of_upsampled`]) read the labels directly.
 #[derive(Debug, Clone)]
 pub struct SscTarget {
     /// `[batch, X, Y, Z]`.

@@ -18,7 +18,7 @@ use burn::tensor::activation::{relu, tanh};
 
 use super::aic::{AicModule, AicModuleConfig, ChannelAttention3d, ChannelAttention3dConfig};
 use super::conv::{conv_transpose3d, conv3d};
-use crate::config::CoarseConfig;
+use crate::config::CoarseSection;
 
 /// 3x3x3 conv + batch norm + ReLU, optionally strided.
 #[derive(Module, Debug)]
@@ -178,7 +178,7 @@ pub struct CoarseMssc {
 #[derive(Debug, Clone)]
 pub struct CoarseMsscConfig {
     /// `[coarse]`.
-    pub net: CoarseConfig,
+    pub net: CoarseSection,
     /// Channels of the projected image features.
     pub input_channels: usize,
     /// Channels of `h0` (the MRN's hidden state).
@@ -242,7 +242,7 @@ mod tests {
     #[test]
     fn coarse_net_keeps_odd_grids() {
         let device = Device::flex();
-        let cfg = CoarseConfig {
+        let cfg = CoarseSection {
             channels: [4, 6, 8],
             aic_modules_per_block: 2,
             aic_kernels: vec![3, 5],

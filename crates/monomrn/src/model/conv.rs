@@ -24,6 +24,10 @@ use burn::prelude::*;
 ///
 /// # Shapes
 /// `x`: `[batch, cin, X, Y, Z]` -> `[batch, cout, X', Y', Z']`, as `Conv3d::forward`.
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the router falls back on Burn's own forward"
+)]
 pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
     let simple = conv.stride == [1; 3] && conv.dilation == [1; 3] && conv.groups == 1;
     let padding = match conv.padding {
@@ -47,6 +51,10 @@ pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
 ///
 /// # Shapes
 /// `x`: `[batch, cin, H, W]` -> `[batch, cout, H', W']`, as `Conv2d::forward`.
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the router falls back on Burn's own forward"
+)]
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let simple = conv.stride == [1; 2] && conv.dilation == [1; 2] && conv.groups == 1;
     let padding = match conv.padding {
@@ -73,6 +81,10 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 ///
 /// # Shapes
 /// `x`: `[batch, cin, X, Y, Z]` -> `[batch, cout, X', Y', Z']`, as `ConvTranspose3d::forward`.
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the router falls back on Burn's own forward"
+)]
 pub fn conv_transpose3d(deconv: &ConvTranspose3d, x: Tensor<5>) -> Tensor<5> {
     if deconv.dilation != [1; 3] || deconv.groups != 1 {
         return deconv.forward(x);
@@ -122,6 +134,10 @@ fn stride1(
 }
 
 #[cfg(test)]
+#[allow(
+    clippy::disallowed_methods,
+    reason = "the router is tested against Burn's own forward"
+)]
 mod tests {
     use burn::module::Param;
     use burn::nn::conv::{Conv2dConfig, Conv3dConfig, ConvTranspose3dConfig};

@@ -19,12 +19,13 @@ use ssc_sparse::{ActiveSet, Rulebook};
 use super::aic::{AicModule, BottleneckAic};
 use super::coarse::MsscHead;
 use super::encoder::{ImageEncoder, ResidualBlock};
+use super::mrn::ReadoutHead;
 use super::ms_gru::{GRU_KERNEL, MsGru};
 use super::network::MonoMrn;
-use crate::config::{ConvKind, MrnHead};
+use crate::config::ConvKind;
 
 /// Calls `f(path, tensor)` for every trainable float tensor of a module (batch-norm running statistics, which
-/// are buffers, are skipped). The path is the field path, e.g. `coarse.block1.0.modulation.weight`.
+/// are buffers, are skipped). The path is the field path, e.g. `coarse.net.block1.0.modulation.weight`.
 pub fn for_each_trainable<M: Module>(module: &M, f: impl FnMut(&str, &dyn TensorInfo)) {
     struct Walker<F> {
         path: Vec<String>,
@@ -87,7 +88,7 @@ pub fn trainable_params<M: Module>(module: &M) -> usize {
 
 /// One row of the stats table.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ModuleStats {
+pub struct ModuleCost {
     /// Module name (a field path of [`MonoMrn`]).
     pub name: String,
     /// Trainable parameters.
@@ -98,7 +99,7 @@ pub struct ModuleStats {
 
 /// The MS-GRU's numbers (paper Table 5).
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct GruStats {
+pub struct GruCost {
     /// Trainable parameters of all GRU cells (tied: one cell).
     pub params: usize,
     /// Dense MACs of one iteration on the whole model grid.
@@ -117,7 +118,7 @@ pub struct GruStats {
 
 /// The whole report.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct ModelStats {
+pub struct ModelCost {
     /// Trainable parameters of the model.
     pub total_params: usize,
     /// Dense MACs of one forward pass (dense GRU).
@@ -125,9 +126,9 @@ pub struct ModelStats {
     /// MACs of one forward pass with the MS-GRU's sparse MACs on the scene (`None` without a scene).
     pub total_sparse_macs: Option<u64>,
     /// MS-GRU.
-    pub gru: GruStats,
+    pub gru: GruCost,
     /// Per module.
-    pub modules: Vec<ModuleStats>,
+    pub modules: Vec<ModuleCost>,
 }
 
 fn conv2d(c: &Conv2d, hw: [usize; 2]) -> u64 {
@@ -243,36 +244,36 @@ pub fn gru_sparse_macs(
 ///
 /// # Errors
 /// As [`gru_sparse_macs`].
-pub fn model_stats(
+pub fn model_cost(
     model: &MonoMrn,
     occupancy: Option<&[bool]>,
-) -> Result<ModelStats, ssc_sparse::SparseError> {
+) -> Result<ModelCost, ssc_sparse::SparseError> {
     let c = model.config();
     let [iw, ih] = c.dataset.image_size;
     let n = vol(c.grid.dims);
     let iters = c.mrn.iterations as u64;
-    let (backbone, decoder, s1) = encoder_macs(&model.encoder, [ih, iw]);
+    let (backbone, decoder, s1) = encoder_macs(&model.coarse.encoder, [ih, iw]);
     let mut modules = vec![
-        ModuleStats {
+        ModuleCost {
             name: "encoder.backbone".into(),
-            params: trainable_params(&model.encoder.backbone),
+            params: trainable_params(&model.coarse.encoder.backbone),
             macs: backbone,
         },
-        ModuleStats {
+        ModuleCost {
             name: "encoder.decoder".into(),
-            params: trainable_params(&model.encoder.decoder),
+            params: trainable_params(&model.coarse.encoder.decoder),
             macs: decoder,
         },
     ];
-    if let Some(d) = &model.depth_head {
+    if let Some(d) = &model.coarse.depth_head {
         let macs = conv2d(&d.conv1, s1) + conv2d(&d.conv2, s1);
-        modules.push(ModuleStats {
+        modules.push(ModuleCost {
             name: "depth_head".into(),
             params: trainable_params(d),
             macs,
         });
     }
-    let cn = &model.coarse;
+    let cn = &model.coarse.net;
     let d2 = half3(c.grid.dims);
     let d4 = half3(d2);
     let coarse_macs = conv3d(&cn.stem.conv, n)
@@ -285,31 +286,31 @@ pub fn model_stats(
         + deconv3d(&cn.up1.deconv, vol(d4))
         + deconv3d(&cn.up2.deconv, vol(d2))
         + conv3d(&cn.to_hidden, n);
-    modules.push(ModuleStats {
+    modules.push(ModuleCost {
         name: "coarse".into(),
         params: trainable_params(cn),
         macs: coarse_macs,
     });
     let head_macs = |h: &MsscHead| conv3d(&h.fc1, n) + conv3d(&h.fc2, n);
     let mrn = model.mrn.as_ref();
-    let own_head = mrn.and_then(|m| m.head.as_ref());
+    let readout = mrn.and_then(|m| m.head.as_ref());
     // The shared head reads y0, and every y_t unless the MRN has a head of its own.
-    let shared_reads_mrn = mrn.is_some_and(|m| m.settings.mrn.head != MrnHead::Own);
+    let shared_reads_mrn = mrn.is_some() && !matches!(readout, Some(ReadoutHead::Own(_)));
     let head_runs = if shared_reads_mrn { 1 + iters } else { 1 };
-    modules.push(ModuleStats {
+    modules.push(ModuleCost {
         name: "head".into(),
-        params: trainable_params(&model.head),
-        macs: head_macs(&model.head) * head_runs,
+        params: trainable_params(&model.coarse.head),
+        macs: head_macs(&model.coarse.head) * head_runs,
     });
-    if let Some(h) = own_head {
-        modules.push(ModuleStats {
+    if let Some(ReadoutHead::Own(h) | ReadoutHead::Corrected(h)) = readout {
+        modules.push(ModuleCost {
             name: "mrn_head".into(),
             params: trainable_params(h),
             macs: head_macs(h) * iters,
         });
     }
     if let Some(b) = mrn.map(|m| &m.input) {
-        modules.push(ModuleStats {
+        modules.push(ModuleCost {
             name: "input_aic".into(),
             params: trainable_params(b),
             macs: bottleneck_macs(b, n),
@@ -318,7 +319,7 @@ pub fn model_stats(
     let grus: &[MsGru] = mrn.map_or(&[], |m| &m.grus);
     let gru_params: usize = grus.iter().map(trainable_params).sum();
     let dense_per_iter = grus.first().map_or(0, |g| g.dense_macs(n));
-    modules.push(ModuleStats {
+    modules.push(ModuleCost {
         name: "grus".into(),
         params: gru_params,
         macs: dense_per_iter * iters,
@@ -326,7 +327,7 @@ pub fn model_stats(
     if let Some(u) = mrn.and_then(|m| m.mask_updater.as_ref()) {
         let runs = iters + u64::from(!c.mask.init);
         let once = conv3d(&u.conv1, n) + conv3d(&u.conv2, vol(d2));
-        modules.push(ModuleStats {
+        modules.push(ModuleCost {
             name: "mask_updater".into(),
             params: trainable_params(u),
             macs: once * runs,
@@ -337,7 +338,7 @@ pub fn model_stats(
         _ => None,
     };
     let total_dense_macs: u64 = modules.iter().map(|m| m.macs).sum();
-    let gru = GruStats {
+    let gru = GruCost {
         params: gru_params,
         dense_macs_per_iteration: dense_per_iter,
         sparse_macs_per_iteration: sparse.map(|s| s.0),
@@ -346,7 +347,7 @@ pub fn model_stats(
         candidate_voxels: sparse.map(|s| s.2),
         iterations: c.mrn.iterations,
     };
-    Ok(ModelStats {
+    Ok(ModelCost {
         total_params: trainable_params(model),
         total_dense_macs,
         total_sparse_macs: sparse.map(|s| total_dense_macs - dense_per_iter * iters + s.0 * iters),
@@ -386,7 +387,7 @@ mod tests {
         let model = MonoMrn::init(&load("nyu.toml"), &device);
         let mut occ = vec![false; 60 * 36 * 60];
         occ[(30 * 36 + 18) * 60 + 30] = true;
-        let s = model_stats(&model, Some(&occ)).unwrap();
+        let s = model_cost(&model, Some(&occ)).unwrap();
         assert_eq!(s.gru.params, 1_327_296);
         assert_eq!(s.gru.dense_macs_per_iteration, 171_992_678_400);
         assert_eq!(

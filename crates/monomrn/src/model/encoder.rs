@@ -3,7 +3,7 @@
 //!
 //! Field names follow torchvision's `state_dict` keys (`conv1`, `bn1`, `layer1.0.conv2`, ...), so that
 //! [`super::weights`] loads ImageNet checkpoints with two remapping rules (`downsample.0/1`). Width and depth are
-//! configurable ([`crate::config::EncoderConfig`]): `base_width = 64` with `layers = [3, 4, 6, 3]` and bottleneck
+//! configurable ([`crate::config::EncoderSection`]): `base_width = 64` with `layers = [3, 4, 6, 3]` and bottleneck
 //! blocks is ResNet-50 exactly; `basic` blocks with `[2, 2, 2, 2]` is ResNet-18; narrow widths give tiny CPU
 //! encoders. The decoder is not in the paper (it only says "a backbone"); an FPN top-down path (1x1 laterals,
 //! nearest upsampling, sum, one 3x3 conv) is the lightest decoder that gives every voxel a feature that has seen
@@ -19,7 +19,7 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 use super::conv::conv2d;
-use crate::config::{BlockKind, EncoderConfig};
+use crate::config::{BlockKind, EncoderSection};
 
 /// Output stride of the deepest ResNet stage (conv1 2 x maxpool 2 x stages 2, 2, 2).
 pub const ENCODER_STRIDE: usize = 32;
@@ -137,7 +137,7 @@ pub struct ResNet {
 }
 
 /// Channels out of each stage for `config`.
-pub fn stage_channels(config: &EncoderConfig) -> [usize; 4] {
+pub fn stage_channels(config: &EncoderSection) -> [usize; 4] {
     let e = match config.block {
         BlockKind::Bottleneck => BOTTLENECK_EXPANSION,
         BlockKind::Basic => 1,
@@ -145,7 +145,7 @@ pub fn stage_channels(config: &EncoderConfig) -> [usize; 4] {
     [1, 2, 4, 8].map(|m| config.base_width * m * e)
 }
 
-impl EncoderConfig {
+impl EncoderSection {
     /// A randomly initialised encoder of this shape: the backbone and the decoder.
     pub fn init(&self, device: &Device) -> ImageEncoder {
         ImageEncoder {
@@ -297,8 +297,8 @@ impl ImageEncoder {
 mod tests {
     use super::*;
 
-    fn config(block: BlockKind, layers: [usize; 4], base: usize) -> EncoderConfig {
-        EncoderConfig {
+    fn config(block: BlockKind, layers: [usize; 4], base: usize) -> EncoderSection {
+        EncoderSection {
             block,
             layers,
             base_width: base,
@@ -320,12 +320,12 @@ mod tests {
 
     /// ResNet-50 has 23,508,032 trunk parameters without `fc` (torchvision: 25,557,032 total minus the
     /// 2048 * 1000 + 1000 of `fc`). Burn's `num_params` also counts the BN running mean and variance (2 x
-    /// 26,560 BN channels), [`crate::model::stats::trainable_params`] does not.
+    /// 26,560 BN channels), [`crate::model::cost::trainable_params`] does not.
     #[test]
     fn resnet50_parameter_count_matches_torchvision() {
         let device = Device::flex();
         let r = config(BlockKind::Bottleneck, [3, 4, 6, 3], 64).init_backbone(&device);
-        assert_eq!(crate::model::stats::trainable_params(&r), 23_508_032);
+        assert_eq!(crate::model::cost::trainable_params(&r), 23_508_032);
         assert_eq!(r.num_params(), 23_508_032 + 2 * 26_560);
     }
 }

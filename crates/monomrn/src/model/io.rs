@@ -14,6 +14,8 @@ use burn::prelude::*;
 use ssc_core::camera::Intrinsics;
 use ssc_core::grid::VoxelGrid;
 
+use super::ms_gru::GruStepCost;
+
 /// Per-sample camera and grid geometry, host side (plain `Vec`s, in the model grid order of the module docs).
 ///
 /// Build it with [`SceneGeometry::new`] (ssc-core's vox2pix) or [`SceneGeometry::from_vox2pix`]; training and
@@ -54,7 +56,7 @@ pub struct SceneBatch {
     pub image: Tensor<4>,
     /// Depth maps `[batch, H, W]` in metres, `0` where depth is missing. Required when the depth source is
     /// `file` or `oracle` (it is then the depth the projections use); with `head` it is optional and, when
-    /// present, it is only the ground truth of the depth loss ([`crate::model::depth::depth_loss`]).
+    /// present, it is only the ground truth of the depth loss ([`crate::loss::depth_loss`]).
     pub depth_m: Option<Tensor<3>>,
     /// The geometry of every sample of the batch, in batch order.
     pub geometry: Vec<SceneGeometry>,
@@ -82,14 +84,18 @@ pub struct MonoMrnOutput {
     /// Depth the projections used, `[batch, H, W]` metres: the head's prediction (differentiable) with
     /// `depth.source = "head"`, else the given depth map.
     pub depth_m: Tensor<3>,
-    /// True when `depth_m` is the depth head's prediction (then [`crate::model::depth::depth_loss`] applies).
+    /// True when `depth_m` is the depth head's prediction (then [`crate::loss::depth_loss`] applies).
     pub depth_predicted: bool,
+    /// Per MS-GRU step: active voxels, candidate outputs and MACs of the masks that ran (empty for the coarse
+    /// baseline).
+    pub gru_steps: Vec<GruStepCost>,
 }
 
 /// The grid of the class logits a forward pass returns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub enum LogitGrid {
     /// Upsampled by `grid.eval_upsample` (what the metrics score).
+    #[default]
     Evaluation,
     /// The model grid, for consumers that upsample as they read (training's losses, the arg-max).
     Model,

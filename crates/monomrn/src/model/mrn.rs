@@ -10,15 +10,16 @@ use burn::prelude::*;
 
 use super::aic::{BottleneckAic, BottleneckAicConfig};
 use super::coarse::{MsscHead, MsscHeadConfig};
+use super::coarse_stage::CoarseOutput;
 use super::io::SceneGeometry;
 use super::mask_updater::{
     MaskUpdater, MaskUpdaterConfig, argmax_mask, initial_mask, prior_corrected, update_mask,
 };
-use super::ms_gru::{GruStepStats, MsGru, MsGruConfig, StepOptions};
+use super::ms_gru::{GruStepCost, MsGru, MsGruConfig, StepOptions};
 use super::projection::{DistanceAttentionProjection, sight_projection};
 use crate::config::{
-    CoarseGradient, InitProbability, MaskConfig, MonoMrnConfig, MrnConfig, MrnHead, ProjectionKind,
-    WeightSharing,
+    CoarseGradient, InitProbability, MaskSection, MonoMrnConfig, MrnHead, MrnSection,
+    ProjectionKind, WeightSharing,
 };
 
 /// What the MRN is built from and what its forward reads: the `[mrn]` and `[mask]` sections and the few facts
@@ -26,9 +27,9 @@ use crate::config::{
 #[derive(Debug, Clone)]
 pub struct MrnSettings {
     /// `[mrn]`.
-    pub mrn: MrnConfig,
+    pub mrn: MrnSection,
     /// `[mask]`.
-    pub mask: MaskConfig,
+    pub mask: MaskSection,
     /// The MRN's input projection (`projection.mrn`).
     pub projection: ProjectionKind,
     /// The distance attention of `projection.mrn = "distance-attention"`.
@@ -88,8 +89,10 @@ impl MrnSettings {
                 let head = MsscHeadConfig::new(m.hidden_channels, self.classes);
                 match m.head {
                     MrnHead::Shared => None,
-                    MrnHead::Own => Some(head.init(device)),
-                    MrnHead::Corrected => Some(head.init_zero_classifier(device)),
+                    MrnHead::Own => Some(ReadoutHead::Own(head.init(device))),
+                    MrnHead::Corrected => {
+                        Some(ReadoutHead::Corrected(head.init_zero_classifier(device)))
+                    }
                 }
             },
             mask_updater: self.mask_updater_runs().then(|| {
@@ -102,25 +105,8 @@ impl MrnSettings {
     }
 }
 
-/// What the coarse stage hands to the MRN.
-#[derive(Debug, Clone)]
-pub struct CoarseState {
-    /// The image features, `[b, C, h, w]`, at output stride `stride`.
-    pub features: Tensor<4>,
-    /// Image pixels per feature cell.
-    pub stride: usize,
-    /// The depth map the projections use, `[b, H, W]` (metres).
-    pub depth_m: Tensor<3>,
-    /// The surface projection the coarse 3D network read, `[b, C, X, Y, Z]`.
-    pub x_surface: Tensor<5>,
-    /// The coarse hidden state, `[b, hidden, X, Y, Z]`.
-    pub h0: Tensor<5>,
-    /// The coarse prediction, `[b, classes, X, Y, Z]`.
-    pub y0: Tensor<5>,
-}
-
-/// What the MRN produces.
-#[derive(Debug, Clone)]
+/// What the MRN produces (the coarse baseline's: nothing but `m0`).
+#[derive(Debug, Clone, Default)]
 pub struct MrnOutput {
     /// `y_1..y_N` at the model grid.
     pub logits: Vec<Tensor<5>>,
@@ -130,7 +116,29 @@ pub struct MrnOutput {
     /// `m_0..m_N`: the mask each step ran on, then the final one.
     pub masks: Vec<Tensor<5, Bool>>,
     /// Per step: active voxels, candidate outputs and MACs of the masks that ran.
-    pub gru_stats: Vec<GruStepStats>,
+    pub gru_steps: Vec<GruStepCost>,
+}
+
+impl MrnOutput {
+    /// What the coarse baseline (`mrn.iterations = 0`) has in place of the MRN's refinement: no `y_t`, and
+    /// `m0` from `y0` (Eq. 5), reported as the mask the MRN would have started from.
+    pub fn coarse_only(y0: &Tensor<5>, threshold: f32) -> Self {
+        Self {
+            masks: vec![initial_mask(y0.clone().detach(), threshold)],
+            ..Self::default()
+        }
+    }
+}
+
+/// The MRN's own head (`mrn.head = "own"` or `"corrected"`), named for how it reads `h_t` out: each variant
+/// holds the head that reading needs, so a model cannot ask for a head it was built without (with
+/// `"shared"` the MRN has none and the coarse stage's head reads every `h_t`).
+#[derive(Module, Debug)]
+pub enum ReadoutHead {
+    /// `y_t = own(h_t)`.
+    Own(MsscHead),
+    /// `y_t = shared(h_t) + correction(h_t)`; the correction's classifier starts at zero.
+    Corrected(MsscHead),
 }
 
 /// The Masked Recurrent Network.
@@ -141,8 +149,8 @@ pub struct Mrn {
     /// GRU cells: one when tied, one per iteration when untied.
     pub grus: Vec<MsGru>,
     /// The MRN's own MSSC head (`mrn.head = "own"`), or its correction of the shared one (`"corrected"`);
-    /// `None` when the coarse head alone reads every `h_t`.
-    pub head: Option<MsscHead>,
+    /// `None` when the coarse head alone reads every `h_t` (`"shared"`).
+    pub head: Option<ReadoutHead>,
     /// The mask updating module (when [`MrnSettings::mask_updater_runs`]).
     pub mask_updater: Option<MaskUpdater>,
     /// What forward reads.
@@ -158,19 +166,20 @@ impl Mrn {
     /// If `given_mask` has the wrong shape, or a rulebook cannot be built (more than 2^32 pairs).
     pub fn forward(
         &self,
-        coarse: CoarseState,
+        coarse: CoarseOutput,
         geometry: &[SceneGeometry],
         coarse_head: &MsscHead,
         given_mask: Option<Tensor<5, Bool>>,
     ) -> MrnOutput {
         let s = &self.settings;
-        let CoarseState {
+        let CoarseOutput {
             features,
             stride,
             depth_m,
             x_surface,
             h0,
             y0,
+            ..
         } = coarse;
         // With `coarse_gradient = "stopped"` or `"mrn-only"` the MRN's losses end here (and at the shared head).
         let (features, depth_m, x_surface, h0) = match s.mrn.coarse_gradient {
@@ -229,22 +238,22 @@ impl Mrn {
         } else {
             coarse_head
         };
-        let read_out = |h: Tensor<5>| match (s.mrn.head, &self.head) {
-            (MrnHead::Own, Some(own)) => own.forward(h),
-            (MrnHead::Corrected, Some(correction)) => {
+        let read_out = |h: Tensor<5>| match &self.head {
+            None => shared.forward(h),
+            Some(ReadoutHead::Own(own)) => own.forward(h),
+            Some(ReadoutHead::Corrected(correction)) => {
                 shared.forward(h.clone()) + correction.forward(h)
             }
-            _ => shared.forward(h),
         };
         let mut h = h0;
         let mut logits = Vec::new();
-        let mut gru_stats = Vec::new();
+        let mut gru_steps = Vec::new();
         for t in 0..s.mrn.iterations {
             let gru = &self.grus[t.min(self.grus.len() - 1)];
             let started = std::time::Instant::now();
             let (h_t, mut stats) = gru.forward(x.clone(), h, mask.clone(), options);
             stats.elapsed = started.elapsed();
-            gru_stats.push(stats);
+            gru_steps.push(stats);
             h = h_t;
             let y_t = read_out(h.clone());
             if let Some(updater) = &self.mask_updater {
@@ -261,7 +270,7 @@ impl Mrn {
             logits,
             mask_logits,
             masks,
-            gru_stats,
+            gru_steps,
         }
     }
 

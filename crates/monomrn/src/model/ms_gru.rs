@@ -44,7 +44,7 @@ pub struct MsGru {
 
 /// Operation counts of one step (for `monomrn stats` and the benchmarks).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub struct GruStepStats {
+pub struct GruStepCost {
     /// Active voxels |A| over the batch.
     pub active: usize,
     /// Output voxels of the candidate conv (|D(A)| for `mixed`, |A| otherwise; all voxels when dense).
@@ -53,8 +53,9 @@ pub struct GruStepStats {
     pub macs: u64,
     /// MACs of the same step run densely over the whole grid.
     pub dense_macs: u64,
-    /// Wall time of the step (filled in by [`crate::model::MonoMrn::forward_with`]; Flex executes eagerly, so
-    /// it is the step's compute time there; on asynchronous backends it is only the queueing time).
+    /// Wall time of the step, measured around the step by [`crate::model::Mrn::forward`] (zero from
+    /// [`MsGru::forward`] itself). Flex executes eagerly, so it is the step's compute time there; on
+    /// asynchronous backends it is only the queueing time.
     pub elapsed: std::time::Duration,
 }
 
@@ -129,7 +130,7 @@ impl MsGru {
         h: Tensor<5>,
         mask: Tensor<5, Bool>,
         options: StepOptions,
-    ) -> (Tensor<5>, GruStepStats) {
+    ) -> (Tensor<5>, GruStepCost) {
         match options.gru {
             GruKind::Dense => self.forward_dense(x, h, mask),
             GruKind::MaskedSparse => self.forward_sparse(x, h, mask, options),
@@ -141,7 +142,7 @@ impl MsGru {
         x: Tensor<5>,
         h: Tensor<5>,
         mask: Tensor<5, Bool>,
-    ) -> (Tensor<5>, GruStepStats) {
+    ) -> (Tensor<5>, GruStepCost) {
         let [b, ch, dx, dy, dz] = h.dims();
         let m = mask.float();
         let mx = x * m.clone();
@@ -160,7 +161,7 @@ impl MsGru {
         let macs = self.dense_macs(voxels);
         (
             h_t,
-            GruStepStats {
+            GruStepCost {
                 active: voxels,
                 candidate_outputs: voxels,
                 macs,
@@ -176,16 +177,16 @@ impl MsGru {
         h: Tensor<5>,
         mask: Tensor<5, Bool>,
         options: StepOptions,
-    ) -> (Tensor<5>, GruStepStats) {
+    ) -> (Tensor<5>, GruStepCost) {
         let [b, ch, dx, dy, dz] = h.dims();
         let dense_macs = self.dense_macs(b * dx * dy * dz);
         let a = Arc::new(active_set_from_mask(&mask).expect("the mask is [B, 1, X, Y, Z]"));
         if a.is_empty() {
             return (
                 h,
-                GruStepStats {
+                GruStepCost {
                     dense_macs,
-                    ..GruStepStats::default()
+                    ..GruStepCost::default()
                 },
             );
         }
@@ -219,7 +220,7 @@ impl MsGru {
                 let macs = gate_macs + sub.mac_count(cin, ch).sparse;
                 (
                     out,
-                    GruStepStats {
+                    GruStepCost {
                         active: a.len(),
                         candidate_outputs: a.len(),
                         macs,
@@ -236,7 +237,7 @@ impl MsGru {
                     .clone();
                 let cand = tanh(Self::conv_sparse(&self.candidate, rx, &reg));
                 let macs = gate_macs + reg.mac_count(cin, ch).sparse;
-                let stats = GruStepStats {
+                let stats = GruStepCost {
                     active: a.len(),
                     candidate_outputs: d_a.len(),
                     macs,

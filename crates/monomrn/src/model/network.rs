@@ -1,19 +1,15 @@
-//! MonoMRN end to end: coarse MSSC (encoder, surface projection, 3D network, head) then the Masked Recurrent
-//! Network (projection for x, MS-GRU iterations, head, mask updating). MonoMRN Sec. 3, Fig. 2.
+//! MonoMRN end to end (Sec. 3, Fig. 2): the coarse MSSC stage ([`CoarseStage`]: encoder, depth, surface
+//! projection, 3D network, head) then the Masked Recurrent Network ([`Mrn`]: projection for x, MS-GRU
+//! iterations, head, mask updating).
 
 use burn::prelude::*;
 
-use super::coarse::{CoarseMssc, CoarseMsscConfig, MsscHead, MsscHeadConfig};
-use super::depth::{DepthHead, DepthHeadConfig};
-use super::encoder::ImageEncoder;
+use super::coarse_stage::CoarseStage;
 use super::io::{LogitGrid, MonoMrnOutput, SceneBatch};
-use super::mask_updater::initial_mask;
-use super::mrn::{CoarseState, Mrn, MrnSettings};
-use super::ms_gru::GruStepStats;
-use super::projection::surface_projection;
+use super::mrn::{Mrn, MrnOutput, MrnSettings};
 use super::resample::upsample_trilinear;
 use super::weights::{LoadReport, WeightsError, load_torchvision_resnet};
-use crate::config::{DepthSource, GruKind, ModelConfig, MonoMrnConfig};
+use crate::config::{DepthSource, GruKind, ModelSettings, MonoMrnConfig};
 
 /// Errors of checking a batch against the model.
 #[derive(Debug, thiserror::Error)]
@@ -40,39 +36,54 @@ pub enum BatchError {
 /// The MonoMRN network.
 #[derive(Module, Debug)]
 pub struct MonoMrn {
-    /// ResNet + FPN.
-    pub encoder: ImageEncoder,
-    /// Depth head (`depth.source = "head"`).
-    pub depth_head: Option<DepthHead>,
-    /// Coarse 3D network up to h0.
-    pub coarse: CoarseMssc,
-    /// MSSC head of y0 (and of every y_t unless `mrn.head = "own"`).
-    pub head: MsscHead,
-    /// The Masked Recurrent Network (absent with 0 iterations: the coarse baseline).
+    /// The coarse MSSC stage (Sec. 3.2): image to `h0`, `y0`.
+    pub coarse: CoarseStage,
+    /// The Masked Recurrent Network (Sec. 3.3; absent with 0 iterations: the coarse baseline).
     pub mrn: Option<Mrn>,
     /// The config sections the model was built from (not `[train]`; not parameters).
     #[module(skip)]
-    pub settings: ModelConfig,
+    pub settings: ModelSettings,
+}
+
+/// What [`MonoMrn::forward`] is asked for beyond the batch. The default is what the metrics score: the logits
+/// on the evaluation grid, the predicted initial mask.
+#[derive(Debug, Clone, Default)]
+pub struct ForwardOptions {
+    /// The grid of the returned logits: the evaluation grid, or the model grid, from which the losses
+    /// ([`crate::loss::ClassSums::of_upsampled`]) and the arg-max ([`crate::train::argmax_labels`]) upsample
+    /// them themselves, without an evaluation-grid tensor.
+    pub grid: LogitGrid,
+    /// A given initial mask `m0` (`[B, 1, X, Y, Z]` at the model grid) instead of the predicted one: an
+    /// oracle-mask experiment, and the benchmarks' way to run the MS-GRU on a realistic mask with random
+    /// weights (whose m0 would cover nearly everything). The coarse baseline has no MRN and ignores it.
+    pub initial_mask: Option<Tensor<5, Bool>>,
+}
+
+impl ForwardOptions {
+    /// The logits on the model grid (training's losses, the arg-max, the benchmarks).
+    pub fn model_grid() -> Self {
+        Self {
+            grid: LogitGrid::Model,
+            initial_mask: None,
+        }
+    }
+
+    /// These options with `m0` given.
+    pub fn with_initial_mask(self, mask: Option<Tensor<5, Bool>>) -> Self {
+        Self {
+            initial_mask: mask,
+            ..self
+        }
+    }
 }
 
 impl MonoMrn {
     /// Builds a randomly initialised model. Call `config.validate()` first ([`MonoMrnConfig::load`] does).
     pub fn init(config: &MonoMrnConfig, device: &Device) -> Self {
-        let f = config.encoder.feature_channels;
-        let hidden = config.mrn.hidden_channels;
         Self {
-            encoder: config.encoder.init(device),
-            depth_head: (config.depth.source == DepthSource::Head)
-                .then(|| DepthHeadConfig::new(f, config.depth.max_depth_m).init(device)),
-            coarse: CoarseMsscConfig {
-                net: config.coarse.clone(),
-                input_channels: f,
-                hidden_channels: hidden,
-            }
-            .init(device),
-            head: MsscHeadConfig::new(hidden, config.dataset.num_classes).init(device),
+            coarse: CoarseStage::init(config, device),
             mrn: MrnSettings::from_config(config).map(|m| m.init(device)),
-            settings: ModelConfig::from(config),
+            settings: ModelSettings::from(config),
         }
     }
 
@@ -93,11 +104,11 @@ impl MonoMrn {
         let Some(path) = self.settings.encoder.pretrained.clone() else {
             return Ok(None);
         };
-        load_torchvision_resnet(&mut self.encoder.backbone, &path).map(Some)
+        load_torchvision_resnet(&mut self.coarse.encoder.backbone, &path).map(Some)
     }
 
     /// The config sections the model was built from.
-    pub fn config(&self) -> &ModelConfig {
+    pub fn config(&self) -> &ModelSettings {
         &self.settings
     }
 
@@ -145,118 +156,48 @@ impl MonoMrn {
         }
     }
 
-    /// The full forward pass.
+    /// The full forward pass: the coarse stage, then the MRN on what it computed (Fig. 2).
     ///
     /// # Shapes
     /// See [`SceneBatch`] and [`MonoMrnOutput`].
     ///
     /// # Panics
-    /// If [`Self::check_batch`] would fail.
-    pub fn forward(&self, batch: &SceneBatch) -> MonoMrnOutput {
-        self.forward_with_stats(batch).0
-    }
-
-    /// [`Self::forward`] plus the GRU's per-iteration operation counts.
-    ///
-    /// # Panics
-    /// As [`Self::forward`].
-    pub fn forward_with_stats(&self, batch: &SceneBatch) -> (MonoMrnOutput, Vec<GruStepStats>) {
-        self.forward_with(batch, None)
-    }
-
-    /// [`Self::forward_with_stats`] with an optional given initial mask `m0` (`[B, 1, X, Y, Z]` at the model
-    /// grid) instead of the predicted one: an oracle-mask experiment, and the benchmarks' way to run the
-    /// MS-GRU on a realistic mask with random weights (whose m0 would cover nearly everything).
-    ///
-    /// # Panics
-    /// As [`Self::forward`], or if `initial_mask` has the wrong shape.
-    pub fn forward_with(
-        &self,
-        batch: &SceneBatch,
-        given_mask: Option<Tensor<5, Bool>>,
-    ) -> (MonoMrnOutput, Vec<GruStepStats>) {
-        self.forward_at(batch, given_mask, LogitGrid::Evaluation)
-    }
-
-    /// [`Self::forward_with`] with the logits on the grid asked for: the evaluation grid, or the model grid,
-    /// from which the losses ([`crate::loss::ClassStats::of_upsampled`]) and the arg-max
-    /// ([`crate::train::argmax_labels`]) upsample them themselves, without an evaluation-grid tensor.
-    ///
-    /// # Panics
-    /// As [`Self::forward_with`].
-    pub fn forward_at(
-        &self,
-        batch: &SceneBatch,
-        given_mask: Option<Tensor<5, Bool>>,
-        grid: LogitGrid,
-    ) -> (MonoMrnOutput, Vec<GruStepStats>) {
+    /// If [`Self::check_batch`] would fail, or `options.initial_mask` has the wrong shape.
+    pub fn forward(&self, batch: &SceneBatch, options: ForwardOptions) -> MonoMrnOutput {
         if let Err(e) = self.check_batch(batch) {
             panic!("invalid batch: {e}");
         }
-        let c = self.config();
-        let [_, _, ih, iw] = batch.image.dims();
-        let geometry = &batch.geometry;
-        let features = self.encoder.forward(batch.image.clone());
-        let stride = self.encoder.output_stride();
-
-        let (depth_m, depth_predicted) = match &self.depth_head {
-            Some(head) => (head.forward(features.clone(), [ih, iw]), true),
-            None => (
-                batch.depth_m.clone().expect("checked: depth present"),
-                false,
-            ),
-        };
-
-        // Coarse MSSC (Sec. 3.2): surface projection -> 3D network -> h0, y0.
-        let x_surface = surface_projection(
-            features.clone(),
-            stride,
-            &depth_m.clone().detach(),
-            geometry,
+        let coarse = self.coarse.forward(batch);
+        let (y0, depth_m, depth_predicted) = (
+            coarse.y0.clone(),
+            coarse.depth_m.clone(),
+            coarse.depth_predicted,
         );
-        let h0 = self.coarse.forward(x_surface.clone());
-        let y0 = self.head.forward(h0.clone());
-
-        // Masked Recurrent Network (Sec. 3.3): y1..yN.
-        let (logits, mask_logits, masks, gru_stats) = match &self.mrn {
-            Some(mrn) => {
-                let coarse = CoarseState {
-                    features,
-                    stride,
-                    depth_m: depth_m.clone(),
-                    x_surface,
-                    h0,
-                    y0: y0.clone(),
-                };
-                let out = mrn.forward(coarse, geometry, &self.head, given_mask);
-                let logits = std::iter::once(y0).chain(out.logits).collect();
-                (logits, out.mask_logits, out.masks, out.gru_stats)
-            }
-            None => {
-                let m0 = initial_mask(y0.clone().detach(), c.mask.threshold);
-                (vec![y0], Vec::new(), vec![m0], Vec::new())
-            }
+        let refined = match &self.mrn {
+            Some(mrn) => mrn.forward(
+                coarse,
+                &batch.geometry,
+                &self.coarse.head,
+                options.initial_mask,
+            ),
+            None => MrnOutput::coarse_only(&y0, self.settings.mask.threshold),
         };
-
-        let f = c.grid.eval_upsample;
-        let logits = if f > 1 && grid == LogitGrid::Evaluation {
-            logits
-                .into_iter()
-                .map(|l| upsample_trilinear(l, f))
-                .collect()
-        } else {
-            logits
+        let f = self.settings.grid.eval_upsample;
+        let at_grid = |l| match options.grid {
+            LogitGrid::Evaluation if f > 1 => upsample_trilinear(l, f),
+            _ => l,
         };
-        (
-            MonoMrnOutput {
-                logits,
-                mask_logits,
-                masks,
-                depth_m,
-                depth_predicted,
-            },
-            gru_stats,
-        )
+        MonoMrnOutput {
+            logits: std::iter::once(y0)
+                .chain(refined.logits)
+                .map(at_grid)
+                .collect(),
+            mask_logits: refined.mask_logits,
+            masks: refined.masks,
+            depth_m,
+            depth_predicted,
+            gru_steps: refined.gru_steps,
+        }
     }
 }
 
@@ -267,6 +208,7 @@ mod tests {
     use super::*;
     use crate::config::{ConvKind, GruKind, ProjectionKind, WeightSharing};
     use crate::model::geometry::standard_geometry;
+    use crate::model::mrn::ReadoutHead;
 
     fn tiny() -> MonoMrnConfig {
         MonoMrnConfig::synth_tiny()
@@ -290,7 +232,8 @@ mod tests {
         let device = Device::flex();
         let c = tiny();
         let model = MonoMrn::init(&c, &device);
-        let (out, stats) = model.forward_with_stats(&batch(&c, 2, &device));
+        let out = model.forward(&batch(&c, 2, &device), ForwardOptions::default());
+        let stats = &out.gru_steps;
         assert_eq!(out.logits.len(), 3);
         assert!(out.logits.iter().all(|l| l.dims() == [2, 12, 60, 36, 60]));
         assert_eq!(out.masks.len(), 3);
@@ -307,7 +250,7 @@ mod tests {
     fn assert_every_parameter_gets_a_gradient(model: &MonoMrn, loss: Tensor<1>) {
         let grads = loss.backward();
         let (mut checked, mut missing) = (0, Vec::new());
-        crate::model::stats::for_each_trainable(model, |path, t| {
+        crate::model::cost::for_each_trainable(model, |path, t| {
             checked += 1;
             if !t.grad_abs_sum(&grads).is_some_and(|s| s > 0.0) {
                 missing.push(path.to_string());
@@ -353,14 +296,14 @@ mod tests {
         let mut model = MonoMrn::init(&c, &device);
         keep_attention_alive(&mut model, &device);
         wake_correction_head(&mut model, &device);
-        let out = model.forward(&batch(&c, 1, &device));
+        let out = model.forward(&batch(&c, 1, &device), ForwardOptions::default());
         assert_every_parameter_gets_a_gradient(&model, all_outputs_loss(&out));
     }
 
     /// A squeeze bias of 10 keeps the 4 ReLU units of the coarse channel attention alive whatever the init
     /// (see [`synth_tiny_backward_reaches_every_parameter`]).
     fn keep_attention_alive(model: &mut MonoMrn, device: &Device) {
-        let squeeze = &mut model.coarse.attention.squeeze;
+        let squeeze = &mut model.coarse.net.attention.squeeze;
         let hidden = squeeze.weight.dims()[1];
         squeeze.bias = Some(burn::module::Param::from_tensor(
             Tensor::<1>::ones([hidden], device).mul_scalar(10.0),
@@ -370,7 +313,9 @@ mod tests {
     /// The correction head (`mrn.head = "corrected"`) starts with a zero classifier, so the layer behind it
     /// gets its first gradient only after one step; a classifier of 0.01 lets one backward reach it.
     fn wake_correction_head(model: &mut MonoMrn, device: &Device) {
-        if let Some(correction) = model.mrn.as_mut().and_then(|m| m.head.as_mut()) {
+        if let Some(ReadoutHead::Corrected(correction)) =
+            model.mrn.as_mut().and_then(|m| m.head.as_mut())
+        {
             let fc2 = &mut correction.fc2;
             fc2.weight = burn::module::Param::from_tensor(
                 Tensor::<5>::ones(fc2.weight.dims(), device).mul_scalar(0.01),
@@ -389,10 +334,9 @@ mod tests {
         wake_correction_head(&mut model, &device);
         let mut b = batch(&c, 1, &device);
         let gt = b.depth_m.take().unwrap();
-        let out = model.forward(&b);
+        let out = model.forward(&b, ForwardOptions::default());
         assert!(out.depth_predicted);
-        let loss =
-            all_outputs_loss(&out) + crate::model::depth::depth_loss(out.depth_m.clone(), gt);
+        let loss = all_outputs_loss(&out) + crate::loss::depth_loss(out.depth_m.clone(), gt);
         assert_every_parameter_gets_a_gradient(&model, loss);
     }
 
@@ -400,7 +344,7 @@ mod tests {
     /// from; without it, it reaches both.
     #[test]
     fn detached_updater_input_keeps_the_mask_loss_off_the_head() {
-        use crate::model::stats::TensorInfo;
+        use crate::model::cost::TensorInfo;
         let device = Device::flex().autodiff();
         for detach in [true, false] {
             let mut c = tiny();
@@ -410,7 +354,7 @@ mod tests {
             c.mask.detach_input = detach;
             c.mask.init = true;
             let model = MonoMrn::init(&c, &device);
-            let out = model.forward(&batch(&c, 1, &device));
+            let out = model.forward(&batch(&c, 1, &device), ForwardOptions::default());
             let mask_loss = out
                 .mask_logits
                 .iter()
@@ -419,6 +363,7 @@ mod tests {
                 .unwrap();
             let grads = mask_loss.backward();
             let head = model
+                .coarse
                 .head
                 .fc2
                 .weight
@@ -449,7 +394,7 @@ mod tests {
     #[test]
     fn coarse_gradient_decides_what_the_mrn_losses_train() {
         use crate::config::CoarseGradient;
-        use crate::model::stats::TensorInfo;
+        use crate::model::cost::TensorInfo;
         let device = Device::flex().autodiff();
         for (mode, head_learns, coarse_learns) in [
             (CoarseGradient::Flows, true, true),
@@ -460,7 +405,7 @@ mod tests {
             c.mrn.coarse_gradient = mode;
             let mut model = MonoMrn::init(&c, &device);
             keep_attention_alive(&mut model, &device);
-            let out = model.forward(&batch(&c, 1, &device));
+            let out = model.forward(&batch(&c, 1, &device), ForwardOptions::default());
             let grads = mrn_outputs_loss(&out).backward();
             let learns = |t: &dyn TensorInfo| t.grad_abs_sum(&grads).is_some_and(|g| g > 0.0);
             let gru = &model.mrn.as_ref().expect("the full model has an MRN").grus[0];
@@ -468,9 +413,9 @@ mod tests {
                 learns(&gru.candidate.weight.val()),
                 "{mode:?}: the GRU learns"
             );
-            let head = model.head.fc2.weight.val();
+            let head = model.coarse.head.fc2.weight.val();
             assert_eq!(learns(&head), head_learns, "{mode:?}: shared head");
-            let coarse = model.coarse.attention.squeeze.weight.val();
+            let coarse = model.coarse.net.attention.squeeze.weight.val();
             assert_eq!(
                 learns(&coarse),
                 coarse_learns,
@@ -484,7 +429,7 @@ mod tests {
     #[test]
     fn corrected_head_starts_as_the_shared_head_and_learns_alone() {
         use crate::config::{CoarseGradient, MrnHead};
-        use crate::model::stats::TensorInfo;
+        use crate::model::cost::TensorInfo;
         let device = Device::flex().autodiff();
         let mut c = tiny();
         c.mrn.head = MrnHead::Corrected;
@@ -493,13 +438,13 @@ mod tests {
         let mut model = MonoMrn::init(&c, &device);
         keep_attention_alive(&mut model, &device);
         let input = batch(&c, 1, &device);
-        let out = model.forward(&input);
+        let out = model.forward(&input, ForwardOptions::default());
 
         let mut shared = model.clone();
         let mrn = shared.mrn.as_mut().expect("the full model has an MRN");
         mrn.head = None;
         mrn.settings.mrn.head = MrnHead::Shared;
-        let reference = shared.forward(&input);
+        let reference = shared.forward(&input, ForwardOptions::default());
         for (t, (a, b)) in out.logits.iter().zip(&reference.logits).enumerate() {
             let diff: f32 = (a.clone() - b.clone()).abs().max().into_scalar();
             assert_eq!(diff, 0.0, "y_{t}: the correction starts at zero");
@@ -507,17 +452,17 @@ mod tests {
 
         let grads = mrn_outputs_loss(&out).backward();
         let learns = |t: &dyn TensorInfo| t.grad_abs_sum(&grads).is_some_and(|g| g > 0.0);
-        let correction = model
-            .mrn
-            .as_ref()
-            .and_then(|m| m.head.as_ref())
-            .expect("a corrected head has a correction");
+        let Some(ReadoutHead::Corrected(correction)) =
+            model.mrn.as_ref().and_then(|m| m.head.as_ref())
+        else {
+            panic!("a corrected head has a correction");
+        };
         assert!(
             learns(&correction.fc2.weight.val()),
             "the correction learns"
         );
         assert!(
-            !learns(&model.head.fc2.weight.val()),
+            !learns(&model.coarse.head.fc2.weight.val()),
             "the shared head does not"
         );
     }
@@ -582,7 +527,7 @@ mod tests {
             edit(&mut c);
             c.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
             let model = MonoMrn::init(&c, &device);
-            let out = model.forward(&batch(&c, 1, &device));
+            let out = model.forward(&batch(&c, 1, &device), ForwardOptions::default());
             assert_eq!(out.logits.len(), n_logits, "{name}");
             assert_eq!(out.mask_logits.len(), n_mask_logits, "{name}");
             if name == "untied3" {

@@ -170,7 +170,7 @@ mod tests {
     use burn::prelude::*;
 
     use super::*;
-    use crate::config::{BlockKind, EncoderConfig};
+    use crate::config::{BlockKind, EncoderSection};
 
     const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/resnet-keys");
 
@@ -180,7 +180,7 @@ mod tests {
     }
 
     fn resnet(block: BlockKind, layers: [usize; 4], base: usize, device: &Device) -> ResNet {
-        let c = EncoderConfig {
+        let c = EncoderSection {
             block,
             layers,
             base_width: base,

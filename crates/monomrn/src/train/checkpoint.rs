@@ -15,11 +15,18 @@
 //! (keyed by parameter id) attaches to the reloaded model.
 //!
 //! # Versions
-//! - 2: the MRN's modules live in the model's `mrn` (`mrn.input`, `mrn.grus`, `mrn.mask_updater`).
-//! - 1: they sat at the top of the model (`input_aic`, `grus`, `mask_updater`), and the config had a
-//!   `projection.surface_reduce` that nothing read. [`Checkpoint::from_bytes`] upgrades version 1 in memory:
-//!   [`V1_MODEL_KEYS`] renames the record's tensors (their ids, and so the optimizer state, are kept) and the
+//! - 3: the coarse stage's modules live in the model's `coarse` (`coarse.encoder`, `coarse.depth_head`,
+//!   `coarse.net`, `coarse.head`), and the MRN's own head is named for how it reads out (`mrn.head.Own`,
+//!   `mrn.head.Corrected`).
+//! - 2: the MRN's modules live in the model's `mrn` (`mrn.input`, `mrn.grus`, `mrn.mask_updater`); the coarse
+//!   stage's sat at the top of the model (`encoder`, `depth_head`, `coarse`, `head`), and the MRN's head was
+//!   `mrn.head`. [`V2_MODEL_KEYS`] and the config's `mrn.head` name them in version 3.
+//! - 1: the MRN's modules sat at the top of the model too (`input_aic`, `grus`, `mask_updater`), and the config
+//!   had a `projection.surface_reduce` that nothing read. [`V1_MODEL_KEYS`] renames them to version 2, and the
 //!   dead key is dropped from the config.
+//!
+//! [`Checkpoint::from_bytes`] upgrades older versions in memory, one version at a time: the record's tensors
+//! are renamed (their ids, and so the optimizer state, are kept).
 
 use std::path::{Path, PathBuf};
 
@@ -30,13 +37,13 @@ use burn::tensor::Bytes;
 use serde::{Deserialize, Serialize};
 
 use super::{BEST_CHECKPOINT, LATEST_CHECKPOINT};
-use crate::config::{ConfigError, MonoMrnConfig};
+use crate::config::{ConfigError, MonoMrnConfig, MrnHead};
 use crate::model::MonoMrn;
 
 /// First bytes of every checkpoint.
 pub const CHECKPOINT_MAGIC: [u8; 16] = *b"MONOMRN-CKPT\0\0\0\0";
 /// Version this build writes (see the module docs).
-pub const CHECKPOINT_VERSION: u32 = 2;
+pub const CHECKPOINT_VERSION: u32 = 3;
 /// The oldest version this build reads (upgraded on reading).
 pub const OLDEST_READABLE_VERSION: u32 = 1;
 /// Version 1's model record keys and their version-2 names, as prefixes.
@@ -44,6 +51,14 @@ pub const V1_MODEL_KEYS: [(&str, &str); 3] = [
     ("input_aic.", "mrn.input."),
     ("grus.", "mrn.grus."),
     ("mask_updater.", "mrn.mask_updater."),
+];
+/// Version 2's model record keys and their version-3 names, as prefixes (the MRN's own head, `mrn.head.`, is
+/// renamed by the config's `mrn.head`).
+pub const V2_MODEL_KEYS: [(&str, &str); 4] = [
+    ("encoder.", "coarse.encoder."),
+    ("depth_head.", "coarse.depth_head."),
+    ("coarse.", "coarse.net."),
+    ("head.", "coarse.head."),
 ];
 /// Bytes before the header: magic, version, three lengths, checksum.
 const PREAMBLE_BYTES: usize = 16 + 4 + 3 * 8 + 4;
@@ -293,28 +308,34 @@ impl Checkpoint {
             model: body[h..h + m].to_vec(),
             optimizer: body[h + m..].to_vec(),
         };
-        match version {
-            1 => checkpoint.upgraded_from_v1(path),
-            _ => Ok(checkpoint),
+        let checkpoint = if version < 2 {
+            checkpoint.upgraded_from_v1(path)?
+        } else {
+            checkpoint
+        };
+        if version < 3 {
+            checkpoint.upgraded_from_v2(path)
+        } else {
+            Ok(checkpoint)
         }
     }
 
-    /// Version 1 in version 2's layout (see the module docs).
-    fn upgraded_from_v1(mut self, path: &Path) -> Result<Self, CheckpointError> {
+    /// Renames the model record's tensors by `rename` (`None` keeps a name); their ids are kept.
+    fn rename_model_keys(
+        &mut self,
+        path: &Path,
+        rename: impl Fn(&str) -> Option<String>,
+    ) -> Result<(), CheckpointError> {
         let record_error = |e: &dyn std::fmt::Display| CheckpointError::record(path, "model", e);
-        let tensors = burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(self.model))
-            .and_then(|r| r.into_tensors())
-            .map_err(|e| record_error(&e))?;
+        let tensors =
+            burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(std::mem::take(&mut self.model)))
+                .and_then(|r| r.into_tensors())
+                .map_err(|e| record_error(&e))?;
         let renamed = tensors
             .into_iter()
             .map(|t| {
                 let (name, dtype, shape, id, bytes) = t.into_parts()?;
-                let name = V1_MODEL_KEYS
-                    .iter()
-                    .find_map(|(old, new)| {
-                        name.strip_prefix(old).map(|rest| format!("{new}{rest}"))
-                    })
-                    .unwrap_or(name);
+                let name = rename(&name).unwrap_or(name);
                 Ok(burn_pack::Tensor::new(name, dtype, shape, id, bytes))
             })
             .collect::<Result<Vec<_>, burn_pack::Error>>()
@@ -323,6 +344,34 @@ impl Checkpoint {
             .into_bytes()
             .map_err(|e| record_error(&e))?
             .to_vec();
+        Ok(())
+    }
+
+    /// Version 2 in version 3's layout (see the module docs).
+    fn upgraded_from_v2(mut self, path: &Path) -> Result<Self, CheckpointError> {
+        let config = MonoMrnConfig::from_toml_str(&self.header.config_toml).map_err(|source| {
+            CheckpointError::ConfigParse {
+                path: path.to_path_buf(),
+                source,
+            }
+        })?;
+        let readout = match config.mrn.head {
+            MrnHead::Shared | MrnHead::Own => "mrn.head.Own.",
+            MrnHead::Corrected => "mrn.head.Corrected.",
+        };
+        self.rename_model_keys(path, |name| {
+            if let Some(rest) = name.strip_prefix("mrn.head.") {
+                return Some(format!("{readout}{rest}"));
+            }
+            prefix_renamed(name, &V2_MODEL_KEYS)
+        })?;
+        Ok(self)
+    }
+
+    /// Version 1 in version 2's layout (see the module docs).
+    fn upgraded_from_v1(mut self, path: &Path) -> Result<Self, CheckpointError> {
+        let record_error = |e: &dyn std::fmt::Display| CheckpointError::record(path, "model", e);
+        self.rename_model_keys(path, |name| prefix_renamed(name, &V1_MODEL_KEYS))?;
         let mut config: toml::Table = toml::from_str(&self.header.config_toml)
             .map_err(|e| record_error(&format!("its config: {}", e.message())))?;
         if let Some(projection) = config.get_mut("projection").and_then(|p| p.as_table_mut()) {
@@ -358,6 +407,12 @@ impl Checkpoint {
         };
         ssc_core::npy::write_atomic(path, &self.to_bytes()).map_err(io)
     }
+}
+
+/// `name` with the first matching `(old, new)` prefix replaced.
+fn prefix_renamed(name: &str, keys: &[(&str, &str)]) -> Option<String> {
+    keys.iter()
+        .find_map(|(old, new)| name.strip_prefix(old).map(|rest| format!("{new}{rest}")))
 }
 
 /// The checkpoint a `--checkpoint` argument names: the file itself, or a run directory's `best.ckpt`, else its
@@ -524,8 +579,68 @@ mod tests {
         }
     }
 
-    /// The previous release's demo checkpoint, kept as a fixture, is version 1: it reads through the key map,
-    /// every renamed tensor lands on the version-2 model (Burn refuses missing and unused tensors), the dead
+    /// Names and parameter ids of a model record, sorted.
+    fn names_and_ids(record: &[u8]) -> Vec<(String, Option<u64>)> {
+        let mut v: Vec<(String, Option<u64>)> =
+            burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(record.to_vec()))
+                .unwrap()
+                .into_tensors()
+                .unwrap()
+                .into_iter()
+                .map(|t| (t.name.clone(), t.param_id))
+                .collect();
+        v.sort();
+        v
+    }
+
+    /// The shipped demo checkpoint is version 2: it reads through [`V2_MODEL_KEYS`], its coarse stage lands in
+    /// `coarse.*` and its correction head in `mrn.head.Corrected`, every parameter id survives, and the
+    /// version-3 model takes every tensor (Burn refuses missing and unused ones).
+    #[test]
+    fn version_2_checkpoints_load_through_the_key_map() {
+        let path = Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../assets/demo.ckpt"
+        ));
+        let bytes = std::fs::read(path).unwrap();
+        assert_eq!(bytes[16..20], 2u32.to_le_bytes(), "the demo is version 2");
+        let ckpt = Checkpoint::from_bytes(path, &bytes).unwrap();
+        let new = names_and_ids(&ckpt.model);
+        for prefix in [
+            "coarse.encoder.backbone.",
+            "coarse.net.stem.",
+            "coarse.head.fc2.",
+            "mrn.head.Corrected.fc2.",
+            "mrn.grus.0.",
+        ] {
+            assert!(
+                new.iter().any(|(n, _)| n.starts_with(prefix)),
+                "{prefix}: {new:?}"
+            );
+        }
+        let top: std::collections::BTreeSet<&str> = new
+            .iter()
+            .map(|(n, _)| n.split('.').next().unwrap())
+            .collect();
+        assert_eq!(top.into_iter().collect::<Vec<_>>(), ["coarse", "mrn"]);
+        let raw = {
+            let mut raw_ckpt = bytes.clone();
+            raw_ckpt[16..20].copy_from_slice(&CHECKPOINT_VERSION.to_le_bytes());
+            Checkpoint::from_bytes(path, &raw_ckpt).unwrap()
+        };
+        let ids = |v: &[(String, Option<u64>)]| {
+            let mut ids: Vec<Option<u64>> = v.iter().map(|(_, id)| *id).collect();
+            ids.sort();
+            ids
+        };
+        assert_eq!(ids(&names_and_ids(&raw.model)), ids(&new));
+        let config = crate::config::MonoMrnConfig::from_toml_str(&ckpt.header.config_toml).unwrap();
+        let model = load_model(&config, &ckpt, path, &Device::flex());
+        assert!(model.is_ok(), "{:?}", model.err().map(|e| e.to_string()));
+    }
+
+    /// An older release's demo checkpoint, kept as a fixture, is version 1: it reads through both key maps,
+    /// every renamed tensor lands on the current model (Burn refuses missing and unused tensors), the dead
     /// config key is gone, and the ids that the optimizer state is keyed by survive the renaming.
     #[test]
     fn version_1_checkpoints_load_through_the_key_map() {
@@ -540,18 +655,6 @@ mod tests {
             "the fixture predates version 2"
         );
         let ckpt = Checkpoint::from_bytes(path, &bytes).unwrap();
-        let names_and_ids = |record: &[u8]| {
-            let mut v: Vec<(String, Option<u64>)> =
-                burn_pack::Reader::from_bytes(Bytes::from_bytes_vec(record.to_vec()))
-                    .unwrap()
-                    .into_tensors()
-                    .unwrap()
-                    .into_iter()
-                    .map(|t| (t.name.clone(), t.param_id))
-                    .collect();
-            v.sort();
-            v
-        };
         let new = names_and_ids(&ckpt.model);
         assert!(
             new.iter().any(|(n, _)| n.starts_with("mrn.input.")),

@@ -1,6 +1,6 @@
 //! Evaluation with MonoScene's protocol (docs/data-formats.md §1d, `ssc_core::metrics`): every voxel with a label
 //! other than 255 counts, counts accumulate over the split; the coarse `y0` and the final `yN` are scored side
-//! by side, with the masks' statistics ([`crate::mask_stats`]).
+//! by side, with the masks' statistics ([`crate::mask_report`]).
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -12,9 +12,9 @@ use super::TrainError;
 use super::events::{EvalScores, TrainEvents};
 use crate::data::{Prefetcher, SscDataset};
 use crate::loss::GridOccupancy;
-use crate::mask_stats::MaskStats;
+use crate::mask_report::MaskTally;
 use crate::model::resample::LineUpsampler;
-use crate::model::{LogitGrid, MonoMrn};
+use crate::model::{ForwardOptions, MonoMrn};
 
 /// Per-voxel arg-max over the class axis of the logits upsampled trilinearly by `upsample` (1: as given), as
 /// labels; the upsampled logits are read line by line ([`LineUpsampler`]) and never stored, so the model-grid
@@ -88,7 +88,7 @@ pub fn evaluate_with(
         .collect();
     let mut coarse = SscMetrics::new(classes);
     let mut final_ = SscMetrics::new(classes);
-    let mut masks = MaskStats::new();
+    let mut masks = MaskTally::new();
     events.on_validation_start(n);
     let start = Instant::now();
     let mut done = 0;
@@ -98,13 +98,16 @@ pub fn evaluate_with(
         let truth =
             GridOccupancy::from_labels(&batch.labels, batch.label_dims, config.grid.eval_upsample)?;
         let given = (initial_mask == InitialMask::Oracle).then(|| truth.occupied_mask(device));
-        let (out, gru) = model.forward_at(&input, given, LogitGrid::Model);
+        let out = model.forward(
+            &input,
+            ForwardOptions::model_grid().with_initial_mask(given),
+        );
         let f = config.grid.eval_upsample;
         let y0 = argmax_labels(out.logits[0].clone(), f);
         let y_n = argmax_labels(out.final_logits().clone(), f);
         coarse.add_batch(&y0, &batch.labels)?;
         final_.add_batch(&y_n, &batch.labels)?;
-        masks.add_batch(&out.masks, &gru, Some(&truth));
+        masks.add_batch(&out.masks, &out.gru_steps, Some(&truth));
         done += batch.len();
         events.on_validation_progress(done, n);
     }
@@ -120,7 +123,7 @@ pub fn evaluate_with(
 }
 
 /// Class names of a dataset config (docs/data-formats.md §1g).
-pub fn class_names(dataset: &crate::config::DatasetConfig) -> Vec<String> {
+pub fn class_names(dataset: &crate::config::DatasetSection) -> Vec<String> {
     let names: &[&str] = match dataset.kind {
         crate::config::DatasetKind::Nyu => &ssc_core::labels::NYU_CLASS_NAMES,
         crate::config::DatasetKind::Kitti => &ssc_core::labels::KITTI_CLASS_NAMES,

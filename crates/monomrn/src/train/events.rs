@@ -5,7 +5,7 @@ use std::path::Path;
 
 use ssc_core::metrics::MetricReport;
 
-use crate::mask_stats::MaskReport;
+use crate::mask_report::MaskReport;
 
 /// One optimizer step.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]

@@ -7,7 +7,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use super::TrainError;
-use super::trainer::io_error;
+use super::io_error;
 
 /// Name of the claim file in a run directory.
 pub const LOCK_FILE: &str = ".monomrn.lock";

@@ -1,6 +1,5 @@
 //! The training loop of [`train`] and the run directory it maintains.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
@@ -13,49 +12,24 @@ use burn::prelude::*;
 use burn::tensor::Bytes;
 use serde_json::json;
 
-use super::TrainError;
+use super::budget::TimeBudget;
 use super::checkpoint::{Checkpoint, CheckpointHeader, load_model};
 use super::evaluate::evaluate;
 use super::events::{EpochReport, EvalScores, StepReport, StopReason, TrainEvents};
 use super::lock::RunLock;
-use super::plot::{ValPoint, write_plot};
+use super::metrics_log::MetricsLog;
+use super::run_files::{
+    BEST_CHECKPOINT, LATEST_CHECKPOINT, METRICS_LOG, RUN_FILES, RunInfo, write_run_files,
+};
 use super::schedule::PolyLr;
+use super::{TrainError, io_error};
 use crate::config::{MonoMrnConfig, OptimizerKind};
 use crate::data::{DataError, HostBatch, Prefetcher, Split, SscDataset, epoch_order};
-use crate::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
-use crate::mask_stats::MaskStats;
-use crate::model::{LogitGrid, MonoMrn};
-
-/// The latest state of a run (continued by `--resume`).
-pub const LATEST_CHECKPOINT: &str = "latest.ckpt";
-/// The state with the best validation mIoU of the final output.
-pub const BEST_CHECKPOINT: &str = "best.ckpt";
-/// One JSON object per line: `{"type": "step" | "epoch", ...}`.
-pub const METRICS_LOG: &str = "metrics.jsonl";
-/// Loss and metric curves.
-pub const PLOT_FILE: &str = "plot.png";
-/// The resolved config.
-pub const RUN_CONFIG: &str = "config.toml";
-/// Seed, git revision, versions.
-pub const RUN_INFO: &str = "run.json";
-/// Every file a run writes into its directory, the lock aside.
-pub const RUN_FILES: [&str; 6] = [
-    RUN_CONFIG,
-    RUN_INFO,
-    METRICS_LOG,
-    PLOT_FILE,
-    BEST_CHECKPOINT,
-    LATEST_CHECKPOINT,
-];
-/// The Burn version this crate is pinned to (`burn = "=0.22.1"` in the workspace `Cargo.toml`).
-pub const BURN_VERSION: &str = "0.22.1";
-
-/// Facts about the run that only the caller knows.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct RunInfo {
-    /// `git rev-parse HEAD` of the source tree, when known.
-    pub git_revision: Option<String>,
-}
+use crate::loss::{
+    GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss, predicted_depth_loss,
+};
+use crate::mask_report::MaskTally;
+use crate::model::{ForwardOptions, MonoMrn};
 
 /// How to run [`train`].
 #[derive(Debug, Clone)]
@@ -143,149 +117,6 @@ fn step_seed(seed: u64, step: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
-}
-
-/// The map of an I/O error on `path` into [`TrainError::Io`] (the run directory's files, the lock).
-pub(super) fn io_error(path: &Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
-    move |source| TrainError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
-}
-
-/// Appends JSON lines to `metrics.jsonl` and keeps what the plot needs.
-struct MetricsLog {
-    path: PathBuf,
-    losses: Vec<(u64, f64)>,
-    val: Vec<ValPoint>,
-}
-
-impl MetricsLog {
-    /// A fresh log, or (on resume) the existing one cut back to the lines up to `step`, so that the steps
-    /// redone after a crash are not logged twice.
-    fn open(path: PathBuf, resume_step: Option<u64>) -> Result<Self, TrainError> {
-        let mut log = Self {
-            path,
-            losses: Vec::new(),
-            val: Vec::new(),
-        };
-        let mut kept = String::new();
-        if let Some(limit) = resume_step
-            && let Ok(text) = std::fs::read_to_string(&log.path)
-        {
-            for line in text.lines() {
-                let Ok(v) = serde_json::from_str::<serde_json::Value>(line) else {
-                    continue;
-                };
-                if v["step"].as_u64().is_none_or(|s| s > limit) {
-                    continue;
-                }
-                log.remember(&v);
-                kept.push_str(line);
-                kept.push('\n');
-            }
-        }
-        // Replaced, never truncated in place: a kill here leaves the old log whole.
-        ssc_core::npy::write_atomic(&log.path, kept.as_bytes()).map_err(io_error(&log.path))?;
-        Ok(log)
-    }
-
-    fn remember(&mut self, v: &serde_json::Value) {
-        let step = v["step"].as_u64().unwrap_or(0);
-        match v["type"].as_str() {
-            Some("step") => self
-                .losses
-                .push((step, v["loss"].as_f64().unwrap_or(f64::NAN))),
-            Some("epoch") if v["val"].is_object() => {
-                let s = |out: &str, key: &str| {
-                    let node = &v["val"][out];
-                    match key {
-                        "iou" => node["completion"]["iou"].as_f64(),
-                        _ => node["ssc"]["miou"].as_f64(),
-                    }
-                    .unwrap_or(0.0)
-                };
-                self.val.push((
-                    step,
-                    s("coarse", "iou"),
-                    s("coarse", "miou"),
-                    s("final", "iou"),
-                    s("final", "miou"),
-                ));
-            }
-            _ => {}
-        }
-    }
-
-    fn append(&mut self, v: serde_json::Value) -> Result<(), TrainError> {
-        self.remember(&v);
-        let mut f = std::fs::OpenOptions::new()
-            .append(true)
-            .open(&self.path)
-            .map_err(io_error(&self.path))?;
-        writeln!(f, "{v}").map_err(io_error(&self.path))
-    }
-}
-
-/// When a run must stop early: `--max-minutes` of wall time, keeping in reserve one more step and one
-/// validation (so that the stop itself fits), or a number of steps of this invocation.
-#[derive(Debug, Clone)]
-pub struct TimeBudget {
-    started: Instant,
-    budget_s: Option<f64>,
-    stop_after_steps: Option<u64>,
-    step_time_s: Option<f64>,
-    val_time_s: Option<f64>,
-    steps: u64,
-}
-
-impl TimeBudget {
-    /// A budget starting now.
-    pub fn new(max_minutes: Option<f64>, stop_after_steps: Option<u64>) -> Self {
-        Self {
-            started: Instant::now(),
-            budget_s: max_minutes.map(|m| m * 60.0),
-            stop_after_steps,
-            step_time_s: None,
-            val_time_s: None,
-            steps: 0,
-        }
-    }
-
-    /// Seconds since the start.
-    pub fn elapsed_s(&self) -> f64 {
-        self.started.elapsed().as_secs_f64()
-    }
-
-    /// Whether another step (and the validation that may follow it) would overrun. Until a validation has
-    /// been timed, it is guessed as half a step per validation batch (`val_batches`: samples / batch size).
-    /// The wall-time budget allows one step at least: an invocation that stopped before its first step would
-    /// end without a checkpoint, and a fresh run would leave nothing to resume.
-    pub fn exhausted(&self, val_batches: f64) -> bool {
-        let step = self.step_time_s.unwrap_or(0.0);
-        let reserve = step + self.val_time_s.unwrap_or(step * val_batches / 2.0);
-        let over_time = self.steps > 0
-            && self
-                .budget_s
-                .is_some_and(|b| self.elapsed_s() + reserve > b);
-        over_time || self.stop_after_steps.is_some_and(|n| self.steps >= n)
-    }
-
-    /// Counts a step that took `dt` seconds (a moving average keeps the reserve current).
-    pub fn record_step(&mut self, dt: f64) {
-        self.steps += 1;
-        self.step_time_s = Some(self.step_time_s.map_or(dt, |s| 0.8 * s + 0.2 * dt));
-    }
-
-    /// Remembers how long a validation took.
-    pub fn record_validation(&mut self, dt: f64) {
-        self.val_time_s = Some(dt);
-    }
-
-    /// Steps of this invocation.
-    pub fn steps(&self) -> u64 {
-        self.steps
-    }
 }
 
 /// How an epoch ended.
@@ -610,13 +441,13 @@ impl<'a> Trainer<'a> {
             })?;
         device.seed(step_seed(config.train.seed, self.header.step));
         // Logits at the model grid: the losses upsample them to the labels' grid themselves
-        // (`ClassStats::of_upsampled`), without materialising evaluation-grid tensors.
-        let (output, gru) = self.model().forward_at(&input, None, LogitGrid::Model);
+        // (`ClassSums::of_upsampled`), without materialising evaluation-grid tensors.
+        let output = self.model().forward(&input, ForwardOptions::model_grid());
         let target = SscTarget::from_labels(&host.labels, host.label_dims, classes)?;
         let occupancy =
             GridOccupancy::from_labels(&host.labels, host.label_dims, config.grid.eval_upsample)?;
-        let mut mask_stats = MaskStats::new();
-        mask_stats.add_batch(&output.masks, &gru, Some(&occupancy));
+        let mut masks = MaskTally::new();
+        masks.add_batch(&output.masks, &output.gru_steps, Some(&occupancy));
         let loss_config = &self.loss_config;
         let mask_target = (loss_config.mask_loss && !output.mask_logits.is_empty())
             .then(|| MaskTarget::from_occupancy(&occupancy, device));
@@ -631,13 +462,7 @@ impl<'a> Trainer<'a> {
             frustum_target.as_ref(),
             loss_config,
         )?;
-        let depth = match (&input.depth_m, output.depth_predicted) {
-            (Some(gt), true) => Some(crate::model::depth::depth_loss(
-                output.depth_m.clone(),
-                gt.clone(),
-            )),
-            _ => None,
-        };
+        let depth = predicted_depth_loss(&output, input.depth_m.as_ref());
         let total = match &depth {
             Some(d) => losses.total.clone() + d.clone(),
             None => losses.total.clone(),
@@ -677,7 +502,7 @@ impl<'a> Trainer<'a> {
             loss_frustum: losses.frustum.as_ref().map(scalar),
             loss_depth: depth.as_ref().map(scalar),
             samples_per_s: host.len() as f64 / t_step.elapsed().as_secs_f64().max(1e-9),
-            mask: mask_stats.report(),
+            mask: masks.report(),
         };
         let mut line = serde_json::to_value(&report).unwrap_or_default();
         line["type"] = json!("step");
@@ -778,7 +603,7 @@ impl<'a> Trainer<'a> {
             self.save(BEST_CHECKPOINT, events)?;
         }
         self.save(LATEST_CHECKPOINT, events)?;
-        plot(&self.options.run_dir, &self.log)
+        self.log.plot(&self.options.run_dir)
     }
 
     /// Logs an epoch line (`complete`: the epoch ended; otherwise a run stopped mid-epoch was scored) and
@@ -873,32 +698,4 @@ pub fn train(
         trainer.abandon();
     }
     outcome
-}
-
-fn plot(run_dir: &Path, log: &MetricsLog) -> Result<(), TrainError> {
-    let path = run_dir.join(PLOT_FILE);
-    write_plot(&path, &log.losses, &log.val).map_err(|source| TrainError::Plot { path, source })
-}
-
-/// `config.toml` and `run.json` of a fresh run.
-fn write_run_files(
-    run_dir: &Path,
-    config: &MonoMrnConfig,
-    config_toml: &str,
-    options: &TrainOptions,
-) -> Result<(), TrainError> {
-    let config_path = run_dir.join(RUN_CONFIG);
-    std::fs::write(&config_path, config_toml).map_err(io_error(&config_path))?;
-    let info = json!({
-        "seed": config.train.seed,
-        "git_revision": options.run_info.git_revision,
-        "burn_version": BURN_VERSION,
-        "monomrn_version": env!("CARGO_PKG_VERSION"),
-        // `display`: a path that is not UTF-8 has no JSON string (json! would panic on it).
-        "data_root": options.data_root.display().to_string(),
-        "config": RUN_CONFIG,
-    });
-    let info_path = run_dir.join(RUN_INFO);
-    let text = serde_json::to_string_pretty(&info).unwrap_or_default();
-    std::fs::write(&info_path, text + "\n").map_err(io_error(&info_path))
 }
