@@ -25,7 +25,7 @@ use monomrn::model::{ForwardOptions, MonoMrn, MonoMrnOutput, SceneBatch};
 use monomrn::train::argmax_labels;
 use serde::Serialize;
 
-use super::cost::scene_labels;
+use super::stats::scene_labels;
 use crate::output::write_json;
 
 /// Depth of the synthetic input's wall, metres from the camera, per dataset scale: a plausible mid-range
