@@ -10,7 +10,7 @@ use burn::prelude::Device;
 use monomrn::config::MonoMrnConfig;
 mod common;
 
-use common::{monomrn, tiny_nyu_setup};
+use common::{assert_success, monomrn, tiny_nyu_setup};
 use monomrn::train::{Checkpoint, LATEST_CHECKPOINT, METRICS_LOG, load_model, parameter_values};
 
 fn train_cmd(config: &Path, data: &Path, out: &Path) -> Command {
@@ -41,6 +41,61 @@ fn weights(run: &Path, config: &Path) -> Vec<f32> {
     let path = run.join(LATEST_CHECKPOINT);
     let ckpt = Checkpoint::read(&path).unwrap();
     parameter_values(&load_model(&c, &ckpt, &path, &Device::flex()).unwrap())
+}
+
+/// `synth --camera random --appearance random`, then training and evaluation on those scenes: images of other
+/// sizes and cameras go through the loader's fit to the model's input, and the run finishes with finite losses.
+#[test]
+fn trains_on_random_cameras() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, config) = tiny_nyu_setup(dir.path(), 1, 1);
+    let data = dir.path().join("random");
+    let out = monomrn()
+        .args([
+            "synth",
+            "--kind",
+            "nyu",
+            "--seed",
+            "3",
+            "--scale",
+            "0.125",
+            "--scenes",
+            "5",
+            "--camera",
+            "random",
+            "--appearance",
+            "random",
+            "--out",
+        ])
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert_success(&out);
+    assert!(data.join("NYUtrain/NYU0001_0000_camera.txt").is_file());
+    let run = dir.path().join("run");
+    let summary = dir.path().join("train.json");
+    let out = train_cmd(&config, &data, &run)
+        .arg("--json")
+        .arg(&summary)
+        .output()
+        .unwrap();
+    assert_success(&out);
+    let s: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&summary).unwrap()).unwrap();
+    assert_eq!(s["stop"], "finished");
+    let losses = step_losses(&run);
+    assert!(
+        !losses.is_empty() && losses.iter().all(|(_, l)| l.is_finite()),
+        "{losses:?}"
+    );
+    let out = monomrn()
+        .args(["eval", "--split", "test", "--checkpoint"])
+        .arg(&run)
+        .arg("--data")
+        .arg(&data)
+        .output()
+        .unwrap();
+    assert_success(&out);
 }
 
 #[test]

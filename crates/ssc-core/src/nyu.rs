@@ -22,6 +22,12 @@
 //! `NYU%04d_0000` has `.bin`, `.png` (depth, [`crate::depth::DepthMap::read_nyu_png`]) and `_color.jpg` (RGB,
 //! 640×480). Scenes are sorted by name (MonoScene's unsorted `glob` would make the order filesystem-dependent).
 //!
+//! # Per-scene camera (`<name>_camera.txt`, optional)
+//! NYUv2 has one camera, [`NYU_INTRINSICS`] at 640×480, and its files carry no intrinsics. Scenes seen by
+//! another camera (`monomrn synth --camera random`) add `<name>_camera.txt` ([`NyuCamera`]): the intrinsics of
+//! the colour image and the image size they refer to. A scene without one has NYU's camera, so the real
+//! NYUv2 files load unchanged.
+//!
 //! ```no_run
 //! use ssc_core::nyu;
 //! let vol = nyu::read_bin(std::path::Path::new("NYU0001_0000.bin")).unwrap();
@@ -116,6 +122,139 @@ pub enum NyuError {
     /// Downsampling failed (only with a wrongly sized volume).
     #[error(transparent)]
     Downsample(#[from] DownsampleError),
+    /// A `_camera.txt` does not hold `fx fy cx cy width height` with a valid camera.
+    #[error("{}: {reason} (expected one line `fx fy cx cy width height`)", path.display())]
+    BadCamera {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// The camera of one scene's colour image: intrinsics in pixels and the `[width, height]` they refer to.
+///
+/// Stored as `<name>_camera.txt`: `#` comment lines, then one line of six numbers `fx fy cx cy width height`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NyuCamera {
+    /// Pinhole intrinsics of the colour image.
+    pub intrinsics: Intrinsics,
+    /// `[width, height]` of the image the intrinsics describe.
+    pub image_size: [usize; 2],
+}
+
+impl NyuCamera {
+    /// NYUv2's own camera ([`NYU_INTRINSICS`] at 640×480).
+    pub const NYU: NyuCamera = NyuCamera {
+        intrinsics: NYU_INTRINSICS,
+        image_size: [NYU_IMAGE_WIDTH, NYU_IMAGE_HEIGHT],
+    };
+
+    /// The file's text (f32 precision is kept exactly: values print with Rust's shortest round-trip form).
+    pub fn to_text(&self) -> String {
+        let k = self.intrinsics;
+        let [w, h] = self.image_size;
+        format!(
+            "# fx fy cx cy (pixels) and width height of the colour image they describe\n{} {} {} {} {w} {h}\n",
+            k.fx, k.fy, k.cx, k.cy
+        )
+    }
+
+    /// Parses a camera file's text (`path` only names errors).
+    ///
+    /// # Errors
+    /// [`NyuError::BadCamera`]: not six numbers, a size of 0 or a principal point outside the image.
+    pub fn parse(path: &Path, text: &str) -> Result<NyuCamera, NyuError> {
+        let bad = |reason: String| NyuError::BadCamera {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let mut lines = text
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'));
+        let line = lines.next().ok_or_else(|| bad("no camera line".into()))?;
+        if lines.next().is_some() {
+            return Err(bad("more than one camera line".into()));
+        }
+        let fields: Vec<&str> = line.split_whitespace().collect();
+        if fields.len() != 6 {
+            return Err(bad(format!("{} numbers", fields.len())));
+        }
+        let mut k = [0.0f64; 4];
+        for (v, f) in k.iter_mut().zip(&fields) {
+            *v = f
+                .parse()
+                .map_err(|_| bad(format!("`{f}` is not a number")))?;
+        }
+        let mut size = [0usize; 2];
+        for (v, f) in size.iter_mut().zip(&fields[4..]) {
+            *v = f
+                .parse()
+                .ok()
+                .filter(|&n| n > 0)
+                .ok_or_else(|| bad(format!("`{f}` is not a positive image side")))?;
+        }
+        let intrinsics = Intrinsics {
+            fx: k[0],
+            fy: k[1],
+            cx: k[2],
+            cy: k[3],
+        };
+        intrinsics.check().map_err(|r| bad(r.into()))?;
+        if !(0.0..size[0] as f64).contains(&intrinsics.cx)
+            || !(0.0..size[1] as f64).contains(&intrinsics.cy)
+        {
+            return Err(bad("the principal point lies outside the image".into()));
+        }
+        Ok(NyuCamera {
+            intrinsics,
+            image_size: size,
+        })
+    }
+
+    /// The intrinsics of the same camera for an image of `size` (every entry scaled by the size ratio, as
+    /// [`Intrinsics::scaled`]): what a reader uses when the image was written at another scale.
+    pub fn intrinsics_for(&self, size: [usize; 2]) -> Intrinsics {
+        let [w, h] = self.image_size;
+        self.intrinsics
+            .scaled(size[0] as f64 / w as f64, size[1] as f64 / h as f64)
+    }
+}
+
+/// Reads a scene's `_camera.txt` ([`NyuCamera`]).
+///
+/// # Errors
+/// [`NyuError::Io`] or [`NyuError::BadCamera`], naming the file.
+pub fn read_camera(path: &Path) -> Result<NyuCamera, NyuError> {
+    let text = std::fs::read_to_string(path).map_err(|source| NyuError::Io {
+        path: path.into(),
+        source,
+    })?;
+    NyuCamera::parse(path, &text)
+}
+
+/// Writes a scene's `_camera.txt` atomically.
+///
+/// # Errors
+/// [`NyuError::Io`].
+pub fn write_camera(path: &Path, camera: &NyuCamera) -> Result<(), NyuError> {
+    write_atomic(path, camera.to_text().as_bytes()).map_err(|source| NyuError::Io {
+        path: path.into(),
+        source,
+    })
+}
+
+/// The camera of a scene: its `_camera.txt` when there is one, else NYUv2's ([`NyuCamera::NYU`]).
+///
+/// # Errors
+/// As [`read_camera`].
+pub fn scene_camera(scene: &NyuScene) -> Result<NyuCamera, NyuError> {
+    if scene.camera_path.is_file() {
+        read_camera(&scene.camera_path)
+    } else {
+        Ok(NyuCamera::NYU)
+    }
 }
 
 /// One NYU scene's label volume, as stored in a `.bin`.
@@ -358,6 +497,8 @@ pub struct NyuScene {
     pub depth_path: PathBuf,
     /// The RGB image `<name>_color.jpg`.
     pub color_path: PathBuf,
+    /// The optional camera file `<name>_camera.txt` ([`NyuCamera`]; absent: NYU's camera).
+    pub camera_path: PathBuf,
 }
 
 /// Lists the scenes of `root/NYUtrain` or `root/NYUtest` (every `*.bin`), sorted by name.
@@ -375,6 +516,7 @@ pub fn list_scenes(root: &Path, split: NyuSplit) -> Result<Vec<NyuScene>, NyuErr
         .map(|(name, bin_path)| NyuScene {
             depth_path: dir.join(format!("{name}.png")),
             color_path: dir.join(format!("{name}_color.jpg")),
+            camera_path: dir.join(format!("{name}_camera.txt")),
             name,
             bin_path,
         })
@@ -558,4 +700,37 @@ mod tests {
         [0.0, 0.0, 1.0, 0.0],
         [0.0, 0.0, 0.0, 1.0],
     ];
+
+    /// A camera file round-trips exactly; malformed ones are refused with the reason.
+    #[test]
+    fn camera_file_round_trip_and_errors() {
+        let cam = NyuCamera {
+            intrinsics: Intrinsics {
+                fx: f64::from(612.345_7f32),
+                fy: f64::from(610.0f32),
+                cx: f64::from(355.25f32),
+                cy: 230.5,
+            },
+            image_size: [704, 480],
+        };
+        let p = Path::new("s_camera.txt");
+        assert_eq!(NyuCamera::parse(p, &cam.to_text()).unwrap(), cam);
+        let k = cam.intrinsics_for([352, 240]);
+        assert!((k.fx - cam.intrinsics.fx / 2.0).abs() < 1e-9 && (k.cy - 115.25).abs() < 1e-9);
+        for (text, says) in [
+            ("", "no camera line"),
+            ("1 2 3 4 5", "5 numbers"),
+            ("500 500 320 240 640 0", "positive image side"),
+            ("500 x 320 240 640 480", "not a number"),
+            ("500 500 700 240 640 480", "outside the image"),
+            ("-5 500 320 240 640 480", "positive"),
+            ("500 500 320 240 640 480\n1 1 1 1 1 1", "more than one"),
+        ] {
+            let e = NyuCamera::parse(p, text).unwrap_err().to_string();
+            assert!(
+                e.contains(says) && e.contains("s_camera.txt"),
+                "{text}: {e}"
+            );
+        }
+    }
 }

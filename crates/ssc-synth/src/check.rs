@@ -8,7 +8,7 @@ use ssc_core::camera::{Intrinsics, inverse_4x4, transform_point};
 use ssc_core::depth::DepthMap;
 use ssc_core::kitti::{Calib, read_target};
 use ssc_core::labels::IGNORE_LABEL;
-use ssc_core::nyu::{NYU_INTRINSICS, read_bin, targets};
+use ssc_core::nyu::{NyuCamera, read_bin, read_camera, targets};
 
 /// NYU target: 60 × 36 × 60 voxels of 0.08 m, `[X][Z][Y]`.
 const NYU_TARGET_DIMS: [usize; 3] = [60, 36, 60];
@@ -29,6 +29,9 @@ pub struct SceneCheck {
     pub occupied_in_view: u64,
     /// Of those, voxels more than one voxel behind the depth at their pixel (hidden).
     pub occluded_in_view: u64,
+    /// Of those, voxels more than two voxels in front of the depth at their pixel: solid where the image saw
+    /// free space (only thin parts narrower than a pixel's footprint, with the right camera).
+    pub in_front_in_view: u64,
     /// Voxel count per class id of the target (index = class, 0 = empty).
     pub class_voxels: Vec<u64>,
 }
@@ -40,6 +43,7 @@ impl SceneCheck {
         self.on_occupied += o.on_occupied;
         self.occupied_in_view += o.occupied_in_view;
         self.occluded_in_view += o.occluded_in_view;
+        self.in_front_in_view += o.in_front_in_view;
         if self.class_voxels.len() < o.class_voxels.len() {
             self.class_voxels.resize(o.class_voxels.len(), 0);
         }
@@ -55,6 +59,10 @@ impl SceneCheck {
     /// Share of in-view occupied voxels that are hidden.
     pub fn occluded_share(&self) -> f64 {
         self.occluded_in_view as f64 / self.occupied_in_view.max(1) as f64
+    }
+    /// Share of in-view occupied voxels in front of the seen surface.
+    pub fn in_front_share(&self) -> f64 {
+        self.in_front_in_view as f64 / self.occupied_in_view.max(1) as f64
     }
 }
 
@@ -130,6 +138,8 @@ fn check_frame(f: &Frame) -> Option<SceneCheck> {
                 let d = f.depth.depth_m[pv as usize * f.depth.width + pu as usize];
                 out.occupied_in_view += 1;
                 out.occluded_in_view += u64::from(d > 0.0 && pc[2] > f64::from(d) + f.voxel_m);
+                out.in_front_in_view +=
+                    u64::from(d > 0.0 && pc[2] < f64::from(d) - 2.0 * f.voxel_m);
             }
         }
     }
@@ -137,15 +147,32 @@ fn check_frame(f: &Frame) -> Option<SceneCheck> {
 }
 
 /// Checks a written NYU scene (`.bin` and depth `.png` beside it) through [`ssc_core::nyu`]: targets at 1:4,
-/// intrinsics [`NYU_INTRINSICS`] scaled to the depth map's width.
+/// the scene's camera (its `_camera.txt`, else NYU's) scaled to the depth map's size.
 ///
 /// # Errors
 /// Any reader error, naming the file.
 pub fn check_nyu(bin_path: &Path) -> Result<SceneCheck, SynthError> {
+    let stem = bin_path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or_default();
+    let camera_path = bin_path.with_file_name(format!("{stem}_camera.txt"));
+    let camera = if camera_path.is_file() {
+        read_camera(&camera_path)?
+    } else {
+        NyuCamera::NYU
+    };
+    check_nyu_with(bin_path, &camera)
+}
+
+/// [`check_nyu`] with a given camera (a wrong one shows as depth landing off the occupied voxels).
+///
+/// # Errors
+/// Any reader error, naming the file.
+pub fn check_nyu_with(bin_path: &Path, camera: &NyuCamera) -> Result<SceneCheck, SynthError> {
     let vol = read_bin(bin_path)?;
     let (target, _) = targets(&vol)?;
     let depth = DepthMap::read_nyu_png(&bin_path.with_extension("png"))?;
-    let scale = depth.width as f64 / 640.0;
     let pose = vol.world_from_cam.map(|r| r.map(f64::from));
     let frame = Frame {
         target: &target,
@@ -154,7 +181,7 @@ pub fn check_nyu(bin_path: &Path) -> Result<SceneCheck, SynthError> {
         voxel_m: NYU_TARGET_VOXEL_M,
         origin_m: vol.vox_origin_m.map(f64::from),
         cam_from_world: inverse_4x4(&pose).unwrap_or(pose),
-        k: NYU_INTRINSICS.scaled(scale, scale),
+        k: camera.intrinsics_for([depth.width, depth.height]),
         depth: &depth,
         classes: 12,
     };
@@ -220,6 +247,52 @@ mod tests {
                 "class {class} missing: {total:?}"
             );
         }
+    }
+
+    /// A randomised scene's labels agree with its depth through the camera it stores, and only through it:
+    /// with NYU's camera instead, depth lands off the occupied voxels and voxels stand in front of surfaces.
+    #[test]
+    fn random_camera_round_trip() {
+        use crate::dataset::nyu_sample_with;
+        use crate::variation::Variation;
+        let dir = tempfile::tempdir().unwrap();
+        let (mut right, mut wrong) = (SceneCheck::default(), SceneCheck::default());
+        for i in 0..3 {
+            let s = nyu_sample_with(7, i, 0.25, Variation::ALL);
+            let cam = s.camera_file.unwrap();
+            assert_ne!(cam.image_size, [160, 120], "scene {i}: not a random size");
+            let bin = write_nyu(dir.path(), i, &s).unwrap();
+            let c = check_nyu(&bin).unwrap();
+            assert!(c.on_occupied_share() >= 0.95, "scene {i}: {c:?}");
+            right.add(&c);
+            wrong.add(&check_nyu_with(&bin, &NyuCamera::NYU).unwrap());
+        }
+        eprintln!(
+            "stored camera: on occupied {:.4}, in front {:.4}; NYU camera: {:.4}, {:.4}",
+            right.on_occupied_share(),
+            right.in_front_share(),
+            wrong.on_occupied_share(),
+            wrong.in_front_share()
+        );
+        assert!(right.in_front_share() < 0.05, "{right:?}");
+        assert!(wrong.on_occupied_share() < 0.9, "{wrong:?}");
+        assert!(
+            wrong.in_front_share() > 2.0 * right.in_front_share(),
+            "{wrong:?}"
+        );
+    }
+
+    /// Random KITTI cameras: calib.txt carries them, the round trip holds.
+    #[test]
+    fn kitti_random_camera_round_trip() {
+        use crate::dataset::kitti_sample_with;
+        use crate::variation::Variation;
+        let dir = tempfile::tempdir().unwrap();
+        let s = kitti_sample_with(3, 0, 0.25, Variation::ALL);
+        assert_ne!(s.calib.p2, kitti_sample(3, 0, 0.25).calib.p2);
+        let label = write_kitti(dir.path(), 0, &s).unwrap();
+        let c = check_kitti(&label).unwrap();
+        assert!(c.on_occupied_share() >= 0.95, "{c:?}");
     }
 
     /// Round trip on small KITTI frames.

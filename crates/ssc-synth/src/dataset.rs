@@ -12,6 +12,13 @@
 //!
 //! Scene `i` of seed `s` draws from `ChaCha8Rng::seed_from_u64(s)` on stream `i`, so a dataset is the same
 //! bytes whatever the thread count and whichever scenes are generated.
+//!
+//! # Cameras
+//! [`nyu_sample`] and [`kitti_sample`] use the dataset's own camera (NYU's Kinect, KITTI's rig); the `_with`
+//! forms take a [`Variation`] that randomises the camera and the appearance ([`crate::variation`]). A random
+//! NYU camera is written beside the scene as `NYU%04d_0000_camera.txt` ([`ssc_core::nyu::NyuCamera`]); a random
+//! KITTI camera goes into `calib.txt`'s `P2` and `Tr`, as every KITTI frame's camera does. Labels, depth and
+//! image always come from the camera the files name.
 
 use std::path::{Path, PathBuf};
 
@@ -20,13 +27,19 @@ use image::RgbImage;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
+use super::furniture::uni;
 use super::lidar::{LidarMasks, lidar_masks, observe_from_camera};
 use super::render::{PinholeCamera, RenderedView, render};
+use super::variation::{
+    NYU_POSE, ROOM_INTRINSICS, ROOM_POSE, STREET_INTRINSICS, STREET_POSE, SampledIntrinsics,
+    Variation, camera_tilt, sample_intrinsics, variation_rng, vary_lighting, vary_textures,
+};
 use super::voxelize::voxelize;
 use super::{indoor, outdoor};
+use ssc_core::camera::Intrinsics;
 use ssc_core::depth::{DepthError, DepthMap};
 use ssc_core::kitti::{Calib, KittiError, write_bits, write_label};
-use ssc_core::nyu::{NyuError, NyuSplit, NyuVolume, write_bin};
+use ssc_core::nyu::{NyuCamera, NyuError, NyuSplit, NyuVolume, write_bin, write_camera};
 
 /// Depths beyond this are written as missing in NYU depth maps (m; Kinect range, rooms are smaller).
 pub const NYU_MAX_DEPTH_M: f32 = 10.0;
@@ -88,8 +101,10 @@ pub struct NyuSample {
     pub volume: NyuVolume,
     /// Image and depth.
     pub view: RenderedView,
-    /// The camera (NYU intrinsics times `scale`).
+    /// The camera (NYU intrinsics times `scale`, or a random camera times `scale`).
     pub camera: PinholeCamera,
+    /// What [`write_nyu`] writes as `_camera.txt`: the camera when it is not NYU's, `None` for NYU's.
+    pub camera_file: Option<NyuCamera>,
 }
 
 /// `[R t; 0 0 0 1]` row-major from a rotation and translation.
@@ -103,10 +118,43 @@ fn pose_rows(r: Mat3, t: Vec3) -> [[f32; 4]; 4] {
     m
 }
 
-/// Generates and renders NYU scene `index` of `seed`, image scaled by `scale` (1 = 640 × 480).
+/// Generates and renders NYU scene `index` of `seed` with NYU's camera, image scaled by `scale`
+/// (1 = 640 × 480).
 pub fn nyu_sample(seed: u64, index: u64, scale: f32) -> NyuSample {
+    nyu_sample_with(seed, index, scale, Variation::NONE)
+}
+
+/// The same camera with sampled intrinsics and image size (the pose is kept).
+fn with_intrinsics(camera: PinholeCamera, k: SampledIntrinsics) -> PinholeCamera {
+    PinholeCamera {
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        width: k.width,
+        height: k.height,
+        ..camera
+    }
+}
+
+/// Generates and renders NYU scene `index` of `seed` with `variation`, image scaled by `scale` (1 = the
+/// camera's own size). The room is the same whatever the variation.
+pub fn nyu_sample_with(seed: u64, index: u64, scale: f32, variation: Variation) -> NyuSample {
     let mut rng = scene_rng(seed, index);
-    let s = indoor::generate(&mut rng);
+    let pose = if variation.camera {
+        ROOM_POSE
+    } else {
+        NYU_POSE
+    };
+    let mut s = indoor::generate(&mut rng, &pose);
+    let mut vary = variation_rng(seed, index);
+    if variation.camera {
+        s.camera = with_intrinsics(s.camera, sample_intrinsics(&mut vary, &ROOM_INTRINSICS));
+    }
+    if variation.appearance {
+        vary_lighting(&mut s.scene.lighting, Some(s.room_m), &mut vary);
+        vary_textures(&mut s.scene.primitives, &mut vary);
+    }
     let xyz = voxelize(&s.grid, 255, &s.paints);
     let [nx, ny, nz] = s.grid.dims;
     let mut labels = vec![255u8; xyz.len()];
@@ -129,10 +177,20 @@ pub fn nyu_sample(seed: u64, index: u64, scale: f32) -> NyuSample {
         world_from_cam: pose_rows(camera.world_from_cam, camera.position_m),
         labels,
     };
+    let camera_file = variation.camera.then(|| NyuCamera {
+        intrinsics: Intrinsics {
+            fx: f64::from(camera.fx),
+            fy: f64::from(camera.fy),
+            cx: f64::from(camera.cx),
+            cy: f64::from(camera.cy),
+        },
+        image_size: [camera.width as usize, camera.height as usize],
+    });
     NyuSample {
         volume,
         view,
         camera,
+        camera_file,
     }
 }
 
@@ -186,12 +244,25 @@ pub fn write_image(path: &Path, img: &RgbImage) -> Result<(), SynthError> {
     ssc_core::npy::write_atomic(path, &bytes).map_err(io_err(path))
 }
 
-/// Writes NYU scene `index` under `root` (its split folder is created if needed); returns the `.bin` path.
+/// Writes NYU scene `index` under `root` (its split folder is created if needed), with its `_camera.txt` when
+/// the camera is not NYU's; returns the `.bin` path. The camera goes first: scenes are listed by their `.bin`,
+/// so an interrupted run never leaves a scene that reads as seen by NYU's camera.
 pub fn write_nyu(root: &Path, index: u64, sample: &NyuSample) -> Result<PathBuf, SynthError> {
     let dir = root.join(nyu_split(index).dir_name());
     std::fs::create_dir_all(&dir).map_err(io_err(&dir))?;
     let stem = dir.join(nyu_name(index));
     let bin = stem.with_extension("bin");
+    let camera_path = dir.join(format!("{}_camera.txt", nyu_name(index)));
+    match &sample.camera_file {
+        Some(camera) => write_camera(&camera_path, camera)?,
+        // A camera file left by an earlier run would give this scene a camera it was not seen with.
+        None => match std::fs::remove_file(&camera_path) {
+            Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                return Err(io_err(&camera_path)(e));
+            }
+            _ => {}
+        },
+    }
     write_bin(&bin, &sample.volume)?;
     depth_map(&sample.view)?.write_nyu_png(&stem.with_extension("png"))?;
     write_image(
@@ -240,19 +311,24 @@ fn cam_from_velo_rotation() -> Mat3 {
     )
 }
 
-/// Generates and renders KITTI frame `index` of `seed`, image scaled by `scale` (1 = 1241 × 376).
+/// Generates and renders KITTI frame `index` of `seed` with KITTI's camera, image scaled by `scale`
+/// (1 = 1241 × 376).
 pub fn kitti_sample(seed: u64, index: u64, scale: f32) -> KittiSample {
+    kitti_sample_with(seed, index, scale, Variation::NONE)
+}
+
+/// Generates and renders KITTI frame `index` of `seed` with `variation`, image scaled by `scale`. The street
+/// is the same whatever the variation.
+pub fn kitti_sample_with(seed: u64, index: u64, scale: f32, variation: Variation) -> KittiSample {
     let mut rng = scene_rng(seed, index);
-    let s = outdoor::generate(&mut rng);
+    let mut s = outdoor::generate(&mut rng);
     let grid = outdoor::KITTI_GRID;
     let labels = voxelize(&grid, 0, &s.paints);
     let occupied: Vec<bool> = labels.iter().map(|&l| l != 0).collect();
     let masks = lidar_masks(&grid, &occupied);
-    let r = cam_from_velo_rotation();
-    let centre = Vec3::from(KITTI_CAMERA_IN_VELO_M);
-    let full = PinholeCamera {
-        world_from_cam: r.transpose(),
-        position_m: centre,
+    let mut full = PinholeCamera {
+        world_from_cam: cam_from_velo_rotation().transpose(),
+        position_m: Vec3::from(KITTI_CAMERA_IN_VELO_M),
         fx: KITTI_K[0],
         fy: KITTI_K[0],
         cx: KITTI_K[1],
@@ -260,6 +336,19 @@ pub fn kitti_sample(seed: u64, index: u64, scale: f32) -> KittiSample {
         width: KITTI_IMAGE.0,
         height: KITTI_IMAGE.1,
     };
+    let mut vary = variation_rng(seed, index);
+    if variation.camera {
+        full = with_intrinsics(full, sample_intrinsics(&mut vary, &STREET_INTRINSICS));
+        let p = STREET_POSE;
+        full.position_m.z += uni(&mut vary, p.height_m[0], p.height_m[1]);
+        let pitch = uni(&mut vary, p.pitch_rad[0], p.pitch_rad[1]);
+        let roll = uni(&mut vary, p.roll_rad[0], p.roll_rad[1]);
+        full.world_from_cam *= camera_tilt(pitch, roll);
+    }
+    if variation.appearance {
+        vary_lighting(&mut s.scene.lighting, None, &mut vary);
+        vary_textures(&mut s.scene.primitives, &mut vary);
+    }
     let camera = full.scaled(scale);
     let view = render(
         &s.scene,
@@ -269,15 +358,17 @@ pub fn kitti_sample(seed: u64, index: u64, scale: f32) -> KittiSample {
     );
     let mut masks = masks;
     observe_from_camera(&grid, &occupied, &camera, &view.depth_m, &mut masks.invalid);
-    let t = -(r * centre);
+    let r = camera.world_from_cam.transpose();
+    let t = -(r * camera.position_m);
     let tr = pose_rows(r, t).map(|row| row.map(f64::from));
-    let (fx, cx, cy) = (
+    let (fx, fy, cx, cy) = (
         f64::from(camera.fx),
+        f64::from(camera.fy),
         f64::from(camera.cx),
         f64::from(camera.cy),
     );
     let calib = Calib {
-        p2: [[fx, 0.0, cx, 0.0], [0.0, fx, cy, 0.0], [0.0, 0.0, 1.0, 0.0]],
+        p2: [[fx, 0.0, cx, 0.0], [0.0, fy, cy, 0.0], [0.0, 0.0, 1.0, 0.0]],
         tr,
     };
     KittiSample {

@@ -1,5 +1,6 @@
 //! Indoor scenes in NYUv2 conventions: a furnished room inside SSCNet's 4.8 × 2.88 × 4.8 m grid, seen by a
-//! camera at human height with NYU's intrinsics.
+//! camera near a wall with NYU's intrinsics; its height, pitch and roll are drawn from a
+//! [`PoseRanges`] (NYU's human-height poses or the wider random ones of [`crate::variation`]).
 //!
 //! World frame z-up with the floor at z = 0 (`docs/data-formats.md` §1a); the label grid starts 0.05 m below the
 //! floor (SSCNet's `height_belowfloor`). The room is an axis-aligned box `[0, Lx] × [0, Ly] × [0, H]` with 0.1 m
@@ -19,6 +20,7 @@ use super::geometry::Shape;
 use super::material::{Material, Pattern};
 use super::render::PinholeCamera;
 use super::scene::{Light, Lighting, Scene, SceneBuilder};
+use super::variation::PoseRanges;
 use super::voxelize::{Paint, WorldGrid};
 use furnish::furnish;
 use room::{Footprint, Room};
@@ -51,6 +53,8 @@ pub struct IndoorScene {
     pub grid: WorldGrid,
     /// The camera at NYU resolution.
     pub camera: PinholeCamera,
+    /// The room's interior, `[min, max]` corners in the world frame (m): floor at z = 0, ceiling at the top.
+    pub room_m: [Vec3; 2],
 }
 
 /// Wall paints, floor and ceiling finishes (linear RGB).
@@ -64,8 +68,9 @@ const PAINTS: [[f32; 3]; 7] = [
     [0.75, 0.55, 0.55],
 ];
 
-/// Generates one room. The draws depend only on `rng`, so a scene is a function of its seed.
-pub fn generate(rng: &mut ChaCha8Rng) -> IndoorScene {
+/// Generates one room seen from a camera posed within `pose`. The draws depend only on `rng`, and their number
+/// not on `pose`, so a scene is a function of its seed and the same room whatever the pose ranges.
+pub fn generate(rng: &mut ChaCha8Rng, pose: &PoseRanges) -> IndoorScene {
     let size = Vec2::new(uni(rng, 3.0, 4.55), uni(rng, 3.0, 4.55));
     let height_m = uni(rng, 2.4, 2.72);
     let mut b = SceneBuilder::new(NYU_VOXEL_M);
@@ -204,8 +209,12 @@ pub fn generate(rng: &mut ChaCha8Rng) -> IndoorScene {
     let to_centre = size / 2.0 - cam_xy;
     let yaw = to_centre.y.atan2(to_centre.x) + uni(rng, -0.6, 0.6);
     let camera = PinholeCamera {
-        world_from_cam: look_rotation(yaw, uni(rng, -0.5, -0.08), uni(rng, -0.03, 0.03)),
-        position_m: cam_xy.extend(uni(rng, 1.05, 1.6)),
+        world_from_cam: look_rotation(
+            yaw,
+            uni(rng, pose.pitch_rad[0], pose.pitch_rad[1]),
+            uni(rng, pose.roll_rad[0], pose.roll_rad[1]),
+        ),
+        position_m: cam_xy.extend(uni(rng, pose.height_m[0], pose.height_m[1])),
         fx: NYU_K[0],
         fy: NYU_K[0],
         cx: NYU_K[1],
@@ -326,6 +335,7 @@ pub fn generate(rng: &mut ChaCha8Rng) -> IndoorScene {
         paints,
         grid,
         camera,
+        room_m: [Vec3::ZERO, size.extend(height_m)],
     }
 }
 

@@ -12,7 +12,8 @@
 //! voxelized conservatively into the label grid ([`voxelize`]) and ray-cast into the image and depth map
 //! ([`render`]), so depth back-projected with the written pose and intrinsics lands on occupied ground-truth
 //! voxels. Generation is deterministic: scene `i` of seed `s` uses its own `ChaCha8Rng` seeded from `(s, i)`.
-//! [`dataset`] builds and writes whole samples, [`check`] reads written scenes back through `ssc-core`.
+//! [`dataset`] builds and writes whole samples, [`check`] reads written scenes back through `ssc-core`;
+//! [`variation`] randomises cameras, lighting and textures.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
 pub mod bvh;
@@ -29,4 +30,5 @@ pub mod outdoor;
 pub mod preview;
 pub mod render;
 pub mod scene;
+pub mod variation;
 pub mod voxelize;

@@ -73,6 +73,10 @@ pub struct Material {
     pub accent: Vec3,
     /// Noise seed, so that two instances of a material differ.
     pub seed: u32,
+    /// Size of the pattern relative to its design (2: planks, tiles and grain twice as large); 1 by default.
+    pub texture_scale: f32,
+    /// Contrast of the pattern: the albedo's deviation from `color` is multiplied by it; 1 by default.
+    pub contrast: f32,
 }
 
 /// What a surface point looks like: diffuse albedo and emitted radiance (linear RGB).
@@ -96,12 +100,24 @@ impl Material {
             color,
             accent,
             seed,
+            texture_scale: 1.0,
+            contrast: 1.0,
         }
     }
 
     /// The surface at a point: `local_m` in the primitive's frame, `unit` = `local_m` over the half extents (in
-    /// `[-1, 1]` on a box), `normal_local` the local-frame normal.
+    /// `[-1, 1]` on a box), `normal_local` the local-frame normal. The pattern is evaluated at
+    /// `local_m / texture_scale`, and its contrast applied to the albedo (emission, e.g. a window's sky, is left).
     pub fn surface(&self, local_m: Vec3, unit: Vec3, normal_local: Vec3) -> Surface {
+        let mut s = self.pattern_surface(local_m / self.texture_scale, unit, normal_local);
+        // Exactly the design's albedo at contrast 1 (no rounding through the blend).
+        if self.contrast != 1.0 {
+            s.albedo = (self.color + (s.albedo - self.color) * self.contrast).max(Vec3::ZERO);
+        }
+        s
+    }
+
+    fn pattern_surface(&self, local_m: Vec3, unit: Vec3, normal_local: Vec3) -> Surface {
         let s = self.seed;
         let (c, a) = (self.color, self.accent);
         let plain = |albedo: Vec3| Surface {

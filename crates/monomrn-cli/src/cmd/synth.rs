@@ -4,6 +4,11 @@
 //! Scenes are generated in parallel (rayon), each from its own random stream `(seed, index)`, so the files are
 //! the same bytes whatever the thread count. `--stats` reads every written scene back through the dataset
 //! readers and reports the round-trip figures (depth pixels landing on occupied voxels, hidden share, classes).
+//!
+//! `--camera random` and `--appearance random` randomise the camera (intrinsics, image size, height, pitch,
+//! roll) and the lighting and textures within the ranges of [`ssc_synth::variation`]; the layout of scene `i`
+//! is the same with either. The default is the dataset's own camera and the standard look, so a seed gives the
+//! files it always gave (and the figures measured on them stay reproducible).
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -15,11 +20,12 @@ use rayon::prelude::*;
 use ssc_core::labels::{KITTI_CLASS_NAMES, NYU_CLASS_NAMES};
 use ssc_synth::check::{SceneCheck, check_kitti, check_nyu};
 use ssc_synth::dataset::{
-    KITTI_TEST_STREAM, kitti_sample, nyu_sample, write_image, write_kitti, write_kitti_test,
-    write_nyu,
+    KITTI_TEST_STREAM, kitti_sample_with, nyu_sample_with, write_image, write_kitti,
+    write_kitti_test, write_nyu,
 };
 use ssc_synth::preview::RgbImage;
 use ssc_synth::preview::{colorize_depth, contact_sheet};
+use ssc_synth::variation::Variation;
 
 use super::DatasetArg;
 use crate::output::write_json;
@@ -30,11 +36,14 @@ use crate::output::write_json;
   monomrn synth --kind nyu --scenes 50 --seed 1 --out data/synth-nyu --preview
   monomrn synth --kind kitti --scenes 20 --out data/synth-kitti --scale 0.5
   monomrn synth --kind nyu --scenes 50 --out /tmp/s --scale 0.25 --stats --json stats.json
+  monomrn synth --kind nyu --scenes 240 --seed 1 --camera random --appearance random --out data/synth-nyu-rand
 
 Split rule: NYU scene i (1-based name NYU%04d_0000) goes to NYUtest/ when i is a multiple of 5, else NYUtrain/.
 KITTI scene i is frame 5*i (0-based) of sequence 08 (validation) when i % 5 == 4, else of sequence 00 (train);
 --test-scenes N adds N unlabelled frames 5*j to sequence 11 (the benchmark split of `monomrn predict`).
-KITTI depth maps are written to image_2_depth/NNNNNN.png (uint16 depth*256, 0 = none).")]
+KITTI depth maps are written to image_2_depth/NNNNNN.png (uint16 depth*256, 0 = none).
+With --camera random, each NYU scene gets NYU%04d_0000_camera.txt (fx fy cx cy width height of its image);
+KITTI frames carry their camera in calib.txt as always.")]
 pub struct Args {
     /// Dataset format: nyu writes indoor rooms in NYUv2 / SSCNet format (`NYUtrain/`, `NYUtest/`), kitti
     /// streets in SemanticKITTI format (`dataset/sequences/XX/`).
@@ -53,10 +62,19 @@ pub struct Args {
     /// Output folder (created if missing; existing scene files are overwritten).
     #[arg(long)]
     pub out: PathBuf,
-    /// Image scale (1 = 640x480 NYU / 1241x376 KITTI); below 1 for small test images. KITTI's calib.txt is
-    /// scaled with it; NYU readers must scale the fixed NYU intrinsics by the same factor.
+    /// Image scale (1 = 640x480 NYU / 1241x376 KITTI, or the random camera's own size); below 1 for small test
+    /// images. KITTI's calib.txt and a random camera's _camera.txt are scaled with it; readers of NYU-camera
+    /// scenes scale the fixed NYU intrinsics by the image size.
     #[arg(long, default_value_t = 1.0, value_parser = image_scale)]
     pub scale: f32,
+    /// Camera: the dataset's own (NYU's Kinect at 640x480, KITTI's rig; also spelt nyu or kitti), or random
+    /// intrinsics, image size, height, pitch and roll, different in every scene.
+    #[arg(long, value_enum, default_value_t = CameraArg::Dataset)]
+    pub camera: CameraArg,
+    /// Lighting and textures: the generators' standard look, or random light intensity, colour and direction,
+    /// ambient level, texture scale and contrast.
+    #[arg(long, value_enum, default_value_t = AppearanceArg::Standard)]
+    pub appearance: AppearanceArg,
     /// Also write OUT/preview.png: a contact sheet of up to 8 images and their depth maps.
     #[arg(long)]
     pub preview: bool,
@@ -66,6 +84,27 @@ pub struct Args {
     /// With --stats: also write the figures as JSON to this file.
     #[arg(long, requires = "stats")]
     pub json: Option<PathBuf>,
+}
+
+/// `--camera`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CameraArg {
+    /// The dataset's own camera.
+    #[value(alias = "nyu", alias = "kitti")]
+    Dataset,
+    /// A random camera per scene.
+    Random,
+}
+
+/// `--appearance`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum AppearanceArg {
+    /// The generators' lighting and textures.
+    Standard,
+    /// Random lighting and textures per scene.
+    Random,
 }
 
 /// `--scale`: a number in (0, 4] (a larger image would take minutes per scene to render).
@@ -86,6 +125,8 @@ struct StatsReport {
     scenes: u64,
     seed: u64,
     scale: f32,
+    camera: CameraArg,
+    appearance: AppearanceArg,
     /// Share of valid depth pixels (inside the grid) whose back-projection lands on an occupied GT voxel.
     depth_on_occupied: f64,
     /// Share of in-view occupied voxels hidden more than one voxel behind the visible surface.
@@ -98,6 +139,14 @@ struct StatsReport {
 }
 
 impl Args {
+    /// What the flags randomise.
+    pub fn variation(&self) -> Variation {
+        Variation {
+            camera: self.camera == CameraArg::Random,
+            appearance: self.appearance == AppearanceArg::Random,
+        }
+    }
+
     /// The flag combination clap's attributes cannot express.
     pub fn usage_error(&self) -> Option<String> {
         (self.test_scenes > 0 && self.kind != DatasetArg::Kitti).then(|| {
@@ -117,6 +166,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .progress_chars("=> "),
     );
     bar.set_message(format!("synth {:?}", args.kind).to_lowercase());
+    let variation = args.variation();
     let previews = Mutex::new(Vec::new());
     let start = Instant::now();
     let written: Vec<PathBuf> = (0..args.scenes)
@@ -124,11 +174,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .map(|i| -> anyhow::Result<PathBuf> {
             let (path, view) = match args.kind {
                 DatasetArg::Nyu => {
-                    let s = nyu_sample(args.seed, i, args.scale);
+                    let s = nyu_sample_with(args.seed, i, args.scale, variation);
                     (write_nyu(&args.out, i, &s)?, s.view)
                 }
                 DatasetArg::Kitti => {
-                    let s = kitti_sample(args.seed, i, args.scale);
+                    let s = kitti_sample_with(args.seed, i, args.scale, variation);
                     (write_kitti(&args.out, i, &s)?, s.view)
                 }
             };
@@ -152,7 +202,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     (0..args.test_scenes)
         .into_par_iter()
         .try_for_each(|j| -> anyhow::Result<()> {
-            let s = kitti_sample(args.seed, KITTI_TEST_STREAM + j, args.scale);
+            let s = kitti_sample_with(args.seed, KITTI_TEST_STREAM + j, args.scale, variation);
             write_kitti_test(&args.out, j, &s)?;
             bar.inc(1);
             Ok(())
@@ -221,6 +271,8 @@ fn stats(args: &Args, written: &[PathBuf], seconds: f64) -> anyhow::Result<()> {
         scenes: args.scenes,
         seed: args.seed,
         scale: args.scale,
+        camera: args.camera,
+        appearance: args.appearance,
         depth_on_occupied: total.on_occupied_share(),
         occluded_occupied: total.occluded_share(),
         classes: names.clone(),
@@ -269,6 +321,8 @@ mod tests {
             seed: 5,
             out: out.to_path_buf(),
             scale: 0.1,
+            camera: CameraArg::Dataset,
+            appearance: AppearanceArg::Standard,
             preview: false,
             stats: false,
             json: None,
@@ -306,6 +360,36 @@ mod tests {
         assert!(fa == fb, "runs differ");
         assert!(a.path().join("NYUtest/NYU0005_0000.bin").is_file());
         assert!(a.path().join("NYUtrain/NYU0001_0000_color.jpg").is_file());
+    }
+
+    /// A random camera: same rooms, a `_camera.txt` per scene with the size of its image; rerunning with NYU's
+    /// camera into the same folder removes them (no scene keeps a camera it was not seen with).
+    #[test]
+    fn nyu_random_camera_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut a = args(DatasetArg::Nyu, dir.path(), 2);
+        a.camera = CameraArg::Random;
+        a.appearance = AppearanceArg::Random;
+        run(a).unwrap();
+        let train = dir.path().join("NYUtrain");
+        let scenes =
+            ssc_core::nyu::list_scenes(dir.path(), ssc_core::nyu::NyuSplit::Train).unwrap();
+        assert_eq!(scenes.len(), 2);
+        for s in &scenes {
+            let cam = ssc_core::nyu::read_camera(&s.camera_path).unwrap();
+            let img = image::open(&s.color_path).unwrap();
+            assert_eq!(
+                cam.image_size,
+                [img.width() as usize, img.height() as usize]
+            );
+        }
+        let random_bin = std::fs::read(train.join("NYU0001_0000.bin")).unwrap();
+        run(args(DatasetArg::Nyu, dir.path(), 2)).unwrap();
+        assert!(!train.join("NYU0001_0000_camera.txt").exists());
+        let nyu_bin = std::fs::read(train.join("NYU0001_0000.bin")).unwrap();
+        // Same room (labels after the 76-byte header), another camera pose.
+        assert_eq!(random_bin[76..], nyu_bin[76..]);
+        assert_ne!(random_bin[12..76], nyu_bin[12..76]);
     }
 
     /// KITTI layout: frames enumerate through the reader, `--stats --json` writes the report, `--preview` the sheet.

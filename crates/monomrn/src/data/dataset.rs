@@ -13,6 +13,7 @@ use ssc_core::{downsample, kitti, nyu};
 
 use super::augment::{color_jitter, flip_horizontally, normalize_chw};
 use crate::config::{DatasetKind, DepthSource, MonoMrnConfig};
+use crate::infer::{apply_fit_depth, apply_fit_rgb, fit_image};
 use crate::model::SceneGeometry;
 use crate::model::geometry::{GeometryError, model_grid};
 
@@ -129,6 +130,15 @@ pub enum DataError {
         expected: &'static str,
         /// Configured kind.
         kind: DatasetKind,
+    },
+    /// The image and its camera cannot be fitted to the model input (a principal point outside the image).
+    #[error("fitting {path} to the model input")]
+    Fit {
+        /// The image file.
+        path: PathBuf,
+        /// What failed.
+        #[source]
+        source: Box<crate::infer::InferError>,
     },
     /// The dataset's [`ImageTransform`] failed.
     #[error("transforming the image of sample {sample}")]
@@ -402,6 +412,7 @@ impl SscDataset {
             path: scene.bin_path.clone(),
             source: GeometryError::SingularPose,
         })?;
+        let camera = nyu::scene_camera(scene)?;
         let rgb = read_rgb(&scene.color_path, None)?;
         let depth = if scene.depth_path.is_file() {
             Some(DepthMap::read_nyu_png(&scene.depth_path)?)
@@ -417,8 +428,8 @@ impl SscDataset {
             depth,
             target,
             eval_grid: VoxelGrid::nyu_target(vol.vox_origin_m),
-            intrinsics: nyu::NYU_INTRINSICS,
-            intrinsics_size: [nyu::NYU_IMAGE_WIDTH, nyu::NYU_IMAGE_HEIGHT],
+            intrinsics: camera.intrinsics,
+            intrinsics_size: camera.image_size,
             cam_from_world: cam_from_world.map(|r| r.map(f64::from)),
             arithmetic: Arithmetic::F32,
         })
@@ -463,8 +474,9 @@ impl SscDataset {
         })
     }
 
-    /// Resizes to the config's image size, brings the target to the evaluation grid, builds the geometry and
-    /// applies the augmentation.
+    /// Fits the image to the config's image size as `infer` does ([`fit_image`]: as is, KITTI-style crop, or
+    /// the centred crop with the model's aspect ratio, resized; depth and intrinsics alike), brings the target
+    /// to the evaluation grid, builds the geometry and applies the augmentation.
     fn finish(
         &self,
         raw: RawSample,
@@ -473,26 +485,31 @@ impl SscDataset {
         let [w, h] = self.config.dataset.image_size;
         let (src_w, src_h) = (raw.rgb.width() as usize, raw.rgb.height() as usize);
         check_image_and_depth(&raw, [src_w, src_h])?;
-        let rgb_img = if (src_w, src_h) == (w, h) {
-            raw.rgb
-        } else {
-            image::imageops::resize(
-                &raw.rgb,
-                w as u32,
-                h as u32,
-                image::imageops::FilterType::Triangle,
-            )
-        };
         let [kw, kh] = raw.intrinsics_size;
-        let intrinsics = raw
+        let image_intrinsics = raw
             .intrinsics
-            .scaled(w as f64 / kw as f64, h as f64 / kh as f64);
+            .scaled(src_w as f64 / kw as f64, src_h as f64 / kh as f64);
+        let fit = fit_image(&raw.image_path, [src_w, src_h], image_intrinsics, [w, h]).map_err(
+            |source| DataError::Fit {
+                path: raw.image_path.clone(),
+                source: Box::new(source),
+            },
+        )?;
+        // An image resized whole (a dataset written at another scale): its camera scaled once, from the
+        // file's, not twice through the image size, so the geometry is the same bits at every scale.
+        let intrinsics = if fit.crop_origin == [0, 0] && fit.crop_size == [src_w, src_h] {
+            raw.intrinsics
+                .scaled(w as f64 / kw as f64, h as f64 / kh as f64)
+        } else {
+            fit.intrinsics
+        };
+        let rgb_img = apply_fit_rgb(&raw.rgb, &fit);
         let mut rgb: Vec<f32> = rgb_img
             .into_raw()
             .into_iter()
             .map(|v| f32::from(v) / 255.0)
             .collect();
-        let mut depth = raw.depth.map(|d| resize_nearest(&d, [w, h]));
+        let mut depth = raw.depth.map(|d| apply_fit_depth(&d, &fit));
         if depth.is_none() && self.config.depth.source != DepthSource::Head {
             return Err(DataError::MissingDepth {
                 path: raw.depth_path,
@@ -537,9 +554,7 @@ impl SscDataset {
         }
         let camera = SampleCamera {
             image_size: [src_w, src_h],
-            image_intrinsics: raw
-                .intrinsics
-                .scaled(src_w as f64 / kw as f64, src_h as f64 / kh as f64),
+            image_intrinsics,
             model_intrinsics: intrinsics,
             cam_from_world: raw.cam_from_world,
             eval_grid,
@@ -607,8 +622,8 @@ struct RawSample {
     target: Vec<u8>,
     eval_grid: VoxelGrid,
     intrinsics: Intrinsics,
-    /// `[width, height]` of the image the intrinsics refer to (NYU: 640x480 whatever the file's size, so a
-    /// synthetic dataset rendered at a smaller scale with scaled intrinsics still fits; KITTI: the crop).
+    /// `[width, height]` of the image the intrinsics refer to (NYU: the camera file's size, or 640x480, whatever
+    /// the image file's size, so a synthetic dataset rendered at a smaller scale still fits; KITTI: the crop).
     intrinsics_size: [usize; 2],
     cam_from_world: [[f64; 4]; 4],
     arithmetic: Arithmetic,
@@ -681,23 +696,6 @@ fn check_image_and_depth(raw: &RawSample, image: [usize; 2]) -> Result<(), DataE
         }),
         _ => Ok(()),
     }
-}
-
-/// Nearest-neighbour resize of a depth map to `[width, height]` (depth must not be blended across edges).
-fn resize_nearest(d: &DepthMap, size: [usize; 2]) -> Vec<f32> {
-    let [w, h] = size;
-    if (d.width, d.height) == (w, h) {
-        return d.depth_m.clone();
-    }
-    let mut out = Vec::with_capacity(w * h);
-    for v in 0..h {
-        let sv = ((v as f64 + 0.5) * d.height as f64 / h as f64) as usize;
-        for u in 0..w {
-            let su = ((u as f64 + 0.5) * d.width as f64 / w as f64) as usize;
-            out.push(d.depth_m[sv.min(d.height - 1) * d.width + su.min(d.width - 1)]);
-        }
-    }
-    out
 }
 
 #[cfg(test)]

@@ -1,17 +1,6 @@
-//! Tests of [`super`]: sample loading on synthetic NYU and KITTI scenes, resizing and cropping helpers.
+//! Tests of [`super`]: sample loading on synthetic NYU and KITTI scenes, fitting images of other cameras,
+//! cropping helpers.
 use super::*;
-
-/// A 4x2 map halved to 2x1 samples the source pixels (1, 1) and (3, 1) under the target centres: 6 and 8.
-#[test]
-fn nearest_resize_samples_centres() {
-    let d = DepthMap {
-        width: 4,
-        height: 2,
-        depth_m: vec![1., 2., 3., 4., 5., 6., 7., 8.],
-    };
-    assert_eq!(resize_nearest(&d, [2, 1]), vec![6., 8.]);
-    assert_eq!(resize_nearest(&d, [4, 2]), d.depth_m);
-}
 
 fn tiny_nyu_config() -> MonoMrnConfig {
     MonoMrnConfig::synth_tiny().shrunk_for_tests()
@@ -136,4 +125,54 @@ fn mismatched_depth_and_image_shapes_are_refused() {
     let e = ds.load(0, None).unwrap_err();
     assert!(matches!(e, DataError::ImageShape { .. }), "{e}");
     assert!(e.to_string().contains("_color.jpg"), "{e}");
+}
+
+/// Scenes of random cameras (other sizes, aspect ratios and intrinsics) load exactly as `infer` fits the same
+/// image, depth map and camera: one function fits both, so training sees what inference will.
+#[test]
+fn random_camera_samples_are_fitted_as_infer_fits() {
+    use crate::infer::{CameraPlacement, PlacementSource, prepare_input};
+    use ssc_synth::variation::Variation;
+    let dir = tempfile::tempdir().unwrap();
+    for i in 0..3 {
+        let s = ssc_synth::dataset::nyu_sample_with(3, i, 0.125, Variation::ALL);
+        ssc_synth::dataset::write_nyu(dir.path(), i, &s).unwrap();
+    }
+    let config = tiny_nyu_config();
+    let ds = SscDataset::open(dir.path(), &config, Split::Train).unwrap();
+    let scenes = nyu::list_scenes(dir.path(), nyu::NyuSplit::Train).unwrap();
+    let mut cropped = 0;
+    for (index, scene) in scenes.iter().enumerate() {
+        let sample = ds.load(index, None).unwrap();
+        let camera = nyu::read_camera(&scene.camera_path).unwrap();
+        let image = ssc_core::files::read_image(&scene.color_path)
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(
+            camera.image_size,
+            [image.width() as usize, image.height() as usize]
+        );
+        let depth = DepthMap::read_nyu_png(&scene.depth_path).unwrap();
+        let placement = CameraPlacement {
+            cam_from_world: sample.camera.cam_from_world,
+            eval_grid: sample.camera.eval_grid,
+            source: PlacementSource::Scene,
+        };
+        let input = prepare_input(
+            &config,
+            &scene.color_path,
+            &image,
+            Some((&scene.depth_path, &depth)),
+            camera.intrinsics,
+            placement,
+        )
+        .unwrap();
+        cropped += usize::from(input.fit.crop_size != camera.image_size);
+        assert_eq!(sample.image_chw, input.image_chw, "{}", scene.name);
+        assert_eq!(sample.depth_m, input.depth_m, "{}", scene.name);
+        assert_eq!(sample.geometry, input.geometry, "{}", scene.name);
+        assert_eq!(sample.camera.model_intrinsics, input.fit.intrinsics);
+        assert_eq!(sample.camera.image_intrinsics, camera.intrinsics);
+    }
+    assert!(cropped > 0, "no scene needed a crop");
 }
