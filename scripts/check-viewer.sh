@@ -4,9 +4,10 @@
 # and fails unless
 #   1. the page reports that it drew faces (<body data-rendered="N"> with N > 0, read from --dump-dom), and
 #   2. the screenshot's 3D canvas is not blank (the ignored Rust test viewer_screenshot_is_not_blank: pixel
-#      variance, distinct colours and the floor's palette colour in the canvas area), and the page's face count
-#      equals the Rust mesh builder's for the same grid, for the final prediction and (through the page's
-#      #grid=2 switch) the ground truth.
+#      variance, distinct colours and the floor's palette colour in the canvas area), the closed room's face
+#      count (#room=closed: ceiling and every wall shown) equals the Rust mesh builder's for the same grid, for
+#      the final prediction and (#grid=2) the ground truth, and the room seen from its wall's side (#yaw=180)
+#      has that wall cut away.
 # Installs Debian's chromium with apt-get when it is missing (root, as on the project's machines).
 # Outputs stay in target/check-viewer/ (viewer.html, dom.html, viewer.png) for a person to look at.
 set -euo pipefail
@@ -30,7 +31,7 @@ flags=(--headless --no-sandbox --disable-gpu --disable-quic --no-first-run --dis
   --use-angle=swiftshader --enable-unsafe-swiftshader --window-size=1280,800 --virtual-time-budget=10000)
 url="file://$out/viewer.html"
 
-timeout 120 chromium "${flags[@]}" --dump-dom "$url" >"$out/dom.html" 2>"$out/chromium-dom.log"
+timeout 120 chromium "${flags[@]}" --dump-dom "$url#room=closed" >"$out/dom.html" 2>"$out/chromium-dom.log"
 rendered=$(grep -o 'data-rendered="[^"]*"' "$out/dom.html" | head -n1 | sed 's/.*="\(.*\)"/\1/' || true)
 if ! [[ "$rendered" =~ ^[0-9]+$ ]] || [ "$rendered" -eq 0 ]; then
   echo "check-viewer: FAIL: the page did not render (data-rendered='$rendered'); see $out/dom.html" >&2
@@ -38,10 +39,12 @@ if ! [[ "$rendered" =~ ^[0-9]+$ ]] || [ "$rendered" -eq 0 ]; then
 fi
 echo "check-viewer: the page drew $rendered faces"
 # The third grid (ground truth), opened through the page's #grid=N switch.
-timeout 120 chromium "${flags[@]}" --dump-dom "$url#grid=2" >"$out/dom-gt.html" 2>>"$out/chromium-dom.log"
+timeout 120 chromium "${flags[@]}" --dump-dom "$url#grid=2&room=closed" >"$out/dom-gt.html" 2>>"$out/chromium-dom.log"
+# The room opened, seen from the side of its wall at low x (the eye at azimuth 180 degrees).
+timeout 120 chromium "${flags[@]}" --dump-dom "$url#yaw=180" >"$out/dom-cut.html" 2>>"$out/chromium-dom.log"
 
 timeout 120 chromium "${flags[@]}" --screenshot="$out/viewer.png" "$url" 2>"$out/chromium-shot.log"
 MONOMRN_VIEWER_SCREENSHOT="$out/viewer.png" MONOMRN_VIEWER_DOM="$out/dom.html" \
-  MONOMRN_VIEWER_DOM_GT="$out/dom-gt.html" cargo test --release -q -p ssc-export --lib \
+  MONOMRN_VIEWER_DOM_GT="$out/dom-gt.html" MONOMRN_VIEWER_DOM_CUT="$out/dom-cut.html" cargo test --release -q -p ssc-export --lib \
   tests::viewer_screenshot_is_not_blank -- --exact --ignored
 echo "check-viewer: OK ($out/viewer.png)"

@@ -331,7 +331,8 @@ fn minimal_scene_without_camera() {
 /// Run by `scripts/check-viewer.sh` on Chromium's screenshot of the room's `viewer.html`
 /// (`MONOMRN_VIEWER_SCREENSHOT`; fails when unset). The 3D canvas (right of the 230 px side panel) must not be
 /// blank: luma standard deviation above 10 grey levels, more than 50 distinct colours, and pixels with the
-/// floor's green hue (NYU floor 43,160,43, shaded); and the page's face count equals [`mesh::build_mesh`]'s.
+/// floor's green hue (NYU floor 43,160,43, shaded); the page's face count with the room closed equals
+/// [`mesh::build_mesh`]'s; and seen from the low-x side, the room's wall there is cut away.
 #[test]
 #[ignore = "needs a Chromium screenshot; run scripts/check-viewer.sh"]
 fn viewer_screenshot_is_not_blank() {
@@ -368,19 +369,22 @@ fn viewer_screenshot_is_not_blank() {
         "the viewer's canvas looks blank"
     );
 
-    // The page's JavaScript mesh builder must find as many exposed faces as `build_mesh` does, for the grid it
-    // opens with (the final prediction, `MONOMRN_VIEWER_DOM`) and for the ground truth opened with `#grid=2`
-    // (`MONOMRN_VIEWER_DOM_GT`), both read from Chromium's `--dump-dom`.
-    let faces_in = |var: &str| -> usize {
+    // With the room closed (`#room=closed`: the ceiling and every wall shown), the page's JavaScript mesh
+    // builder must find as many exposed faces as `build_mesh` does, for the grid it opens with (the final
+    // prediction, `MONOMRN_VIEWER_DOM`) and for the ground truth opened with `#grid=2`
+    // (`MONOMRN_VIEWER_DOM_GT`), all read from Chromium's `--dump-dom`.
+    let body_attribute = |var: &str, name: &str| -> String {
         let dom =
             std::fs::read_to_string(std::env::var_os(var).unwrap_or_else(|| panic!("set {var}")))
                 .unwrap();
-        let key = "data-rendered=\"";
-        let start = dom.find(key).expect("data-rendered attribute") + key.len();
-        dom[start..start + dom[start..].find('"').unwrap()]
-            .parse()
-            .unwrap()
+        let key = format!("data-{name}=\"");
+        let start = dom
+            .find(&key)
+            .unwrap_or_else(|| panic!("{key} in {var}"))
+            + key.len();
+        dom[start..start + dom[start..].find('"').unwrap()].to_owned()
     };
+    let faces_in = |var: &str| -> usize { body_attribute(var, "rendered").parse().unwrap() };
     let (grid, gt) = room();
     let pred = room_prediction(&gt, &grid);
     let palette = LabelSet::nyu().palette_rgb;
@@ -396,6 +400,16 @@ fn viewer_screenshot_is_not_blank() {
         "ground truth: viewer and build_mesh disagree"
     );
     assert_ne!(faces(&pred), faces(&gt));
+
+    // Opened (the default) and seen from the low-x side (`#yaw=180`, `MONOMRN_VIEWER_DOM_CUT`), the wall at
+    // x = 0 faces the eye and is cut away; the far wall (high y) stays, so fewer faces are drawn, but some.
+    assert_eq!(body_attribute("MONOMRN_VIEWER_DOM_CUT", "cut"), "-x");
+    let open = faces_in("MONOMRN_VIEWER_DOM_CUT");
+    assert!(
+        open > 0 && open < faces(&pred),
+        "the opened room draws {open} faces, closed {}",
+        faces(&pred)
+    );
 }
 
 /// The real NYU scene of `fixtures/nyu/` (SSCNet's NYU0001, MIT) through the whole export: its 1:4 target as

@@ -2,12 +2,18 @@
 //! renderer: orbit camera, per-class toggles, the camera frustum, out-of-view dimming and a switch between
 //! several label grids (coarse / final / ground truth).
 //!
+//! An indoor scene opens on the room, as `render.png`'s three-quarter view does: seen from above, a closed
+//! room is a box whose ceiling and walls hide everything inside. So the `ceiling` class starts off, and the
+//! voxels of the wall classes (`wall`, `window`) on each side of the room whose outward face the eye looks at
+//! are cut away, recomputed as the orbit moves; the panel's "ceiling" and "cut away" switches bring them back,
+//! and `#room=closed` in the address opens with both.
+//!
 //! Each grid is embedded as run-length pairs `(label: u8, run: LEB128 varint)` in storage C order, base64
 //! encoded: SSC grids are mostly long runs of empty or ignore, so a 60×36×60 NYU grid takes a few kB instead
 //! of 173 kB of raw base64. The page decodes, builds the exposed faces with the same rule as
 //! [`super::mesh::build_mesh`] (out-of-view voxels dimmed with the exporter's own vox2pix FOV mask, embedded
-//! the same way, and the same integer `//3*2`), and marks `<body data-rendered="N">` (N faces) after its first frame, which
-//! `scripts/check-viewer.sh` reads in headless Chromium.
+//! the same way, and the same integer `//3*2`), and marks `<body data-rendered="N" data-cut="SIDES">` (N faces
+//! drawn, the sides cut away) after each frame, which `scripts/check-viewer.sh` reads in headless Chromium.
 
 use base64::Engine;
 use serde_json::json;

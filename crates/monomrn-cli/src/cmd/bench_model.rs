@@ -70,7 +70,7 @@ pub struct Args {
     #[arg(long)]
     pub parts: bool,
     /// The PyTorch twin's timings of the same pass (`twin.py time [--backward] --parts
-    /// whole_dense,whole_sparse --json FILE`, ../shared/tools/torch-twin), printed beside ours as ratios.
+    /// whole_dense,whole_sparse --json FILE`, tools/torch-twin), printed beside ours as ratios.
     #[arg(long, value_name = "FILE")]
     pub twin: Option<PathBuf>,
 }
