@@ -378,10 +378,7 @@ fn viewer_screenshot_is_not_blank() {
             std::fs::read_to_string(std::env::var_os(var).unwrap_or_else(|| panic!("set {var}")))
                 .unwrap();
         let key = format!("data-{name}=\"");
-        let start = dom
-            .find(&key)
-            .unwrap_or_else(|| panic!("{key} in {var}"))
-            + key.len();
+        let start = dom.find(&key).unwrap_or_else(|| panic!("{key} in {var}")) + key.len();
         dom[start..start + dom[start..].find('"').unwrap()].to_owned()
     };
     let faces_in = |var: &str| -> usize { body_attribute(var, "rendered").parse().unwrap() };
