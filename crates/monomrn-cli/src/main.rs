@@ -61,7 +61,6 @@ impl Command {
             Command::Corrupt(args) => args.usage_error(),
             Command::Eval(args) => args.input.split.scoring_error(),
             Command::Robustness(args) => args.input.split.scoring_error(),
-            Command::Ablate(args) => args.split.scoring_error(),
             Command::Synth(args) => args.usage_error(),
             _ => None,
         }

@@ -1,7 +1,7 @@
 //! `monomrn ablate` end to end on tiny synthetic NYU scenes: the tables it writes, the coarse-only baseline
 //! scoring exactly as its coarse output, reuse of finished variants, scoring a finished run again from its
-//! checkpoint while keeping the results of variants it does not run, and one-line errors for bad variants and
-//! overrides.
+//! checkpoint while keeping the results of variants it does not run, the splits that selected and scored,
+//! and one-line errors for bad variants and overrides.
 
 mod common;
 
@@ -19,7 +19,8 @@ fn ablate(config: &Path, data: &Path, out: &Path, only: &str) -> Command {
         .arg(data)
         .arg("--out")
         .arg(out)
-        .args(["--only", only, "--epochs", "1", "--max-train-samples", "4"]);
+        .args(["--only", only, "--epochs", "1", "--max-train-samples", "4"])
+        .args(["--split", "test", "--selected-on", "holdout"]);
     cmd
 }
 
@@ -141,6 +142,92 @@ fn ablate_trains_scores_and_reuses_variants() {
     for key in ["steps", "coarse", "final", "params", "gru_macs"] {
         assert_eq!(rescored[key], full[key], "{key}");
     }
+}
+
+/// The default protocol selects on the held-out training scenes: `paper-as-printed` and the unmasked
+/// `standard-gru` build and train, every result records the split that selected and the one that scored, the
+/// header says so, and scoring test scenes for choices selected on them is flagged.
+#[test]
+fn studies_record_the_splits_that_select_and_score() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, config) = tiny_nyu_setup(dir.path(), 10, 1);
+    let study = dir.path().join("study");
+    let mut cmd = monomrn();
+    cmd.arg("ablate")
+        .arg("--config")
+        .arg(&config)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&study)
+        .args(["--only", "paper-as-printed,standard-gru", "--epochs", "1"])
+        .args(["--max-train-samples", "4", "--quiet"]);
+    let out = cmd.output().unwrap();
+    assert_success(&out);
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        table.contains("selected on the holdout split, scored on the holdout split.")
+            && table.contains("These scores are for choosing")
+            && !table.contains("flatter"),
+        "{table}"
+    );
+    assert!(
+        table.contains("| The paper as printed | `paper-as-printed` |")
+            && table.contains("| GRU (standard: dense, unmasked) | `standard-gru` |"),
+        "{table}"
+    );
+    let r = results(&study);
+    assert_eq!(r.len(), 2);
+    for v in &r {
+        assert_eq!(v["setup"]["selected_on"], "holdout", "{v}");
+        assert_eq!(v["setup"]["scored_on"], "holdout", "{v}");
+        assert_eq!(v["steps"], 2, "4 training scenes, batch 2");
+        assert_eq!(v["samples"], 4, "the 4 training scenes not trained on");
+    }
+    let standard = r.iter().find(|v| v["id"] == "standard-gru").unwrap();
+    let toml = standard["config_toml"].as_str().unwrap();
+    assert!(toml.contains("gru = \"standard\"") && !toml.contains("conv ="), "{toml}");
+    // Every step of the unmasked GRU runs on the whole grid.
+    for step in standard["mask"]["steps"].as_array().unwrap() {
+        assert_eq!(step["macs"], step["dense_macs"], "{step}");
+    }
+
+    // Test scores for choices selected on test scenes are flagged; --split test needs --selected-on.
+    let flagged = ablate(&config, &data, &study, "coarse-only")
+        .args(["--selected-on", "val", "--quiet"])
+        .output()
+        .unwrap();
+    assert_success(&flagged);
+    let table = String::from_utf8_lossy(&flagged.stdout);
+    assert!(
+        table.contains("selected on the val split, scored on the test split.")
+            && table.contains("flatter them"),
+        "{table}"
+    );
+    let mut unstated = monomrn();
+    unstated
+        .args(["ablate", "--config"])
+        .arg(&config)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&study)
+        .args(["--only", "full", "--split", "test"]);
+    let out = unstated.output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--selected-on"), "{}", stderr(&out));
+    let mut no_holdout = monomrn();
+    no_holdout
+        .args(["ablate", "--config"])
+        .arg(&config)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&study)
+        .args(["--only", "full"]);
+    let out = no_holdout.output().unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(stderr(&out).contains("--max-train-samples"), "{}", stderr(&out));
 }
 
 /// `--seeds`: each seed trains into OUT/seed-<S>/ with that seed, and the table shows mean ± std over them.

@@ -12,6 +12,11 @@
 //!   yet the text says each part helps); here each row says which part is removed.
 //! - Every variant is scored on its final weights, not on the best validation checkpoint: NYU's validation
 //!   split is its test split (as in MonoScene), so picking the best epoch on it would select on the test set.
+//!
+//! Protocol. Every result records the split that scored it and the split on which the base config's choices
+//! were selected ([`Setup::scored_on`], [`Setup::selected_on`]). Both datasets validate on their test scenes
+//! (NYU `NYUtest`; KITTI sequence 08), so choices are selected on [`StudySplit::Holdout`], the training scenes
+//! that the study's runs do not train on, and the test split scores the chosen model once.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -41,6 +46,8 @@ pub struct Variant {
 
 /// The full model: the base config as it is.
 pub const FULL: &str = "full";
+/// The paper's every printed choice on the base config's sizes.
+pub const PAPER_AS_PRINTED: &str = "paper-as-printed";
 
 /// Every variant the tables need, each trained once (several tables share `full` and `no-mask-update`).
 pub const VARIANTS: &[Variant] = &[
@@ -52,41 +59,91 @@ pub const VARIANTS: &[Variant] = &[
     Variant {
         id: "coarse-only",
         summary: "no MRN: the coarse MSSC stage alone",
-        overrides: &["mrn.iterations=0"],
+        overrides: &[
+            "mrn.iterations=0",
+            "mrn.conv=",
+            "mrn.grow=",
+            "projection.dap_front=",
+            "mask.init_probability=",
+            "mask.top_k=",
+            "mask.detach_input=",
+            "train.gamma_mask=",
+            "train.mask_loss_steps=",
+        ],
+    },
+    Variant {
+        id: PAPER_AS_PRINTED,
+        summary: "every choice as the paper prints it (configs/nyu-paper.toml's model on the base's sizes)",
+        overrides: &[
+            "mrn.head=shared",
+            "mrn.coarse_gradient=flows",
+            "train.sequence_weighting=as-printed",
+            "train.mask_loss_steps=as-printed",
+            "train.scal_outputs=final",
+            "projection.dap_front=as-printed",
+            "mask.detach_input=false",
+        ],
     },
     Variant {
         id: "sight-fixed-mask",
         summary: "MS-GRU on the sight projection, mask fixed at m0",
         overrides: &[
             "projection.mrn=sight",
+            "projection.dap_front=",
             "mask.update=false",
+            "mask.top_k=",
             "mask.loss=false",
+            "mask.detach_input=",
+            "train.gamma_mask=",
+            "train.mask_loss_steps=",
         ],
     },
     Variant {
         id: "no-mask-update",
         summary: "no mask updating module (mask fixed at m0, so no mask loss)",
-        overrides: &["mask.update=false", "mask.loss=false"],
+        overrides: &[
+            "mask.update=false",
+            "mask.top_k=",
+            "mask.loss=false",
+            "mask.detach_input=",
+            "train.gamma_mask=",
+            "train.mask_loss_steps=",
+        ],
     },
     Variant {
         id: "surface",
         summary: "surface projection for the MRN input",
-        overrides: &["projection.mrn=surface"],
+        overrides: &["projection.mrn=surface", "projection.dap_front="],
     },
     Variant {
         id: "sight",
         summary: "sight projection for the MRN input",
-        overrides: &["projection.mrn=sight"],
+        overrides: &["projection.mrn=sight", "projection.dap_front="],
+    },
+    Variant {
+        id: "standard-gru",
+        summary: "the standard conv-GRU: dense and unmasked, so no mask to update or supervise",
+        overrides: &[
+            "mrn.gru=standard",
+            "mrn.conv=",
+            "mrn.grow=",
+            "mask.update=false",
+            "mask.top_k=",
+            "mask.loss=false",
+            "mask.detach_input=",
+            "train.gamma_mask=",
+            "train.mask_loss_steps=",
+        ],
     },
     Variant {
         id: "dense-gru",
-        summary: "dense conv-GRU instead of the MS-GRU",
-        overrides: &["mrn.gru=dense"],
+        summary: "Eqs. 1-4 with dense convolutions at every voxel, the inputs still masked",
+        overrides: &["mrn.gru=dense", "mrn.conv=", "mrn.grow="],
     },
     Variant {
         id: "submanifold",
         summary: "submanifold convolutions only (the active set never grows)",
-        overrides: &["mrn.conv=submanifold-only"],
+        overrides: &["mrn.conv=submanifold-only", "mrn.grow="],
     },
     Variant {
         id: "untied",
@@ -111,12 +168,17 @@ pub const VARIANTS: &[Variant] = &[
     Variant {
         id: "no-mask-init",
         summary: "no mask initialisation (m0 from the mask updater)",
-        overrides: &["mask.init=false"],
+        overrides: &["mask.init=false", "mask.init_probability="],
     },
     Variant {
         id: "no-mask-loss",
         summary: "no mask loss",
-        overrides: &["mask.loss=false"],
+        overrides: &[
+            "mask.loss=false",
+            "mask.detach_input=",
+            "train.gamma_mask=",
+            "train.mask_loss_steps=",
+        ],
     },
     Variant {
         id: "grow-keep",
@@ -130,7 +192,7 @@ pub const VARIANTS: &[Variant] = &[
     },
     Variant {
         id: "dap-as-printed",
-        summary: "Eq. 3 read literally: w_d = 0.5 for every voxel in front of the surface",
+        summary: "Eq. 6 read literally: w_d = 0.5 for every voxel in front of the surface",
         overrides: &["projection.dap_front=as-printed"],
     },
     Variant {
@@ -140,8 +202,9 @@ pub const VARIANTS: &[Variant] = &[
     },
     Variant {
         id: "mrn-own-head",
-        summary: "y_1..y_N through an MSSC head of the MRN's own instead of the coarse stage's plus a correction",
-        overrides: &["mrn.head=own"],
+        summary: "y_1..y_N through an MSSC head of the MRN's own instead of the coarse stage's plus a correction \
+                  (no shared head reads h_t, so the MRN's losses stop at h0 as with mrn-only)",
+        overrides: &["mrn.head=own", "mrn.coarse_gradient=stopped"],
     },
     Variant {
         id: "shared-head",
@@ -183,6 +246,8 @@ pub const TABLES: &[AblationTable] = &[
             ("+ MS-GRU", "sight-fixed-mask"),
             ("+ Distance Attention Projection", "no-mask-update"),
             ("+ Mask Updating", FULL),
+            ("", ""),
+            ("The paper as printed", PAPER_AS_PRINTED),
         ],
     },
     AblationTable {
@@ -196,7 +261,8 @@ pub const TABLES: &[AblationTable] = &[
     AblationTable {
         title: "Table 5: design choices of the MS-GRU",
         rows: &[
-            ("GRU (dense)", "dense-gru"),
+            ("GRU (standard: dense, unmasked)", "standard-gru"),
+            ("Dense GRU, masked inputs", "dense-gru"),
             ("MS-GRU", FULL),
             ("", ""),
             ("Submanifold Conv", "submanifold"),
@@ -230,7 +296,7 @@ pub const TABLES: &[AblationTable] = &[
             ),
             ("Updater input with gradient", "mask-input-attached"),
             ("D(A) \\ A keeps h_{t-1}", "grow-keep"),
-            ("Eq. 3 front weight as printed", "dap-as-printed"),
+            ("Eq. 6 front weight as printed", "dap-as-printed"),
             ("The MRN's own MSSC head", "mrn-own-head"),
             ("Shared head, no correction", "shared-head"),
             (
@@ -282,6 +348,15 @@ pub enum AblationError {
         #[source]
         source: ssc_sparse::SparseError,
     },
+    /// The held-out split is empty: every training scene is trained on.
+    #[error(
+        "the holdout split is empty: the runs train on the first {trained_on} training scenes and none is left \
+         (give --max-train-samples below the training split's size)"
+    )]
+    NoHoldout {
+        /// Training scenes the runs use.
+        trained_on: usize,
+    },
     /// A result file could not be written.
     #[error("writing {path}")]
     Io {
@@ -312,6 +387,40 @@ pub fn variant_config(
     Ok(config)
 }
 
+/// The split a study scores on, or selected its choices on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum StudySplit {
+    /// The training scenes after the first `max_train_samples`, on which no variant trains: the only split
+    /// that shares no scene with the test split.
+    Holdout,
+    /// [`Split::Val`] (NYU: the test scenes, as in MonoScene; KITTI: sequence 08, also the test sequence).
+    Val,
+    /// [`Split::Test`].
+    Test,
+}
+
+impl StudySplit {
+    /// Its name in results and tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Holdout => "holdout",
+            Self::Val => "val",
+            Self::Test => "test",
+        }
+    }
+
+    /// Whether it holds test scenes (NYU and KITTI validate on their test scenes).
+    pub fn has_test_scenes(self) -> bool {
+        self != Self::Holdout
+    }
+}
+
+/// Whether scores on `scored_on` flatter choices made on `selected_on`: the two splits share scenes.
+pub fn selection_flatters(selected_on: StudySplit, scored_on: StudySplit) -> bool {
+    selected_on == scored_on || (selected_on.has_test_scenes() && scored_on.has_test_scenes())
+}
+
 /// How [`run_variant`] trains and scores.
 #[derive(Debug, Clone)]
 pub struct AblationOptions {
@@ -324,7 +433,9 @@ pub struct AblationOptions {
     /// Validate after each epoch on the first N validation scenes (`Some(0)`: no validation).
     pub max_val_samples: Option<usize>,
     /// Split the final weights are scored on.
-    pub split: Split,
+    pub scored_on: StudySplit,
+    /// Split the base config's choices were selected on (recorded with every result).
+    pub selected_on: StudySplit,
     /// Score only its first N scenes.
     pub max_eval_samples: Option<usize>,
     /// Compute device (without autodiff).
@@ -350,7 +461,12 @@ pub struct Setup {
     /// Training scenes used (`None`: all).
     pub max_train_samples: Option<usize>,
     /// Split scored.
-    pub split: String,
+    #[serde(alias = "split")]
+    pub scored_on: String,
+    /// Split on which the base config's choices were selected (`"unrecorded"` in results of earlier
+    /// versions).
+    #[serde(default = "unrecorded")]
+    pub selected_on: String,
     /// Scenes scored (`None`: all).
     pub max_eval_samples: Option<usize>,
 }
@@ -361,10 +477,15 @@ impl Setup {
             data_root: std::fs::canonicalize(&options.data_root)
                 .unwrap_or_else(|_| options.data_root.clone()),
             max_train_samples: options.max_train_samples,
-            split: format!("{:?}", options.split).to_lowercase(),
+            scored_on: options.scored_on.name().to_string(),
+            selected_on: options.selected_on.name().to_string(),
             max_eval_samples: options.max_eval_samples,
         }
     }
+}
+
+fn unrecorded() -> String {
+    "unrecorded".to_string()
 }
 
 /// What one variant gave.
@@ -475,8 +596,12 @@ pub fn run_variant(
     let checkpoint = Checkpoint::read(&latest).map_err(|e| train_error(e.into()))?;
     let model = load_model(&config, &checkpoint, &latest, &options.device)
         .map_err(|e| train_error(e.into()))?;
-    let mut dataset = SscDataset::open(&options.data_root, &config, options.split)
-        .map_err(|e| train_error(e.into()))?;
+    let mut dataset = scoring_dataset(&config, options).map_err(train_error)?;
+    if dataset.is_empty() {
+        return Err(AblationError::NoHoldout {
+            trained_on: options.max_train_samples.unwrap_or(0),
+        });
+    }
     if let Some(n) = options.max_eval_samples {
         dataset.truncate(n.max(1));
     }
@@ -531,6 +656,23 @@ pub fn run_variant(
     };
     write_json_atomically(&run_dir.join(RESULT_FILE), &result)?;
     Ok((result, false))
+}
+
+/// The scenes a study scores: the split, or for [`StudySplit::Holdout`] the training scenes it does not train on.
+fn scoring_dataset(
+    config: &MonoMrnConfig,
+    options: &AblationOptions,
+) -> Result<SscDataset, TrainError> {
+    let split = match options.scored_on {
+        StudySplit::Holdout => Split::Train,
+        StudySplit::Val => Split::Val,
+        StudySplit::Test => Split::Test,
+    };
+    let mut dataset = SscDataset::open(&options.data_root, config, split)?;
+    if options.scored_on == StudySplit::Holdout {
+        dataset.skip(options.max_train_samples.unwrap_or(dataset.len()));
+    }
+    Ok(dataset)
 }
 
 /// Writes `value` as JSON through a temporary file and a rename, so a kill never leaves half a result.
@@ -684,15 +826,24 @@ mod tests {
         MonoMrnConfig::load(&Path::new(path).join(name)).unwrap()
     }
 
-    /// Every variant makes a valid config on every shipped preset, and each differs from the full model in
-    /// exactly the switch it names.
+    /// Every variant makes a valid config on every shipped preset, and on the project's presets each differs
+    /// from the full model in the switch it names.
     #[test]
     fn every_variant_is_a_valid_config_on_every_preset() {
-        for name in ["synth-tiny.toml", "nyu.toml", "kitti.toml"] {
+        for name in [
+            "synth-tiny.toml",
+            "synth-tiny-kitti.toml",
+            "nyu.toml",
+            "kitti.toml",
+            "nyu-paper.toml",
+            "kitti-paper.toml",
+        ] {
             let base = preset(name);
             for v in VARIANTS {
                 let c = variant_config(&base, v).unwrap_or_else(|e| panic!("{name}: {e}"));
-                assert_eq!(c == base, v.id == FULL, "{name}: {}", v.id);
+                if !name.contains("paper") {
+                    assert_eq!(c == base, v.id == FULL, "{name}: {}", v.id);
+                }
             }
         }
         let base = preset("synth-tiny.toml");
@@ -700,6 +851,29 @@ mod tests {
         assert_eq!(c.mrn.gru, GruKind::Dense);
         let c = variant_config(&base, variant("no-mask-update").unwrap()).unwrap();
         assert!(!c.mask.update && !c.mask.loss && c.mask.init);
+        let c = variant_config(&base, variant("standard-gru").unwrap()).unwrap();
+        assert!(!c.mrn.gru.is_masked() && !c.mask.update && !c.mask.loss);
+    }
+
+    /// `paper-as-printed` on the recommended presets is the paper's presets, key for key: the variant and
+    /// configs/*-paper.toml build the same model with the same objective.
+    #[test]
+    fn paper_as_printed_builds_the_paper_presets() {
+        for (ours, paper) in [
+            ("nyu.toml", "nyu-paper.toml"),
+            ("kitti.toml", "kitti-paper.toml"),
+        ] {
+            let c = variant_config(&preset(ours), variant(PAPER_AS_PRINTED).unwrap()).unwrap();
+            let want = preset(paper);
+            assert_eq!(
+                crate::config::ModelConfig::from(&c),
+                crate::config::ModelConfig::from(&want),
+                "{ours}"
+            );
+            assert_eq!(c, want, "{ours}");
+            // And nothing to change on the paper's own preset.
+            assert_eq!(variant_config(&want, variant(PAPER_AS_PRINTED).unwrap()).unwrap(), want);
+        }
     }
 
     /// The tables name only variants that exist, every variant appears in some table, and the ids are unique
@@ -742,10 +916,11 @@ mod tests {
             assert!(configs.iter().any(|c| c.projection.mrn == p), "{p:?}");
         }
         assert!(configs.iter().any(|c| c.mrn.gru == GruKind::Dense));
+        assert!(configs.iter().any(|c| c.mrn.gru == GruKind::Standard));
         assert!(
             configs
                 .iter()
-                .any(|c| c.mrn.conv == ConvKind::SubmanifoldOnly)
+                .any(|c| c.mrn.conv == Some(ConvKind::SubmanifoldOnly))
         );
         assert!(
             configs
@@ -771,7 +946,8 @@ mod tests {
             setup: Setup {
                 data_root: PathBuf::from("data"),
                 max_train_samples: None,
-                split: "test".into(),
+                scored_on: "test".into(),
+                selected_on: "holdout".into(),
                 max_eval_samples: None,
             },
             steps: 10,

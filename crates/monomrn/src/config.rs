@@ -4,7 +4,7 @@
 //! Flow: file -> [`MonoMrnConfig::load`] (parse + [`MonoMrnConfig::validate`]) ->
 //! [`crate::model::MonoMrn::init`], which cannot fail. Every ablation of the paper is a switch here:
 //! [`ProjectionKind`] (Table 4), [`GruKind`], [`ConvKind`], [`WeightSharing`] and `mrn.iterations` (Table 5),
-//! `mask.{update, init, loss}` (appendix Table 7; the printed table has its With/W/O labels swapped, the text is
+//! `mask.{update, init, loss}` (supplementary Table 6; the printed table has its With/W/O labels swapped, the text is
 //! followed). The `[train]` section is read by [`crate::train`].
 //!
 //! Names: [`MonoMrnConfig`] is the whole file; each `[table]` of it is a `*Section` ([`EncoderSection`],
@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 mod validate;
-pub use validate::MAX_EPOCHS;
+pub use validate::{MAX_EPOCHS, OPTIONAL_KEYS, OptionalKey};
 
 /// Errors of loading or validating a config.
 #[derive(Debug, thiserror::Error)]
@@ -80,6 +80,14 @@ pub enum ConfigError {
         /// Why.
         reason: &'static str,
     },
+    /// A key is set where the rest of the config gives it no effect (it would be silently ignored).
+    #[error("{field} has no effect {reason}: remove the key")]
+    NoEffect {
+        /// The key.
+        field: &'static str,
+        /// The setting that makes it moot, e.g. `with train.optimizer = "adamw"`.
+        reason: &'static str,
+    },
     /// A validated config in a file failed validation (wraps the file path around the field error).
     #[error("config {path}")]
     Invalid {
@@ -105,7 +113,7 @@ pub struct MonoMrnConfig {
     pub depth: DepthSection,
     /// 2D -> 3D projections.
     pub projection: ProjectionSection,
-    /// The coarse MSSC 3D network (appendix A).
+    /// The coarse MSSC 3D network (Sec. 6, the appendix).
     pub coarse: CoarseSection,
     /// The Masked Recurrent Network (MS-GRU).
     pub mrn: MrnSection,
@@ -267,7 +275,7 @@ pub struct DepthSection {
     /// Where the depth comes from.
     pub source: DepthSource,
     /// RMS error of the depth source in metres: the delta of the distance attention (NYU with AdaBins:
-    /// 0.364 m, paper Sec. 5).
+    /// 0.364 m, paper Sec. 4.5).
     pub rms_error_m: f32,
     /// Largest depth the head can predict, metres (NYU 10, KITTI 80: the AdaBins ranges).
     pub max_depth_m: f32,
@@ -291,12 +299,20 @@ pub enum ProjectionKind {
 pub struct ProjectionSection {
     /// Projection feeding the MRN (the coarse stage always uses the surface projection, paper Sec. 3.2).
     pub mrn: ProjectionKind,
-    /// Distance attention weight of the voxels in front of the observed surface (Eq. 3's third case).
-    #[serde(default = "dap_within_delta")]
-    pub dap_front: DapFront,
+    /// Distance attention weight of the voxels in front of the observed surface (Eq. 6's third case); read
+    /// only with `mrn = "distance-attention"` ([`Self::dap_front`] gives the value in effect).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dap_front: Option<DapFront>,
 }
 
-/// How the distance attention projection weighs the line of sight in front of the observed surface (Eq. 3
+impl ProjectionSection {
+    /// `dap_front`, or its default ([`defaults::DAP_FRONT`]).
+    pub fn dap_front(&self) -> DapFront {
+        self.dap_front.unwrap_or(defaults::DAP_FRONT)
+    }
+}
+
+/// How the distance attention projection weighs the line of sight in front of the observed surface (Eq. 6
 /// prints `0.5` for `δ < d < d'`, with `d` the voxel's distance from the camera).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -304,11 +320,11 @@ pub enum DapFront {
     /// 0.5 only within δ in front of the surface (`d' - δ < d < d'`, the depth's error band), 0 further in
     /// front: δ is "the RMS of predicted depth", a tolerance around the surface.
     WithinDelta,
-    /// Eq. 3 read literally: 0.5 for every voxel in front of the surface farther than δ from the camera.
+    /// Eq. 6 read literally: 0.5 for every voxel in front of the surface farther than δ from the camera.
     AsPrinted,
 }
 
-/// `[coarse]`: the 3D network of appendix A.
+/// `[coarse]`: the 3D network of the appendix (Sec. 6).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CoarseSection {
@@ -323,14 +339,25 @@ pub struct CoarseSection {
     pub attention_reduction: usize,
 }
 
-/// Dense or masked-sparse GRU (Table 5 "GRU" vs "MS-GRU").
+/// Which recurrent cell the MRN runs (Table 5 "GRU" vs "MS-GRU").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum GruKind {
-    /// Dense conv-GRU over the whole grid (inputs still masked).
+    /// The standard conv-GRU of Table 5's "GRU" row: dense convolutions over the whole grid, and no mask on
+    /// `h_{t-1}` or `x_t` (Eqs. 1-4 without the `m_{t-1}` factors).
+    Standard,
+    /// Eqs. 1-4 evaluated at every voxel with dense convolutions, the inputs multiplied by the mask: the
+    /// MS-GRU's arithmetic without its sparsity (what the sparse kernels are checked against).
     Dense,
     /// Sparse convolutions on the mask's active set (the paper's MS-GRU).
     MaskedSparse,
+}
+
+impl GruKind {
+    /// Whether the cell multiplies its inputs by the mask.
+    pub fn is_masked(self) -> bool {
+        self != Self::Standard
+    }
 }
 
 /// Convolutions of the candidate state (Table 5 "Submanifold Conv" vs "Sparse Conv").
@@ -377,26 +404,41 @@ pub struct MrnSection {
     /// `BottleneckAIC3d(c_in, c, c_out)`); a 192-channel AIC at full grid resolution would cost ~215 GMACs on
     /// NYU, the bottleneck keeps the paper's "an AIC module" affordable.
     pub input_bottleneck_channels: usize,
-    /// Dense or masked-sparse.
+    /// Standard, dense or masked-sparse.
     pub gru: GruKind,
-    /// Submanifold-only or mixed.
-    pub conv: ConvKind,
+    /// Submanifold-only or mixed; read only with `gru = "masked-sparse"` ([`Self::conv`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub conv: Option<ConvKind>,
     /// Tied or untied weights.
     pub weights: WeightSharing,
-    /// Rule for the voxels the sparse conv newly reaches.
-    #[serde(default = "grow_candidate")]
-    pub grow: GrowRule,
-    /// Which MSSC head turns the MRN's hidden states into `y_t` (absent, earlier checkpoints: `shared`).
-    #[serde(default = "head_shared")]
+    /// Rule for the voxels the sparse conv newly reaches; read only with `gru = "masked-sparse"` and
+    /// `conv = "mixed"` ([`Self::grow`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub grow: Option<GrowRule>,
+    /// Which MSSC head turns the MRN's hidden states into `y_t` (absent: [`defaults::HEAD`]; the configs of
+    /// checkpoints before format version 3 are upgraded to what they were trained with).
+    #[serde(default = "defaults::head")]
     pub head: MrnHead,
-    /// Whether the MRN's losses reach the coarse stage (absent, earlier checkpoints: `flows`).
-    #[serde(default = "coarse_gradient_flows")]
+    /// Whether the MRN's losses reach the coarse stage (absent: [`defaults::COARSE_GRADIENT`]).
+    #[serde(default = "defaults::coarse_gradient")]
     pub coarse_gradient: CoarseGradient,
+}
+
+impl MrnSection {
+    /// `conv`, or its default ([`defaults::CONV`]).
+    pub fn conv(&self) -> ConvKind {
+        self.conv.unwrap_or(defaults::CONV)
+    }
+
+    /// `grow`, or its default ([`defaults::GROW`]).
+    pub fn grow(&self) -> GrowRule {
+        self.grow.unwrap_or(defaults::GROW)
+    }
 }
 
 /// Whether the losses of `y_1..y_N` train the coarse stage (image encoder, depth head, 3D network) through
 /// `h0` and the MRN's projection of the image features. Sec. 3.1 writes the model as `F1(θ1)` and `F2(θ2)`
-/// trained by one objective (Eq. 9) and does not say; `stopped` trains `θ1` by `y0`'s losses alone, as a
+/// trained by one objective (Eq. 10) and does not say; `stopped` trains `θ1` by `y0`'s losses alone, as a
 /// coarse baseline is trained, and the MRN on top of it, but lets the MRN's losses train a head shared with
 /// `y0`; `mrn-only` keeps them off that head too, so that the coarse stage and its head train exactly as the
 /// coarse baseline does and the MRN learns to refine `h` for a readout it does not move. The presets use
@@ -457,7 +499,7 @@ impl TopK {
     }
 }
 
-/// `[mask]` (paper Sec. 3.3.3 and appendix C).
+/// `[mask]` (paper Sec. 3.3.3 and the appendix's Sec. 8).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MaskSection {
@@ -468,24 +510,44 @@ pub struct MaskSection {
     pub threshold: f32,
     /// Mask updating module on (add / remove top-K each iteration). Off: the mask stays m0.
     pub update: bool,
-    /// K of the top-K update.
-    pub top_k: TopK,
+    /// K of the top-K update; read only with `update = true` ([`Self::top_k`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub top_k: Option<TopK>,
     /// Channels of the mask updater's first 3x3x3 conv (the paper gives none).
     pub hidden_channels: usize,
     /// Dropout probability inside the mask updater (paper: 0.1).
     pub dropout: f64,
     /// Sequential mask loss on (read by [`crate::train`]).
     pub loss: bool,
-    /// Which occupancy probability the initialisation thresholds (absent: `as-trained`, Eq. 5 as printed).
-    #[serde(default = "init_as_trained")]
-    pub init_probability: InitProbability,
+    /// Which occupancy probability the initialisation thresholds; read only with `init = true`
+    /// ([`Self::init_probability`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub init_probability: Option<InitProbability>,
     /// The mask updater reads `y_t` detached, so the mask loss trains the updater only and not the shared
-    /// MSSC head and GRU. The presets detach; absent (earlier checkpoints): not detached.
-    #[serde(default)]
-    pub detach_input: bool,
+    /// MSSC head and GRU; read only with `loss = true` ([`Self::detach_input`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detach_input: Option<bool>,
 }
 
-/// The `P(y = 0)` of the mask initialisation (Eq. 5).
+impl MaskSection {
+    /// `top_k`, or its default ([`defaults::TOP_K`]).
+    pub fn top_k(&self) -> TopK {
+        self.top_k.unwrap_or(defaults::TOP_K)
+    }
+
+    /// `init_probability`, or its default ([`defaults::INIT_PROBABILITY`]).
+    pub fn init_probability(&self) -> InitProbability {
+        self.init_probability
+            .unwrap_or(defaults::INIT_PROBABILITY)
+    }
+
+    /// `detach_input`, or its default ([`defaults::DETACH_INPUT`]).
+    pub fn detach_input(&self) -> bool {
+        self.detach_input.unwrap_or(defaults::DETACH_INPUT)
+    }
+}
+
+/// The `P(y = 0)` of the mask initialisation (Eq. 7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum InitProbability {
@@ -507,13 +569,25 @@ pub enum OptimizerKind {
     Adamw,
 }
 
-/// Weighting of the sequence losses over the steps.
+/// The exponent of `L_MSSC`'s step weights (Eq. 8).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SequenceWeighting {
-    /// gamma^(N - i): the final prediction weighs most (RAFT's convention; docs/design.md §4).
+    /// `γ^(N−i)`: the final prediction weighs most (RAFT's convention, and Eq. 9's for the masks;
+    /// docs/design.md §4).
     FinalHeaviest,
-    /// gamma^i as printed in the paper's Eq. 7.
+    /// `γ^i` as Eq. 8 prints it: the coarse `y0` weighs most.
+    AsPrinted,
+}
+
+/// Which of the updater's masks `m_1..m_N` the sequential mask loss supervises (Eq. 9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MaskLossSteps {
+    /// `m_1..m_N`: the mask after the last step too (no step reads it, but its loss still trains the updater
+    /// and, with `mask.detach_input = false`, the head).
+    All,
+    /// `m_1..m_{N−1}`, Eq. 9's sum as printed (the MRN of Sec. 3.3 estimates no `m_N`).
     AsPrinted,
 }
 
@@ -527,8 +601,9 @@ pub struct TrainSection {
     pub lr: f64,
     /// Power of the polynomial decay (paper: 0.9).
     pub poly_power: f64,
-    /// SGD momentum (0.9).
-    pub momentum: f64,
+    /// SGD momentum; read only with `optimizer = "sgd"` ([`Self::momentum`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub momentum: Option<f64>,
     /// Weight decay (5e-4).
     pub weight_decay: f64,
     /// Epochs (NYU 200, KITTI 30).
@@ -537,27 +612,59 @@ pub struct TrainSection {
     pub batch_size: usize,
     /// gamma of the sequential MSSC loss (0.8).
     pub gamma_ssc: f64,
-    /// gamma of the sequential mask loss (0.6).
-    pub gamma_mask: f64,
-    /// Step weighting of the sequence losses.
-    #[serde(default = "final_heaviest")]
+    /// gamma of the sequential mask loss; read only with `mask.loss = true` ([`Self::gamma_mask`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gamma_mask: Option<f64>,
+    /// The exponent of `L_MSSC`'s step weights.
+    #[serde(default = "defaults::sequence_weighting")]
     pub sequence_weighting: SequenceWeighting,
+    /// The masks `L_mask` supervises; read only with `mask.loss = true` ([`Self::mask_loss_steps`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask_loss_steps: Option<MaskLossSteps>,
     /// Seed of every RNG (device and host).
     pub seed: u64,
-    /// MonoScene's scene-class affinity loss `L_scal` (sem_scal + geo_scal on `yN`), a term of Eq. 9.
-    #[serde(default = "yes")]
+    /// MonoScene's scene-class affinity loss `L_scal` (sem_scal + geo_scal), a term of Eq. 10.
+    #[serde(default = "defaults::scal_loss")]
     pub scal_loss: bool,
-    /// Which predictions `L_scal` acts on (Eq. 9 does not say). The presets use `sequence`; a config without
-    /// the key (those stored in earlier checkpoints) keeps `final`, what such models were trained with.
-    #[serde(default = "scal_final")]
-    pub scal_outputs: ScalOutputs,
-    /// MonoScene's frustum proportion loss on `yN`. Off by default: Eq. 9 has no such term; on, it is added
+    /// Which predictions `L_scal` acts on (Eq. 10 does not say); read only with `scal_loss = true`
+    /// ([`Self::scal_outputs`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scal_outputs: Option<ScalOutputs>,
+    /// MonoScene's frustum proportion loss on `yN`. Off by default: Eq. 10 has no such term; on, it is added
     /// with weight 1 as in MonoScene.
     #[serde(default)]
     pub frustum_loss: bool,
-    /// The image is cut into `frustum_size x frustum_size` tiles for the frustum loss (MonoScene's config: 8).
-    #[serde(default = "eight")]
-    pub frustum_size: usize,
+    /// The image is cut into `frustum_size x frustum_size` tiles for the frustum loss; read only with
+    /// `frustum_loss = true` ([`Self::frustum_size`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub frustum_size: Option<usize>,
+}
+
+impl TrainSection {
+    /// `momentum`, or its default ([`defaults::MOMENTUM`]).
+    pub fn momentum(&self) -> f64 {
+        self.momentum.unwrap_or(defaults::MOMENTUM)
+    }
+
+    /// `gamma_mask`, or its default ([`defaults::GAMMA_MASK`]).
+    pub fn gamma_mask(&self) -> f64 {
+        self.gamma_mask.unwrap_or(defaults::GAMMA_MASK)
+    }
+
+    /// `mask_loss_steps`, or its default ([`defaults::MASK_LOSS_STEPS`]).
+    pub fn mask_loss_steps(&self) -> MaskLossSteps {
+        self.mask_loss_steps.unwrap_or(defaults::MASK_LOSS_STEPS)
+    }
+
+    /// `scal_outputs`, or its default ([`defaults::SCAL_OUTPUTS`]).
+    pub fn scal_outputs(&self) -> ScalOutputs {
+        self.scal_outputs.unwrap_or(defaults::SCAL_OUTPUTS)
+    }
+
+    /// `frustum_size`, or its default ([`defaults::FRUSTUM_SIZE`]).
+    pub fn frustum_size(&self) -> usize {
+        self.frustum_size.unwrap_or(defaults::FRUSTUM_SIZE)
+    }
 }
 
 /// The predictions the scene-class affinity loss acts on.
@@ -566,42 +673,64 @@ pub struct TrainSection {
 pub enum ScalOutputs {
     /// The final prediction `yN` only (MonoScene has a single output).
     Final,
-    /// Every prediction `y0..yN`, with the sequence weights of `L_MSSC` (Eq. 7), so that the coarse `y0`,
+    /// Every prediction `y0..yN`, with the sequence weights of `L_MSSC` (Eq. 8), so that the coarse `y0`,
     /// whose occupancy sets `m0`, is balanced by the same precision / recall terms as `yN`.
     Sequence,
-}
-
-fn scal_final() -> ScalOutputs {
-    ScalOutputs::Final
-}
-fn init_as_trained() -> InitProbability {
-    InitProbability::AsTrained
-}
-fn dap_within_delta() -> DapFront {
-    DapFront::WithinDelta
-}
-
-fn yes() -> bool {
-    true
-}
-fn eight() -> usize {
-    8
 }
 
 fn one() -> usize {
     1
 }
-fn coarse_gradient_flows() -> CoarseGradient {
-    CoarseGradient::Flows
-}
-fn head_shared() -> MrnHead {
-    MrnHead::Shared
-}
-fn grow_candidate() -> GrowRule {
-    GrowRule::Candidate
-}
-fn final_heaviest() -> SequenceWeighting {
-    SequenceWeighting::FinalHeaviest
+
+/// The value of every key a config may omit: those of the recommended preset, `configs/nyu.toml` (a test
+/// compares them key by key). The configs stored in checkpoints of format version 2 and earlier were read
+/// with other defaults; [`crate::train::Checkpoint::from_bytes`] writes those out before they meet these.
+pub mod defaults {
+    use super::*;
+
+    /// `projection.dap_front`.
+    pub const DAP_FRONT: DapFront = DapFront::WithinDelta;
+    /// `mrn.conv`.
+    pub const CONV: ConvKind = ConvKind::Mixed;
+    /// `mrn.grow`.
+    pub const GROW: GrowRule = GrowRule::Candidate;
+    /// `mrn.head`.
+    pub const HEAD: MrnHead = MrnHead::Corrected;
+    /// `mrn.coarse_gradient`.
+    pub const COARSE_GRADIENT: CoarseGradient = CoarseGradient::MrnOnly;
+    /// `mask.top_k`: K = 5 (Sec. 4.1).
+    pub const TOP_K: TopK = TopK::Count(5);
+    /// `mask.init_probability`.
+    pub const INIT_PROBABILITY: InitProbability = InitProbability::AsTrained;
+    /// `mask.detach_input`.
+    pub const DETACH_INPUT: bool = true;
+    /// `train.momentum`.
+    pub const MOMENTUM: f64 = 0.9;
+    /// `train.gamma_mask` (Sec. 3.4).
+    pub const GAMMA_MASK: f64 = 0.6;
+    /// `train.sequence_weighting`.
+    pub const SEQUENCE_WEIGHTING: SequenceWeighting = SequenceWeighting::FinalHeaviest;
+    /// `train.mask_loss_steps`.
+    pub const MASK_LOSS_STEPS: MaskLossSteps = MaskLossSteps::All;
+    /// `train.scal_loss`.
+    pub const SCAL_LOSS: bool = true;
+    /// `train.scal_outputs`.
+    pub const SCAL_OUTPUTS: ScalOutputs = ScalOutputs::Sequence;
+    /// `train.frustum_size` (MonoScene's).
+    pub const FRUSTUM_SIZE: usize = 8;
+
+    pub(super) fn head() -> MrnHead {
+        HEAD
+    }
+    pub(super) fn coarse_gradient() -> CoarseGradient {
+        COARSE_GRADIENT
+    }
+    pub(super) fn sequence_weighting() -> SequenceWeighting {
+        SEQUENCE_WEIGHTING
+    }
+    pub(super) fn scal_loss() -> bool {
+        SCAL_LOSS
+    }
 }
 
 /// `configs/synth-tiny.toml`, embedded so that a binary without the repository still has a model to build.
@@ -713,7 +842,9 @@ impl MonoMrnConfig {
 
     /// The config with one field replaced by a `KEY=VALUE` override such as `mrn.iterations=3`,
     /// `projection.mrn=sight` or `mask.top_k={ count = 5 }` (what `train --set` and `ablate` apply). `VALUE` is
-    /// read as a TOML value, or as a string when it is none, so enum names need no quotes. The result goes
+    /// read as a TOML value, or as a string when it is none, so enum names need no quotes; an empty `VALUE`
+    /// (`mrn.conv=`) removes the key, so that it takes its default or, where it has no effect, is not set at
+    /// all (validation refuses a key that is set where it has no effect). The result goes
     /// through the schema again (an unknown key or a wrong type is refused) but is not validated: several
     /// overrides may only make sense together.
     ///
@@ -744,7 +875,11 @@ impl MonoMrnConfig {
                 .and_then(toml::Value::as_table_mut)
                 .ok_or_else(|| fail(format!("no section `{}`", parts[..=depth].join("."))))?;
         }
-        table.insert(leaf.to_string(), value);
+        if raw.is_empty() {
+            table.remove(leaf);
+        } else {
+            table.insert(leaf.to_string(), value);
+        }
         toml::Value::Table(root)
             .try_into()
             .map_err(|e: toml::de::Error| fail(e.message().trim().to_string()))
@@ -777,6 +912,8 @@ mod tests {
         for name in [
             "nyu.toml",
             "kitti.toml",
+            "nyu-paper.toml",
+            "kitti-paper.toml",
             "synth-tiny.toml",
             "synth-tiny-kitti.toml",
         ] {
@@ -787,6 +924,188 @@ mod tests {
                 c
             );
         }
+    }
+
+    /// Every optional key filled with the value in effect, so that configs can be compared by what they build.
+    fn resolved(mut c: MonoMrnConfig) -> MonoMrnConfig {
+        assert_eq!(OPTIONAL_KEYS.len(), 11, "resolve every optional key");
+        c.projection.dap_front = Some(c.projection.dap_front());
+        c.mrn.conv = Some(c.mrn.conv());
+        c.mrn.grow = Some(c.mrn.grow());
+        c.mask.top_k = Some(c.mask.top_k());
+        c.mask.init_probability = Some(c.mask.init_probability());
+        c.mask.detach_input = Some(c.mask.detach_input());
+        c.train.momentum = Some(c.train.momentum());
+        c.train.gamma_mask = Some(c.train.gamma_mask());
+        c.train.mask_loss_steps = Some(c.train.mask_loss_steps());
+        c.train.scal_outputs = Some(c.train.scal_outputs());
+        c.train.frustum_size = Some(c.train.frustum_size());
+        c
+    }
+
+    /// The keys of a config's TOML as `(section, key)`.
+    fn keys_of(table: &toml::Table) -> Vec<(String, String)> {
+        table
+            .iter()
+            .flat_map(|(section, t)| {
+                t.as_table()
+                    .into_iter()
+                    .flat_map(|t| t.keys())
+                    .map(move |k| (section.clone(), k.clone()))
+            })
+            .collect()
+    }
+
+    fn section_of<'a>(table: &'a mut toml::Table, section: &str) -> &'a mut toml::Table {
+        table
+            .get_mut(section)
+            .and_then(toml::Value::as_table_mut)
+            .expect("a section")
+    }
+
+    /// A config that omits every key the schema lets it omit builds what `configs/nyu.toml` builds: each key
+    /// the preset sets and the schema does not require is found by removing it, and the config without all of
+    /// them is compared with the preset key by key, on the values in effect.
+    #[test]
+    fn defaults_are_the_recommended_presets_values() {
+        let text = std::fs::read_to_string(configs_dir().join("nyu.toml")).unwrap();
+        let full: toml::Table = toml::from_str(&text).unwrap();
+        let parses = |t: &toml::Table| toml::Value::Table(t.clone()).try_into::<MonoMrnConfig>();
+        let optional: Vec<(String, String)> = keys_of(&full)
+            .into_iter()
+            .filter(|(section, key)| {
+                let mut t = full.clone();
+                section_of(&mut t, section).remove(key);
+                parses(&t).is_ok()
+            })
+            .collect();
+        let mut bare = full.clone();
+        for (section, key) in &optional {
+            section_of(&mut bare, section).remove(key);
+        }
+        let bare = parses(&bare).unwrap();
+        bare.validate().unwrap();
+        let preset = MonoMrnConfig::load(&configs_dir().join("nyu.toml")).unwrap();
+        let (got, want) = (
+            toml::Table::try_from(resolved(bare)).unwrap(),
+            toml::Table::try_from(resolved(preset)).unwrap(),
+        );
+        for (section, key) in &optional {
+            assert_eq!(
+                got.get(section).and_then(|t| t.get(key)),
+                want.get(section).and_then(|t| t.get(key)),
+                "{section}.{key}: the default differs from configs/nyu.toml"
+            );
+        }
+        assert_eq!(got, want);
+        // The changed defaults are among the keys compared, so the comparison is not vacuous.
+        for key in [
+            "head",
+            "coarse_gradient",
+            "detach_input",
+            "scal_outputs",
+            "dap_front",
+            "sequence_weighting",
+            "mask_loss_steps",
+            "momentum",
+            "conv",
+        ] {
+            assert!(optional.iter().any(|(_, k)| k == key), "{key}: {optional:?}");
+        }
+    }
+
+    /// The paper's presets set every choice the paper prints, each key with a comment citing the paper or
+    /// saying that it is silent, and every optional key that has an effect is set explicitly.
+    #[test]
+    fn paper_presets_set_every_printed_choice() {
+        for (name, epochs) in [("nyu-paper.toml", 200), ("kitti-paper.toml", 30)] {
+            let path = configs_dir().join(name);
+            let c = MonoMrnConfig::load(&path).unwrap();
+            assert_eq!(c.mrn.head, MrnHead::Shared, "{name}");
+            assert_eq!(c.mrn.coarse_gradient, CoarseGradient::Flows);
+            assert_eq!(c.train.sequence_weighting, SequenceWeighting::AsPrinted);
+            assert_eq!(c.train.mask_loss_steps, Some(MaskLossSteps::AsPrinted));
+            assert_eq!(c.train.scal_outputs, Some(ScalOutputs::Final));
+            assert_eq!(c.projection.dap_front, Some(DapFront::AsPrinted));
+            assert_eq!(c.mask.detach_input, Some(false));
+            assert_eq!(c.mask.top_k, Some(TopK::Count(5)));
+            assert_eq!((c.mask.threshold, c.mask.dropout), (0.6, 0.1));
+            assert_eq!((c.train.gamma_ssc, c.train.gamma_mask), (0.8, Some(0.6)));
+            assert_eq!((c.train.optimizer, c.train.lr), (OptimizerKind::Sgd, 0.1));
+            assert_eq!((c.train.epochs, c.mrn.iterations), (epochs, 2));
+            assert_eq!(
+                (c.mrn.gru, c.mrn.conv, c.mrn.weights),
+                (
+                    GruKind::MaskedSparse,
+                    Some(ConvKind::Mixed),
+                    WeightSharing::Tied
+                )
+            );
+            for key in OPTIONAL_KEYS {
+                assert!(
+                    key.no_effect_in(&c).is_some() || key.is_set_in(&c),
+                    "{name} leaves {} to its default",
+                    key.field
+                );
+            }
+            let text = std::fs::read_to_string(&path).unwrap();
+            for line in text.lines().filter(|l| l.contains('=') && !l.starts_with('#')) {
+                let comment = line.split_once('#').map_or("", |(_, c)| c);
+                assert!(
+                    ["Sec.", "Eq.", "Eqs.", "Table", "Fig.", "silent"]
+                        .iter()
+                        .any(|w| comment.contains(w)),
+                    "{name}: `{line}` cites nothing"
+                );
+            }
+        }
+    }
+
+    /// A key set where nothing reads it is refused naming the key, the shipped presets set none, and removing
+    /// the key (an empty override) makes the config valid again.
+    #[test]
+    fn keys_without_effect_are_refused() {
+        let nyu = MonoMrnConfig::load(&configs_dir().join("nyu.toml")).unwrap();
+        for (overrides, field) in [
+            (&["train.optimizer=adamw"][..], "train.momentum"),
+            (&["mrn.gru=dense"][..], "mrn.conv"),
+            (&["mrn.gru=standard", "mrn.conv="][..], "mrn.grow"),
+            (&["mrn.conv=submanifold-only"][..], "mrn.grow"),
+            (&["projection.mrn=sight"][..], "projection.dap_front"),
+            (&["mask.init=false"][..], "mask.init_probability"),
+            (&["mask.loss=false"][..], "mask.detach_input"),
+            (
+                &["mask.loss=false", "mask.detach_input="][..],
+                "train.gamma_mask",
+            ),
+            (&["train.scal_loss=false"][..], "train.scal_outputs"),
+            (&["train.frustum_size=4"][..], "train.frustum_size"),
+            (&["mrn.iterations=0"][..], "mrn.conv"),
+        ] {
+            let c = nyu.with_overrides(overrides).unwrap();
+            let e = c.validate().unwrap_err().to_string();
+            assert!(
+                e.starts_with(&format!("{field} has no effect")) && !e.contains('\n'),
+                "{overrides:?}: {e}"
+            );
+            let unset = c.with_override(&format!("{field}=")).unwrap();
+            assert!(
+                unset.validate().map_or_else(|e| !e.to_string().starts_with(field), |()| true),
+                "{overrides:?}"
+            );
+        }
+        let c = nyu
+            .with_overrides(["train.optimizer=adamw", "train.momentum="])
+            .unwrap();
+        c.validate().unwrap();
+        assert_eq!(c.clone().without_ineffective_keys(), c);
+        let own = nyu.with_override("mrn.head=own").unwrap();
+        assert!(
+            own.validate()
+                .unwrap_err()
+                .to_string()
+                .starts_with("mrn.coarse_gradient conflicts with mrn.head")
+        );
     }
 
     /// The paper's NYU settings (Sec. 4.1, docs/design.md §4).
@@ -804,10 +1123,10 @@ mod tests {
             (64, 192, 2)
         );
         assert_eq!(c.mask.threshold, 0.6);
-        assert_eq!(c.mask.top_k, TopK::Count(5));
+        assert_eq!(c.mask.top_k, Some(TopK::Count(5)));
         assert_eq!(
             (c.train.lr, c.train.poly_power, c.train.momentum),
-            (0.1, 0.9, 0.9)
+            (0.1, 0.9, Some(0.9))
         );
         assert_eq!(
             (c.train.weight_decay, c.train.epochs, c.train.seed),
@@ -827,7 +1146,9 @@ mod tests {
         let c = c.with_override("projection.mrn = sight").unwrap();
         assert_eq!(c.projection.mrn, ProjectionKind::Sight);
         let c = c.with_override("mask.top_k={ count = 7 }").unwrap();
-        assert_eq!(c.mask.top_k, TopK::Count(7));
+        assert_eq!(c.mask.top_k, Some(TopK::Count(7)));
+        let c = c.with_override("mask.top_k=").unwrap();
+        assert_eq!(c.mask.top_k, None, "an empty value unsets the key");
         let c = c.with_override("train.frustum_loss=true").unwrap();
         assert!(c.train.frustum_loss);
         assert_eq!(base.mrn.iterations, 2, "the base config is untouched");

@@ -1,4 +1,4 @@
-//! Training loop, checkpoints, evaluation (MonoMRN arXiv:2507.17661 Sec. 3.4 and Sec. 5).
+//! Training loop, checkpoints, evaluation (MonoMRN arXiv:2507.17661 Sec. 3.4 and Sec. 4.1).
 //!
 //! [`train`] runs the hand-written loop of a [`Trainer`] ([`Trainer::start`] or [`Trainer::resume`], then
 //! [`Trainer::run_epoch`] until done, then [`Trainer::finish`]; MonoMRN's sequential outputs make Burn's

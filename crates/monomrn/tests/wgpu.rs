@@ -155,6 +155,7 @@ fn whole_model_matches_flex_forward_and_backward() {
     for (name, edit) in variants {
         let mut c = config();
         edit(&mut c);
+        let c = c.without_ineffective_keys();
         c.validate().unwrap();
         let dataset = SscDataset::open(data.path(), &c, Split::Train).unwrap();
         let samples = (0..2).map(|i| dataset.load(i, None).unwrap()).collect();

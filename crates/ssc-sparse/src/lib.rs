@@ -1,7 +1,7 @@
 //! Sparse voxel tensors and sparse 3D convolution (submanifold and regular) on Burn, with fast,
 //! deterministic multithreaded CPU kernels and autodiff.
 //!
-//! MonoMRN's MS-GRU (arXiv:2507.17661, Sec. 3.3, Eq. 1-4) updates only the voxels of the mask
+//! MonoMRN's MS-GRU (arXiv:2507.17661, Sec. 3.3, Eqs. 1-4) updates only the voxels of the mask
 //! `A`: its gates are submanifold convolutions on `A`, its candidate state a regular sparse
 //! convolution from `A` onto `D(A)`, `A` dilated by the kernel.
 //!

@@ -1,17 +1,17 @@
 //! `monomrn ablate`: the paper's ablation study (Tables 3-5 and supplementary Table 6), every variant trained
-//! from the same base config with the same budget and scored on one split, written as Markdown tables.
+//! from the same base config with the same budget and scored on one split, written as Markdown tables. Every
+//! result records the split that scored it and the split its base config's choices were selected on.
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use monomrn::ablation::{
-    AblationOptions, TABLES, VARIANTS, Variant, VariantResult, finished_result, markdown_tables,
-    run_variant, variant_config,
+    AblationOptions, StudySplit, TABLES, VARIANTS, Variant, VariantResult, finished_result,
+    markdown_tables, run_variant, selection_flatters, variant_config,
 };
 use monomrn::config::MonoMrnConfig;
 use monomrn::train::RunInfo;
 
-use super::eval::{SplitArg, split_of};
 use super::train::{Progress, git_revision};
 use crate::output::{write_atomic, write_json};
 
@@ -20,10 +20,17 @@ use crate::output::{write_atomic, write_json};
 #[command(after_help = "Examples:
   monomrn ablate --list
   monomrn synth --kind nyu --scenes 240 --seed 1 --out data/synth-nyu
-  monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/ablation --epochs 2
-  monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/ablation --only full,dense-gru
+  monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/ablation --epochs 2 \\
+      --max-train-samples 160
   monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/table3 --epochs 4 \\
-      --seeds 42,43,44 --only coarse-only,full
+      --max-train-samples 160 --seeds 42,43,44 --only coarse-only,full,paper-as-printed
+  monomrn ablate --config configs/synth-tiny.toml --data data/synth-nyu --out runs/table3-test --epochs 4 \\
+      --max-train-samples 160 --seeds 42,43,44 --only coarse-only,full,paper-as-printed --split test
+
+Protocol: choose on the holdout split (the default: the training scenes after the first --max-train-samples,
+which no variant trains on), then score the chosen model once with --split test. NYU and KITTI validate on
+their test scenes, so --split val scores test scenes too. Every result records \"selected_on\" and
+\"scored_on\"; a study whose two splits share scenes is marked as flattering its choices.
 
 Each variant trains into OUT/<variant> (a normal run directory) and leaves OUT/<variant>/ablation-result.json.
 OUT/ablation.md and OUT/ablation.json are rewritten after every variant, with every finished result in OUT
@@ -61,9 +68,14 @@ pub struct Args {
     /// Validate after each epoch on N validation scenes (0: none; variants are scored on their final weights).
     #[arg(long, default_value_t = 0)]
     pub max_val_samples: usize,
-    /// Split the final weights are scored on.
-    #[arg(long, value_enum, default_value_t = SplitArg::Test)]
-    pub split: SplitArg,
+    /// Split the final weights are scored on: holdout (the training scenes after --max-train-samples, on
+    /// which nothing trains), val or test.
+    #[arg(long, value_enum, default_value_t = StudySplitArg::Holdout)]
+    pub split: StudySplitArg,
+    /// Split on which the base config's choices were selected (recorded with every result); required with
+    /// --split val or test, holdout by default with --split holdout.
+    #[arg(long, value_enum)]
+    pub selected_on: Option<StudySplitArg>,
     /// Score on the first N scenes of the split only.
     #[arg(long, value_parser = super::parse::at_least_one)]
     pub max_eval_samples: Option<usize>,
@@ -76,6 +88,27 @@ pub struct Args {
     /// No progress bar and no per-variant lines.
     #[arg(long, short)]
     pub quiet: bool,
+}
+
+/// A split of the study ([`StudySplit`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StudySplitArg {
+    /// The training scenes after the first --max-train-samples.
+    Holdout,
+    /// The validation split (NYU and KITTI: the test scenes).
+    Val,
+    /// The test split.
+    Test,
+}
+
+impl From<StudySplitArg> for StudySplit {
+    fn from(a: StudySplitArg) -> Self {
+        match a {
+            StudySplitArg::Holdout => Self::Holdout,
+            StudySplitArg::Val => Self::Val,
+            StudySplitArg::Test => Self::Test,
+        }
+    }
 }
 
 /// Runs `monomrn ablate`.
@@ -93,6 +126,21 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     base.validate()
         .with_context(|| format!("config {} after overrides", config_path.display()))?;
+    let scored_on = StudySplit::from(args.split);
+    let selected_on = match (args.selected_on, scored_on) {
+        (Some(s), _) => StudySplit::from(s),
+        (None, StudySplit::Holdout) => StudySplit::Holdout,
+        (None, _) => anyhow::bail!(
+            "--split {} needs --selected-on SPLIT: the split on which the base config's choices were selected",
+            scored_on.name()
+        ),
+    };
+    if scored_on == StudySplit::Holdout && args.max_train_samples.is_none() {
+        anyhow::bail!(
+            "--split holdout scores the training scenes after --max-train-samples N, which is missing \
+             (or give --split test)"
+        );
+    }
     let chosen = chosen_variants(&args.only);
     // Every variant's config is checked before hours of training start.
     for v in &chosen {
@@ -118,7 +166,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         out_dir: out.clone(),
         max_train_samples: args.max_train_samples,
         max_val_samples: Some(args.max_val_samples),
-        split: split_of(args.split),
+        scored_on,
+        selected_on,
         max_eval_samples: args.max_eval_samples,
         device: args.device.device()?,
         run_info: RunInfo {
@@ -129,8 +178,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .iter()
         .map(|(c, _)| c.train.seed.to_string())
         .collect();
+    let flatters = if (selected_on, scored_on) == (StudySplit::Holdout, StudySplit::Holdout) {
+        " These scores are for choosing: score the chosen model once with --split test --selected-on \
+         holdout."
+            .to_string()
+    } else if selection_flatters(selected_on, scored_on) {
+        format!(
+            " The choices were selected on the {} split, which shares scenes with the {} split: these scores \
+             flatter them.",
+            selected_on.name(),
+            scored_on.name()
+        )
+    } else {
+        String::new()
+    };
     let header = format!(
-        "Ablation study: base config {}, data {}, {} epochs, seed{} {}{}, scored on the {} split{}.\n\n",
+        "Ablation study: base config {}, data {}, {} epochs, seed{} {}{}, selected on the {} split, scored on \
+         the {} split{}.{flatters}\n\n",
         config_path.display(),
         data.display(),
         base.train.epochs,
@@ -139,7 +203,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.max_train_samples.map_or(String::new(), |n| format!(
             " on the first {n} training scenes"
         )),
-        format!("{:?}", args.split).to_lowercase(),
+        selected_on.name(),
+        scored_on.name(),
         args.max_eval_samples
             .map_or(String::new(), |n| format!(" (first {n} scenes)")),
     );

@@ -254,7 +254,7 @@ fn bench_parts(
         Distribution::Uniform(-1.0, 1.0),
         &device,
     ));
-    // The training objective (Eq. 9) on logits of the shapes the model returns, against the scene's labels.
+    // The training objective (Eq. 10) on logits of the shapes the model returns, against the scene's labels.
     let classes = config.dataset.num_classes;
     let [ex, ey, ez] = config.grid.eval_dims();
     let label_dims = [1, ex, ey, ez];
@@ -336,8 +336,8 @@ fn bench_parts(
         ] {
             let options = StepOptions {
                 gru,
-                conv: mrn.settings.mrn.conv,
-                grow: mrn.settings.mrn.grow,
+                conv: mrn.settings.mrn.conv(),
+                grow: mrn.settings.mrn.grow(),
             };
             let (input, h_state, mask) = (&input, &h_state, mask);
             parts.push((
@@ -465,6 +465,7 @@ fn bench_config(
             gru: match gru {
                 GruKind::MaskedSparse => "masked-sparse",
                 GruKind::Dense => "dense",
+                GruKind::Standard => "standard",
             },
             pass: pass_name(args.backward),
             iterations: config.mrn.iterations,

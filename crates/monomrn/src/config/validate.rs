@@ -1,6 +1,10 @@
-//! [`MonoMrnConfig::validate`]: every field's range and the conflicts between fields.
+//! [`MonoMrnConfig::validate`]: every field's range, the conflicts between fields, and the keys that are set
+//! where nothing reads them.
 
-use super::{ConfigError, MonoMrnConfig, TopK};
+use super::{
+    CoarseGradient, ConfigError, ConvKind, GruKind, MonoMrnConfig, MrnHead, OptimizerKind,
+    ProjectionKind, TopK,
+};
 
 fn positive(field: &'static str, value: usize) -> Result<(), ConfigError> {
     if value == 0 {
@@ -66,8 +70,158 @@ impl MonoMrnConfig {
         self.check_coarse()?;
         self.check_mrn_and_mask()?;
         self.check_train()?;
-        self.check_feature_map()
+        self.check_feature_map()?;
+        self.check_effect()
     }
+
+    /// Every key of [`OPTIONAL_KEYS`] that is set where the rest of the config gives it no effect is an
+    /// error naming it, so that a config never says more than the model it builds.
+    fn check_effect(&self) -> Result<(), ConfigError> {
+        if self.mrn.head == MrnHead::Own && self.mrn.coarse_gradient == CoarseGradient::MrnOnly {
+            return Err(ConfigError::Conflict {
+                field: "mrn.coarse_gradient",
+                other: "mrn.head",
+                reason: "with an own head no shared head reads h_t, so \"mrn-only\" is \"stopped\": set that",
+            });
+        }
+        for key in OPTIONAL_KEYS {
+            if let (true, Some(reason)) = ((key.is_set)(self), (key.moot)(self)) {
+                return Err(ConfigError::NoEffect {
+                    field: key.field,
+                    reason,
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// The config with every key that has no effect removed (the upgrade of configs stored by earlier
+    /// versions, which wrote every key).
+    pub fn without_ineffective_keys(mut self) -> Self {
+        for key in OPTIONAL_KEYS {
+            if (key.moot)(&self).is_some() {
+                (key.clear)(&mut self);
+            }
+        }
+        self
+    }
+}
+
+/// A key that only some configs read: when it is unset its default applies where it has an effect.
+pub struct OptionalKey {
+    /// Dotted path.
+    pub field: &'static str,
+    /// Whether the config sets it.
+    is_set: fn(&MonoMrnConfig) -> bool,
+    /// Unsets it.
+    clear: fn(&mut MonoMrnConfig),
+    /// Why it has no effect in this config, if it has none.
+    moot: fn(&MonoMrnConfig) -> Option<&'static str>,
+}
+
+impl OptionalKey {
+    /// Whether `config` sets the key.
+    pub fn is_set_in(&self, config: &MonoMrnConfig) -> bool {
+        (self.is_set)(config)
+    }
+
+    /// Why the key has no effect in `config` (e.g. `with mask.loss = false`), `None` where it has one.
+    pub fn no_effect_in(&self, config: &MonoMrnConfig) -> Option<&'static str> {
+        (self.moot)(config)
+    }
+}
+
+const NO_MRN: &str = "with mrn.iterations = 0";
+
+fn without_mrn(c: &MonoMrnConfig) -> Option<&'static str> {
+    (c.mrn.iterations == 0).then_some(NO_MRN)
+}
+
+fn without_mask_loss(c: &MonoMrnConfig) -> Option<&'static str> {
+    without_mrn(c).or((!c.mask.loss).then_some("with mask.loss = false"))
+}
+
+/// Every key that some configs do not read, with the settings under which it has no effect (found by
+/// reading where each is used: the optimiser, the GRU step, the projection, the mask and the losses).
+pub const OPTIONAL_KEYS: &[OptionalKey] = &[
+    OptionalKey {
+        field: "train.momentum",
+        is_set: |c| c.train.momentum.is_some(),
+        clear: |c| c.train.momentum = None,
+        moot: |c| (c.train.optimizer != OptimizerKind::Sgd).then_some("unless train.optimizer = \"sgd\""),
+    },
+    OptionalKey {
+        field: "mrn.conv",
+        is_set: |c| c.mrn.conv.is_some(),
+        clear: |c| c.mrn.conv = None,
+        moot: |c| {
+            without_mrn(c).or((c.mrn.gru != GruKind::MaskedSparse)
+                .then_some("unless mrn.gru = \"masked-sparse\" (dense cells convolve every voxel)"))
+        },
+    },
+    OptionalKey {
+        field: "mrn.grow",
+        is_set: |c| c.mrn.grow.is_some(),
+        clear: |c| c.mrn.grow = None,
+        moot: |c| {
+            without_mrn(c).or((c.mrn.gru != GruKind::MaskedSparse || c.mrn.conv() != ConvKind::Mixed)
+                .then_some("unless mrn.gru = \"masked-sparse\" and mrn.conv = \"mixed\" (nothing else grows the active set)"))
+        },
+    },
+    OptionalKey {
+        field: "projection.dap_front",
+        is_set: |c| c.projection.dap_front.is_some(),
+        clear: |c| c.projection.dap_front = None,
+        moot: |c| {
+            without_mrn(c).or((c.projection.mrn != ProjectionKind::DistanceAttention)
+                .then_some("unless projection.mrn = \"distance-attention\""))
+        },
+    },
+    OptionalKey {
+        field: "mask.init_probability",
+        is_set: |c| c.mask.init_probability.is_some(),
+        clear: |c| c.mask.init_probability = None,
+        moot: |c| without_mrn(c).or((!c.mask.init).then_some("with mask.init = false")),
+    },
+    OptionalKey {
+        field: "mask.top_k",
+        is_set: |c| c.mask.top_k.is_some(),
+        clear: |c| c.mask.top_k = None,
+        moot: |c| without_mrn(c).or((!c.mask.update).then_some("with mask.update = false")),
+    },
+    OptionalKey {
+        field: "mask.detach_input",
+        is_set: |c| c.mask.detach_input.is_some(),
+        clear: |c| c.mask.detach_input = None,
+        moot: without_mask_loss,
+    },
+    OptionalKey {
+        field: "train.gamma_mask",
+        is_set: |c| c.train.gamma_mask.is_some(),
+        clear: |c| c.train.gamma_mask = None,
+        moot: without_mask_loss,
+    },
+    OptionalKey {
+        field: "train.mask_loss_steps",
+        is_set: |c| c.train.mask_loss_steps.is_some(),
+        clear: |c| c.train.mask_loss_steps = None,
+        moot: without_mask_loss,
+    },
+    OptionalKey {
+        field: "train.scal_outputs",
+        is_set: |c| c.train.scal_outputs.is_some(),
+        clear: |c| c.train.scal_outputs = None,
+        moot: |c| (!c.train.scal_loss).then_some("with train.scal_loss = false"),
+    },
+    OptionalKey {
+        field: "train.frustum_size",
+        is_set: |c| c.train.frustum_size.is_some(),
+        clear: |c| c.train.frustum_size = None,
+        moot: |c| (!c.train.frustum_loss).then_some("with train.frustum_loss = false"),
+    },
+];
+
+impl MonoMrnConfig {
 
     /// Last, so that a single absurd field is named by its own check first.
     fn check_feature_map(&self) -> Result<(), ConfigError> {
@@ -299,7 +453,7 @@ impl MonoMrnConfig {
             (0.0..1.0).contains(&k.dropout),
             "a probability in [0, 1)",
         )?;
-        if let TopK::Fraction(f) = k.top_k {
+        if let TopK::Fraction(f) = k.top_k() {
             in_range(
                 "mask.top_k.fraction",
                 f,
@@ -329,8 +483,8 @@ impl MonoMrnConfig {
         )?;
         in_range(
             "train.momentum",
-            tr.momentum,
-            (0.0..1.0).contains(&tr.momentum),
+            tr.momentum(),
+            (0.0..1.0).contains(&tr.momentum()),
             "in [0, 1)",
         )?;
         in_range(
@@ -351,14 +505,14 @@ impl MonoMrnConfig {
         )?;
         in_range(
             "train.gamma_mask",
-            tr.gamma_mask,
-            tr.gamma_mask > 0.0 && tr.gamma_mask <= 1.0,
+            tr.gamma_mask(),
+            tr.gamma_mask() > 0.0 && tr.gamma_mask() <= 1.0,
             "in (0, 1]",
         )?;
-        positive("train.frustum_size", tr.frustum_size)?;
+        positive("train.frustum_size", tr.frustum_size())?;
         at_most(
             "train.frustum_size",
-            tr.frustum_size,
+            tr.frustum_size(),
             64,
             "at most 64 tiles per side",
         )

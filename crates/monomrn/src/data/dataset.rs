@@ -376,6 +376,12 @@ impl SscDataset {
         self.items.truncate(n.max(1));
     }
 
+    /// Drops the first `n` samples: what is left of the training split after a run that trained on its first
+    /// `n` is a held-out split that shares no scene with training or test.
+    pub fn skip(&mut self, n: usize) {
+        self.items.drain(..n.min(self.items.len()));
+    }
+
     /// Loads sample `index`; with `augment`, applies MonoScene's training augmentation drawn from that stream:
     /// colour jitter, then a horizontal flip with probability 0.5 (image, depth and pixel lookup only).
     ///

@@ -1,5 +1,5 @@
 //! MonoScene's scene-class affinity loss: `sem_scal_loss` and `geo_scal_loss` (docs/data-formats.md §1c), the
-//! `L_scal` of MonoMRN Eq. 9. Both optimise per-class precision, recall and specificity directly.
+//! `L_scal` of MonoMRN Eq. 10. Both optimise per-class precision, recall and specificity directly.
 
 use burn::prelude::*;
 

@@ -1,21 +1,22 @@
-//! MonoMRN's objective (arXiv:2507.17661 Sec. 3.4, Eqs. 7-9): the sequential MSSC loss over `y0..yN`, the
+//! MonoMRN's objective (arXiv:2507.17661 Sec. 3.4, Eqs. 8-10): the sequential MSSC loss over `y0..yN`, the
 //! sequential weighted BCE on the predicted masks, and MonoScene's scene-class affinity loss `L_scal`.
 //!
-//! Step weights. Eq. 7 prints `Σ_{i=0}^{N} γ^i L_ce(ŷ^i)`, which would weigh the coarse `y0` most; the
-//! recurrent-refinement convention (RAFT) and the mask loss of Eq. 8 use `γ^{N−i}`, the final prediction
-//! weighing most. [`SequenceWeighting::FinalHeaviest`] (the default, docs/design.md §4) uses `γ^{N−i}` for both;
-//! [`SequenceWeighting::AsPrinted`] follows both printed formulas literally (Eq. 7 `γ^i`; Eq. 8 sums
-//! `i = 1..N−1`, leaving the last mask unsupervised).
+//! Step weights. Eq. 8 prints `Σ_{i=0}^{N} γ^i L_ce(ŷ^i)`, which weighs the coarse `y0` most; the
+//! recurrent-refinement convention (RAFT) and the mask loss of Eq. 9 use `γ^{N−i}`, the final prediction
+//! weighing most. `train.sequence_weighting` picks `L_MSSC`'s exponent ([`SequenceWeighting::FinalHeaviest`],
+//! docs/design.md §4, or [`SequenceWeighting::AsPrinted`]); the mask loss always weighs `γ^{N−i}` as Eq. 9
+//! prints, and `train.mask_loss_steps` picks its range: `m_1..m_N` ([`MaskLossSteps::All`]) or Eq. 9's
+//! `i = 1..N−1` ([`MaskLossSteps::AsPrinted`], leaving the last mask unsupervised).
 //!
 //! Mask loss. The paper names a "binary weighted cross entropy" without its weights; this follows the weighted
 //! BCE MonoScene uses for its relation loss: positives (occupied) weighted by `#empty / #occupied` of the batch,
 //! averaged over the voxels whose ground truth is known. The mask ground truth is occupancy ("summing over all
 //! non-empty classes"), pooled to the model grid when the logits are upsampled for evaluation.
 //!
-//! `L_scal` (Eq. 9 does not say on which predictions) acts on the final prediction only
+//! `L_scal` (Eq. 10 does not say on which predictions) acts on the final prediction only
 //! ([`ScalOutputs::Final`], MonoScene's single output) or on every `y_i` with the step weights of `L_MSSC`
 //! ([`ScalOutputs::Sequence`]). MonoScene's frustum proportion loss, when `train.frustum_loss` adds it (it is
-//! not part of Eq. 9), acts on the final prediction.
+//! not part of Eq. 10), acts on the final prediction.
 
 use burn::prelude::*;
 use burn::tensor::activation::log_softmax;
@@ -24,13 +25,13 @@ use super::{
     ClassSums, FrustumTarget, GridOccupancy, LossError, SscTarget, ce_from_sums,
     frustum_proportion_loss, geo_scal_from_sums, sem_scal_from_sums,
 };
-use crate::config::{MonoMrnConfig, ScalOutputs, SequenceWeighting};
+use crate::config::{MaskLossSteps, MonoMrnConfig, ScalOutputs, SequenceWeighting};
 use crate::model::resample::upsample_trilinear;
 use crate::model::{EMPTY_CHANNEL, MonoMrnOutput, OCCUPIED_CHANNEL};
 
 /// Weights of a sequence of `count` predictions (index 0 = first), `count = N + 1` for `y0..yN`.
 ///
-/// `FinalHeaviest`: `γ^{N−i}`; `AsPrinted`: `γ^i` (Eq. 7). With γ = 0.8 and three predictions:
+/// `FinalHeaviest`: `γ^{N−i}`; `AsPrinted`: `γ^i` (Eq. 8). With γ = 0.8 and three predictions:
 /// `[0.64, 0.8, 1]` and `[1, 0.8, 0.64]`.
 pub fn step_weights(count: usize, gamma: f64, weighting: SequenceWeighting) -> Vec<f64> {
     let last = count.saturating_sub(1) as i32;
@@ -42,7 +43,7 @@ pub fn step_weights(count: usize, gamma: f64, weighting: SequenceWeighting) -> V
         .collect()
 }
 
-/// `L_MSSC = Σ_i w_i L_ce(y^gt, ŷ^i)` over the predictions `y0..yN` (Eq. 7, weights of [`step_weights`]),
+/// `L_MSSC = Σ_i w_i L_ce(y^gt, ŷ^i)` over the predictions `y0..yN` (Eq. 8, weights of [`step_weights`]),
 /// from each prediction's class statistics.
 ///
 /// # Errors
@@ -155,9 +156,9 @@ pub fn mask_wbce_loss(mask_logits: Tensor<5>, target: &MaskTarget) -> Tensor<1> 
     (positive + negative).neg().div_scalar(known as f64)
 }
 
-/// `L_mask` (Eq. 8) over the masks `m_1..m_N` (the mask updater's outputs after each iteration, oldest first):
-/// `Σ γ^{N−i} L_wbce(m_gt, m_i)`, over `i = 1..N` (`FinalHeaviest`) or `i = 1..N−1` as printed. `None` when no
-/// mask is supervised.
+/// `L_mask` (Eq. 9) over the masks `m_1..m_N` (the mask updater's outputs after each iteration, oldest first):
+/// `Σ γ^{N−i} L_wbce(m_gt, m_i)`, over `i = 1..N` ([`MaskLossSteps::All`]) or `i = 1..N−1` as printed.
+/// `None` when no mask is supervised.
 ///
 /// # Shapes
 /// each of `mask_logits`: `[batch, 2, X, Y, Z]` -> `[1]`
@@ -165,12 +166,12 @@ pub fn sequence_mask_loss(
     mask_logits: &[Tensor<5>],
     target: &MaskTarget,
     gamma: f64,
-    weighting: SequenceWeighting,
+    steps: MaskLossSteps,
 ) -> Option<Tensor<1>> {
     let n = mask_logits.len() as i32;
-    let supervised = match weighting {
-        SequenceWeighting::FinalHeaviest => mask_logits.len(),
-        SequenceWeighting::AsPrinted => mask_logits.len().saturating_sub(1),
+    let supervised = match steps {
+        MaskLossSteps::All => mask_logits.len(),
+        MaskLossSteps::AsPrinted => mask_logits.len().saturating_sub(1),
     };
     mask_logits[..supervised]
         .iter()
@@ -188,8 +189,10 @@ pub struct SequenceLossConfig {
     pub gamma_ssc: f64,
     /// γ of the sequential mask loss (0.6).
     pub gamma_mask: f64,
-    /// Step weighting.
+    /// The exponent of `L_MSSC`'s step weights.
     pub weighting: SequenceWeighting,
+    /// The masks `L_mask` supervises.
+    pub mask_steps: MaskLossSteps,
     /// Sequential mask loss on.
     pub mask_loss: bool,
     /// Scene-class affinity loss (sem + geo) on.
@@ -212,15 +215,16 @@ impl SequenceLossConfig {
         Self {
             class_weights: config.ce_class_weights(),
             gamma_ssc: config.train.gamma_ssc,
-            gamma_mask: config.train.gamma_mask,
+            gamma_mask: config.train.gamma_mask(),
             weighting: config.train.sequence_weighting,
+            mask_steps: config.train.mask_loss_steps(),
             mask_loss: config.mask.loss,
             scal_loss: config.train.scal_loss,
-            scal_outputs: config.train.scal_outputs,
+            scal_outputs: config.train.scal_outputs(),
             frustum_size: config
                 .train
                 .frustum_loss
-                .then_some(config.train.frustum_size),
+                .then_some(config.train.frustum_size()),
             mask_logits_include_m0: !config.mask.init,
             upsample: config.grid.eval_upsample,
         }
@@ -271,7 +275,7 @@ pub fn monomrn_loss(
             &output.mask_logits[skip..],
             t,
             config.gamma_mask,
-            config.weighting,
+            config.mask_steps,
         ),
         _ => None,
     };
@@ -422,6 +426,7 @@ mod tests {
             gamma_ssc: 0.8,
             gamma_mask: 0.6,
             weighting: SequenceWeighting::FinalHeaviest,
+            mask_steps: MaskLossSteps::All,
             mask_loss: false,
             scal_loss: true,
             scal_outputs: ScalOutputs::Final,
@@ -454,10 +459,10 @@ mod tests {
         let m = Tensor::<5>::zeros([1, 2, 1, 1, 2], &device);
         let ln2 = std::f64::consts::LN_2;
         let masks = [m.clone(), m.clone()];
-        let fh = sequence_mask_loss(&masks, &t, 0.6, SequenceWeighting::FinalHeaviest).unwrap();
-        assert!((fh.into_scalar::<f32>() as f64 - 1.6 * ln2).abs() < 1e-6);
-        let printed = sequence_mask_loss(&masks, &t, 0.6, SequenceWeighting::AsPrinted).unwrap();
+        let all = sequence_mask_loss(&masks, &t, 0.6, MaskLossSteps::All).unwrap();
+        assert!((all.into_scalar::<f32>() as f64 - 1.6 * ln2).abs() < 1e-6);
+        let printed = sequence_mask_loss(&masks, &t, 0.6, MaskLossSteps::AsPrinted).unwrap();
         assert!((printed.into_scalar::<f32>() as f64 - 0.6 * ln2).abs() < 1e-6);
-        assert!(sequence_mask_loss(&masks[..1], &t, 0.6, SequenceWeighting::AsPrinted).is_none());
+        assert!(sequence_mask_loss(&masks[..1], &t, 0.6, MaskLossSteps::AsPrinted).is_none());
     }
 }

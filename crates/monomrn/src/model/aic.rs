@@ -1,5 +1,5 @@
 //! AIC module (anisotropic convolution, AICNet CVPR'20 `BasicAIC3d` / `BottleneckAIC3d`) and the 3D channel
-//! attention placed between the coarse network's two AIC blocks. MonoMRN appendix A, Sec. 3.3.2 (the DAP's
+//! attention placed between the coarse network's two AIC blocks. MonoMRN Sec. 6 (appendix), Sec. 3.3.2 (the DAP's
 //! AIC module); the layer follows docs/data-formats.md §1e, which was read from `waterljwant/SSC@0a347ca`
 //! `models/AICNet.py`.
 
@@ -191,8 +191,8 @@ pub struct ChannelAttention3dConfig {
     pub reduction: usize,
 }
 
-/// 3D channel attention (squeeze-excite): `x * sigmoid(W2 relu(W1 mean_XYZ(x)))`, the "CA" module of appendix
-/// A. The paper cites channel attention without details; this is the standard SE form of docs/data-formats.md §1e.
+/// 3D channel attention (squeeze-excite): `x * sigmoid(W2 relu(W1 mean_XYZ(x)))`, the "CA" module of the appendix's
+/// Sec. 6. The paper cites channel attention without details; this is the standard SE form of docs/data-formats.md §1e.
 #[derive(Module, Debug)]
 pub struct ChannelAttention3d {
     /// `C -> C / r`.

@@ -1,4 +1,4 @@
-//! The coarse MSSC 3D network (MonoMRN Sec. 3.2 and appendix A, Fig. 6) and the MSSC head.
+//! The coarse MSSC 3D network (MonoMRN Sec. 3.2 and the appendix's Sec. 6, Fig. 8) and the MSSC head.
 //!
 //! Appendix A: an encoder of two AIC blocks (four AIC modules each) with a 3D channel attention between them,
 //! two deconvolutions back to the input resolution, then the SSC head. The paper does not say where the

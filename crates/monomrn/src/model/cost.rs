@@ -229,7 +229,7 @@ pub fn gru_sparse_macs(
     let cin = h + x;
     let sub = Rulebook::submanifold(&a, GRU_KERNEL)?;
     let gates = sub.mac_count(cin, 2 * h).sparse;
-    let (cand, outputs) = match c.mrn.conv {
+    let (cand, outputs) = match c.mrn.conv() {
         ConvKind::SubmanifoldOnly => (sub.mac_count(cin, h).sparse, a.len()),
         ConvKind::Mixed => {
             let reg = Rulebook::regular(&a, GRU_KERNEL)?;
@@ -379,12 +379,19 @@ mod tests {
         MonoMrnConfig::load(&p).unwrap()
     }
 
-    /// The paper's NYU GRU: 1.33 M parameters (1,327,104 weights + 192 biases) and 171.99 GMACs per dense
-    /// iteration; one active voxel costs 1 x 256 x 128 (gates) + 27 x 256 x 64 (candidate) MACs.
+    /// The paper's NYU GRU (Table 5): 1.33 M parameters (1,327,104 weights + 192 biases) and 171.99 GMACs per
+    /// dense iteration, in the paper's model as printed and in the recommended preset (whose departures are
+    /// not in the GRU); one active voxel costs 1 x 256 x 128 (gates) + 27 x 256 x 64 (candidate) MACs.
     #[test]
     fn nyu_gru_matches_the_paper() {
+        for preset in ["nyu-paper.toml", "nyu.toml"] {
+            nyu_gru_of(preset);
+        }
+    }
+
+    fn nyu_gru_of(preset: &str) {
         let device = Device::flex();
-        let model = MonoMrn::init(&load("nyu.toml"), &device);
+        let model = MonoMrn::init(&load(preset), &device);
         let mut occ = vec![false; 60 * 36 * 60];
         occ[(30 * 36 + 18) * 60 + 30] = true;
         let s = model_cost(&model, Some(&occ)).unwrap();

@@ -1,4 +1,4 @@
-//! Mask initialisation and the Mask Updating Module (MonoMRN Sec. 3.3.3, Eq. 5-6, Fig. 4).
+//! Mask initialisation and the Mask Updating Module (MonoMRN Sec. 3.3.3, Eq. 7, Fig. 4; the mask of Eq. 5).
 //!
 //! The updater reads the MSSC head's logits (not the hidden state, to keep the mask and MSSC tasks apart, as the
 //! paper says): 3x3x3 conv, 2x average pooling (the paper's "GAP ... to downsample the feature map two times"),
@@ -91,7 +91,7 @@ pub fn prior_corrected(logits: Tensor<5>, class_weights: &[f32]) -> Tensor<5> {
     logits - log_w.reshape([1, c, 1, 1, 1])
 }
 
-/// m0 = [1 - P(y = 0) >= threshold] (Eq. 5).
+/// m0 = [1 - P(y = 0) >= threshold] (Eq. 7).
 ///
 /// # Shapes
 /// `logits`: `[b, classes, X, Y, Z]` -> `[b, 1, X, Y, Z]`.

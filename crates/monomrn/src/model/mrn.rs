@@ -3,8 +3,8 @@
 //! mask corrected after every step by the mask updating module.
 //!
 //! [`Mrn::forward`] reads as Sec. 3.3 does: the input `x` (the MRN's projection through an AIC module, computed
-//! once and fed to every step, docs/design.md §4), the initial mask (Eq. 5, or the updater's argmax on `y0` without
-//! mask initialisation), then per step the MS-GRU (Eq. 1-4), the head, and the top-K mask update (Sec. 3.3.3).
+//! once and fed to every step, docs/design.md §4), the initial mask (Eq. 7, or the updater's argmax on `y0` without
+//! mask initialisation), then per step the MS-GRU (Eqs. 1-4), the head, and the top-K mask update (Sec. 3.3.3).
 
 use burn::prelude::*;
 
@@ -53,7 +53,7 @@ impl MrnSettings {
             projection: config.projection.mrn,
             distance_attention: DistanceAttentionProjection {
                 delta_m: config.depth.rms_error_m,
-                front: config.projection.dap_front,
+                front: config.projection.dap_front(),
             },
             feature_channels: config.encoder.feature_channels,
             aic_kernels: config.coarse.aic_kernels.clone(),
@@ -200,7 +200,7 @@ impl Mrn {
         };
         let x = self.input.forward(projected);
 
-        let updater_input = |y: Tensor<5>| if s.mask.detach_input { y.detach() } else { y };
+        let updater_input = |y: Tensor<5>| if s.mask.detach_input() { y.detach() } else { y };
         let mut mask_logits = Vec::new();
         let mut mask = match given_mask {
             Some(m0) => {
@@ -210,7 +210,7 @@ impl Mrn {
             }
             None if s.mask.init => {
                 let y0 = y0.detach();
-                let y0 = match s.mask.init_probability {
+                let y0 = match s.mask.init_probability() {
                     InitProbability::AsTrained => y0,
                     InitProbability::PriorCorrected => prior_corrected(y0, &s.ce_class_weights),
                 };
@@ -224,11 +224,11 @@ impl Mrn {
             }
         };
         let mut masks = vec![mask.clone()];
-        let k = s.mask.top_k.resolve(geometry[0].num_voxels());
+        let k = s.mask.top_k().resolve(geometry[0].num_voxels());
         let options = StepOptions {
             gru: s.mrn.gru,
-            conv: s.mrn.conv,
-            grow: s.mrn.grow,
+            conv: s.mrn.conv(),
+            grow: s.mrn.grow(),
         };
         // With `coarse_gradient = "mrn-only"` a shared head reads `h_t` with its weights out of the MRN's graph.
         let frozen_head;

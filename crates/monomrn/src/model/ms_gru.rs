@@ -1,11 +1,12 @@
-//! Masked Sparse GRU (MS-GRU), MonoMRN Sec. 3.3.1, Eq. 1-4, with its dense counterpart (Table 5 "GRU").
+//! Masked Sparse GRU (MS-GRU), MonoMRN Sec. 3.3.1, Eqs. 1-4, with its dense counterparts.
 //!
 //! With `A` the active set of `m_{t-1}` and `D(A)` its dilation by the 3x3x3 kernel (docs/design.md §4):
 //! `z, r = sigmoid(SubConv_A([m h, m x]))`; `h' = tanh(SConv_{A -> D(A)}([r h, m x]))`;
 //! on `A`: `h_t = (1 - z) h_{t-1} + z h'`; on `D(A) \ A`: `h_t = h'` ([`GrowRule::Candidate`]) or `h_{t-1}`
 //! ([`GrowRule::Keep`]); elsewhere `h_t = h_{t-1}`. With [`ConvKind::SubmanifoldOnly`] the candidate is a
 //! submanifold conv too and nothing outside `A` changes. [`GruKind::Dense`] evaluates Eq. 1-4 literally at every
-//! voxel with dense convolutions (inputs still multiplied by the mask).
+//! voxel with dense convolutions (inputs still multiplied by the mask); [`GruKind::Standard`], Table 5's "GRU"
+//! row, is the standard conv-GRU: dense, and no mask at all.
 //!
 //! The two gates are one fused conv with `2 * hidden` outputs; the weights are plain Burn `Conv3d`s
 //! (`[cout, cin, 3, 3, 3]`), so the dense and sparse paths share them exactly. The sparse path runs on
@@ -132,24 +133,29 @@ impl MsGru {
         options: StepOptions,
     ) -> (Tensor<5>, GruStepCost) {
         match options.gru {
-            GruKind::Dense => self.forward_dense(x, h, mask),
+            GruKind::Standard => self.forward_dense(x, h, None),
+            GruKind::Dense => self.forward_dense(x, h, Some(mask)),
             GruKind::MaskedSparse => self.forward_sparse(x, h, mask, options),
         }
     }
 
+    /// Eqs. 1-4 with dense convolutions, the inputs multiplied by `mask` when there is one (without, the
+    /// standard conv-GRU).
     fn forward_dense(
         &self,
         x: Tensor<5>,
         h: Tensor<5>,
-        mask: Tensor<5, Bool>,
+        mask: Option<Tensor<5, Bool>>,
     ) -> (Tensor<5>, GruStepCost) {
         let [b, ch, dx, dy, dz] = h.dims();
-        let m = mask.float();
-        let mx = x * m.clone();
-        let zr = sigmoid(conv3d(
-            &self.gates,
-            Tensor::cat(vec![h.clone() * m, mx.clone()], 1),
-        ));
+        let (mh, mx) = match mask {
+            Some(mask) => {
+                let m = mask.float();
+                (h.clone() * m.clone(), x * m)
+            }
+            None => (h.clone(), x),
+        };
+        let zr = sigmoid(conv3d(&self.gates, Tensor::cat(vec![mh, mx.clone()], 1)));
         let z = zr.clone().narrow(1, 0, ch);
         let r = zr.narrow(1, ch, ch);
         let cand = tanh(conv3d(

@@ -351,7 +351,7 @@ mod tests {
             // A head that the MRN's losses reach, so that only the detach decides.
             c.mrn.head = crate::config::MrnHead::Shared;
             c.mrn.coarse_gradient = crate::config::CoarseGradient::Flows;
-            c.mask.detach_input = detach;
+            c.mask.detach_input = Some(detach);
             c.mask.init = true;
             let model = MonoMrn::init(&c, &device);
             let out = model.forward(&batch(&c, 1, &device), ForwardOptions::default());
@@ -489,7 +489,7 @@ mod tests {
             ("dense", Box::new(|c| c.mrn.gru = GruKind::Dense), 3, 2),
             (
                 "subm",
-                Box::new(|c| c.mrn.conv = ConvKind::SubmanifoldOnly),
+                Box::new(|c| c.mrn.conv = Some(ConvKind::SubmanifoldOnly)),
                 3,
                 2,
             ),
@@ -525,6 +525,8 @@ mod tests {
         for (name, edit, n_logits, n_mask_logits) in variants {
             let mut c = base.clone();
             edit(&mut c);
+            // The keys the switch leaves without effect go, as the ablation's variants remove them.
+            let c = c.without_ineffective_keys();
             c.validate().unwrap_or_else(|e| panic!("{name}: {e}"));
             let model = MonoMrn::init(&c, &device);
             let out = model.forward(&batch(&c, 1, &device), ForwardOptions::default());

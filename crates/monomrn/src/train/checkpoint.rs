@@ -15,6 +15,11 @@
 //! (keyed by parameter id) attaches to the reloaded model.
 //!
 //! # Versions
+//! - 4: the config's optional keys default to the recommended preset's values (`configs/nyu.toml`), keys
+//!   that have no effect are absent (validation refuses them), and `train.sequence_weighting` sets only
+//!   `L_MSSC`'s exponent (`train.mask_loss_steps` the mask loss's range). Up to version 3 an absent optional
+//!   key took the defaults of [`V3_CONFIG_DEFAULTS`], every key was written, effective or not, and
+//!   `sequence_weighting = "as-printed"` also left `m_N` out of the mask loss.
 //! - 3: the coarse stage's modules live in the model's `coarse` (`coarse.encoder`, `coarse.depth_head`,
 //!   `coarse.net`, `coarse.head`), and the MRN's own head is named for how it reads out (`mrn.head.Own`,
 //!   `mrn.head.Corrected`).
@@ -26,7 +31,10 @@
 //!   dead key is dropped from the config.
 //!
 //! [`Checkpoint::from_bytes`] upgrades older versions in memory, one version at a time: the record's tensors
-//! are renamed (their ids, and so the optimizer state, are kept).
+//! are renamed (their ids, and so the optimizer state, are kept). The config of a checkpoint before version 4
+//! gets the defaults it was read with written out, its two-in-one sequence switch split and its keys without
+//! effect removed first, so that the other steps (version 3's key names depend on `mrn.head`) read it as it was
+//! trained, and an old checkpoint builds exactly the model it was trained as.
 
 use std::path::{Path, PathBuf};
 
@@ -43,7 +51,7 @@ use crate::model::MonoMrn;
 /// First bytes of every checkpoint.
 pub const CHECKPOINT_MAGIC: [u8; 16] = *b"MONOMRN-CKPT\0\0\0\0";
 /// Version this build writes (see the module docs).
-pub const CHECKPOINT_VERSION: u32 = 3;
+pub const CHECKPOINT_VERSION: u32 = 4;
 /// The oldest version this build reads (upgraded on reading).
 pub const OLDEST_READABLE_VERSION: u32 = 1;
 /// Version 1's model record keys and their version-2 names, as prefixes.
@@ -59,6 +67,14 @@ pub const V2_MODEL_KEYS: [(&str, &str); 4] = [
     ("depth_head.", "coarse.depth_head."),
     ("coarse.", "coarse.net."),
     ("head.", "coarse.head."),
+];
+/// The optional keys whose default changed in version 4, with the value (a TOML literal) that a config of
+/// versions 1-3 omitting them was read with.
+pub const V3_CONFIG_DEFAULTS: [(&str, &str, &str); 4] = [
+    ("mrn", "head", "\"shared\""),
+    ("mrn", "coarse_gradient", "\"flows\""),
+    ("mask", "detach_input", "false"),
+    ("train", "scal_outputs", "\"final\""),
 ];
 /// Bytes before the header: magic, version, three lengths, checksum.
 const PREAMBLE_BYTES: usize = 16 + 4 + 3 * 8 + 4;
@@ -313,11 +329,42 @@ impl Checkpoint {
         } else {
             checkpoint
         };
+        let checkpoint = if version < 4 {
+            checkpoint.upgraded_config_from_v3(path)?
+        } else {
+            checkpoint
+        };
         if version < 3 {
             checkpoint.upgraded_from_v2(path)
         } else {
             Ok(checkpoint)
         }
+    }
+
+    /// The config of versions 1-3 in version 4's terms (see the module docs): the same model and objective.
+    fn upgraded_config_from_v3(mut self, path: &Path) -> Result<Self, CheckpointError> {
+        let config_error = |e: toml::de::Error| {
+            CheckpointError::record(path, "model", format!("its config: {}", e.message()))
+        };
+        let mut config: toml::Table =
+            toml::from_str(&self.header.config_toml).map_err(config_error)?;
+        for (section, key, literal) in V3_CONFIG_DEFAULTS {
+            if let Some(table) = config.get_mut(section).and_then(|t| t.as_table_mut())
+                && !table.contains_key(key)
+            {
+                let mut parsed: toml::Table =
+                    toml::from_str(&format!("v = {literal}")).expect("the defaults are TOML");
+                table.insert(key.into(), parsed.remove("v").expect("v was parsed"));
+            }
+        }
+        if let Some(train) = config.get_mut("train").and_then(|t| t.as_table_mut())
+            && train.get("sequence_weighting").and_then(|v| v.as_str()) == Some("as-printed")
+        {
+            train.insert("mask_loss_steps".into(), "as-printed".into());
+        }
+        let parsed: MonoMrnConfig = toml::Value::Table(config).try_into().map_err(config_error)?;
+        self.header.config_toml = parsed.without_ineffective_keys().to_toml_string();
+        Ok(self)
     }
 
     /// Renames the model record's tensors by `rename` (`None` keeps a name); their ids are kept.
@@ -687,5 +734,38 @@ mod tests {
         let model = load_model(&config, &ckpt, path, &Device::flex());
         assert!(model.is_ok(), "{:?}", model.err().map(|e| e.to_string()));
         assert!(model.unwrap().mrn.is_some());
+    }
+
+    /// Every shipped checkpoint (format versions 1 and 2, written when an omitted key had other defaults and
+    /// every key was stored) loads as the model it was trained as: its config upgraded to the same head,
+    /// gradient routing, mask input and `L_scal` placement, without the keys that have no effect, and its
+    /// weights fit that model exactly (Burn refuses a missing or an unused tensor, so a version-1 checkpoint
+    /// read with today's `corrected` default would fail for want of the correction head's weights).
+    #[test]
+    fn older_checkpoints_load_as_they_were_trained() {
+        use crate::config::{CoarseGradient, MrnHead, ScalOutputs};
+        let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
+        for (file, head, gradient) in [
+            ("assets/demo.ckpt", MrnHead::Corrected, CoarseGradient::MrnOnly),
+            ("assets/demo-kitti.ckpt", MrnHead::Shared, CoarseGradient::Flows),
+            ("fixtures/checkpoint-v1.ckpt", MrnHead::Shared, CoarseGradient::Flows),
+        ] {
+            let path = root.join(file);
+            let bytes = std::fs::read(&path).unwrap();
+            let version = u32::from_le_bytes(bytes[16..20].try_into().unwrap());
+            assert!(version < CHECKPOINT_VERSION, "{file} predates version 3");
+            let device = Device::flex();
+            let (model, config) = load_checkpoint_bytes(&path, &bytes, &device).unwrap();
+            assert_eq!(
+                (config.mrn.head, config.mrn.coarse_gradient),
+                (head, gradient),
+                "{file}"
+            );
+            assert_eq!(config.mask.detach_input, Some(true), "{file}");
+            assert_eq!(config.train.scal_outputs, Some(ScalOutputs::Sequence), "{file}");
+            assert_eq!(config.train.momentum, None, "{file}: AdamW reads no momentum");
+
+            assert!(model.mrn.is_some(), "{file}");
+        }
     }
 }

@@ -35,7 +35,7 @@ pub fn argmax_labels(logits: Tensor<5>, upsample: usize) -> Vec<u8> {
 /// Where the MRN's initial mask comes from during an evaluation.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum InitialMask {
-    /// The model's own m0 (Eq. 5, or the updater without mask initialisation).
+    /// The model's own m0 (Eq. 7, or the updater without mask initialisation).
     #[default]
     Predicted,
     /// The ground-truth occupancy of the model grid: the MRN's upper bound for given weights.

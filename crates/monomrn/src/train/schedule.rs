@@ -1,5 +1,5 @@
-//! Polynomial learning-rate decay (MonoMRN Sec. 5: "lr 0.1 with polynomial decay, power 0.9"), which Burn 0.22
-//! does not ship (docs/design.md §2).
+//! Polynomial learning-rate decay (MonoMRN Sec. 4.1: an initial learning rate of 0.1 and the polynomial
+//! policy; the paper gives no power, 0.9 is the usual one), which Burn 0.22 does not ship (docs/design.md §2).
 
 use burn::lr_scheduler::{LrScheduler, LrSchedulerRecord};
 use burn::optim::LearningRate;

@@ -99,7 +99,7 @@ fn build_optimizer(config: &MonoMrnConfig) -> ModuleOptimizer {
         OptimizerKind::Sgd => SgdConfig::new()
             .with_momentum(Some(
                 MomentumConfig::new()
-                    .with_momentum(t.momentum)
+                    .with_momentum(t.momentum())
                     .with_dampening(0.0),
             ))
             .with_weight_decay(Some(WeightDecayConfig::new(t.weight_decay as f32)))
