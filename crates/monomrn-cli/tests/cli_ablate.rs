@@ -186,17 +186,34 @@ fn studies_record_the_splits_that_select_and_score() {
     }
     let standard = r.iter().find(|v| v["id"] == "standard-gru").unwrap();
     let toml = standard["config_toml"].as_str().unwrap();
-    assert!(toml.contains("gru = \"standard\"") && !toml.contains("conv ="), "{toml}");
+    assert!(
+        toml.contains("gru = \"standard\"") && !toml.contains("conv ="),
+        "{toml}"
+    );
     // Every step of the unmasked GRU runs on the whole grid.
     for step in standard["mask"]["steps"].as_array().unwrap() {
         assert_eq!(step["macs"], step["dense_macs"], "{step}");
     }
 
     // Test scores for choices selected on test scenes are flagged; --split test needs --selected-on.
-    let flagged = ablate(&config, &data, &study, "coarse-only")
-        .args(["--selected-on", "val", "--quiet"])
-        .output()
-        .unwrap();
+    let mut flagged = monomrn();
+    flagged
+        .args(["ablate", "--config"])
+        .arg(&config)
+        .arg("--data")
+        .arg(&data)
+        .arg("--out")
+        .arg(&study)
+        .args([
+            "--only",
+            "coarse-only",
+            "--epochs",
+            "1",
+            "--max-train-samples",
+            "4",
+        ])
+        .args(["--split", "test", "--selected-on", "val", "--quiet"]);
+    let flagged = flagged.output().unwrap();
     assert_success(&flagged);
     let table = String::from_utf8_lossy(&flagged.stdout);
     assert!(
@@ -227,7 +244,11 @@ fn studies_record_the_splits_that_select_and_score() {
         .args(["--only", "full"]);
     let out = no_holdout.output().unwrap();
     assert_eq!(out.status.code(), Some(1));
-    assert!(stderr(&out).contains("--max-train-samples"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("--max-train-samples"),
+        "{}",
+        stderr(&out)
+    );
 }
 
 /// `--seeds`: each seed trains into OUT/seed-<S>/ with that seed, and the table shows mean ± std over them.

@@ -361,7 +361,12 @@ fn set_switches_the_frustum_and_affinity_losses() {
             "--set",
             "train.frustum_size=4",
         ])
-        .args(["--set", "train.scal_loss=false", "--set", "train.scal_outputs="])
+        .args([
+            "--set",
+            "train.scal_loss=false",
+            "--set",
+            "train.scal_outputs=",
+        ])
         .output()
         .unwrap();
     common::assert_success(&out);

@@ -866,13 +866,16 @@ mod tests {
             let c = variant_config(&preset(ours), variant(PAPER_AS_PRINTED).unwrap()).unwrap();
             let want = preset(paper);
             assert_eq!(
-                crate::config::ModelConfig::from(&c),
-                crate::config::ModelConfig::from(&want),
+                crate::config::ModelSettings::from(&c),
+                crate::config::ModelSettings::from(&want),
                 "{ours}"
             );
             assert_eq!(c, want, "{ours}");
             // And nothing to change on the paper's own preset.
-            assert_eq!(variant_config(&want, variant(PAPER_AS_PRINTED).unwrap()).unwrap(), want);
+            assert_eq!(
+                variant_config(&want, variant(PAPER_AS_PRINTED).unwrap()).unwrap(),
+                want
+            );
         }
     }
 

@@ -416,7 +416,7 @@ pub struct MrnSection {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub grow: Option<GrowRule>,
     /// Which MSSC head turns the MRN's hidden states into `y_t` (absent: [`defaults::HEAD`]; the configs of
-    /// checkpoints before format version 3 are upgraded to what they were trained with).
+    /// checkpoints before format version 4 are upgraded to what they were trained with).
     #[serde(default = "defaults::head")]
     pub head: MrnHead,
     /// Whether the MRN's losses reach the coarse stage (absent: [`defaults::COARSE_GRADIENT`]).
@@ -537,8 +537,7 @@ impl MaskSection {
 
     /// `init_probability`, or its default ([`defaults::INIT_PROBABILITY`]).
     pub fn init_probability(&self) -> InitProbability {
-        self.init_probability
-            .unwrap_or(defaults::INIT_PROBABILITY)
+        self.init_probability.unwrap_or(defaults::INIT_PROBABILITY)
     }
 
     /// `detach_input`, or its default ([`defaults::DETACH_INPUT`]).
@@ -683,7 +682,7 @@ fn one() -> usize {
 }
 
 /// The value of every key a config may omit: those of the recommended preset, `configs/nyu.toml` (a test
-/// compares them key by key). The configs stored in checkpoints of format version 2 and earlier were read
+/// compares them key by key). The configs stored in checkpoints of format version 3 and earlier were read
 /// with other defaults; [`crate::train::Checkpoint::from_bytes`] writes those out before they meet these.
 pub mod defaults {
     use super::*;
@@ -1010,7 +1009,10 @@ mod tests {
             "momentum",
             "conv",
         ] {
-            assert!(optional.iter().any(|(_, k)| k == key), "{key}: {optional:?}");
+            assert!(
+                optional.iter().any(|(_, k)| k == key),
+                "{key}: {optional:?}"
+            );
         }
     }
 
@@ -1049,7 +1051,10 @@ mod tests {
                 );
             }
             let text = std::fs::read_to_string(&path).unwrap();
-            for line in text.lines().filter(|l| l.contains('=') && !l.starts_with('#')) {
+            for line in text
+                .lines()
+                .filter(|l| l.contains('=') && !l.starts_with('#'))
+            {
                 let comment = line.split_once('#').map_or("", |(_, c)| c);
                 assert!(
                     ["Sec.", "Eq.", "Eqs.", "Table", "Fig.", "silent"]
@@ -1090,7 +1095,9 @@ mod tests {
             );
             let unset = c.with_override(&format!("{field}=")).unwrap();
             assert!(
-                unset.validate().map_or_else(|e| !e.to_string().starts_with(field), |()| true),
+                unset
+                    .validate()
+                    .map_or_else(|e| !e.to_string().starts_with(field), |()| true),
                 "{overrides:?}"
             );
         }

@@ -148,7 +148,9 @@ pub const OPTIONAL_KEYS: &[OptionalKey] = &[
         field: "train.momentum",
         is_set: |c| c.train.momentum.is_some(),
         clear: |c| c.train.momentum = None,
-        moot: |c| (c.train.optimizer != OptimizerKind::Sgd).then_some("unless train.optimizer = \"sgd\""),
+        moot: |c| {
+            (c.train.optimizer != OptimizerKind::Sgd).then_some("unless train.optimizer = \"sgd\"")
+        },
     },
     OptionalKey {
         field: "mrn.conv",
@@ -222,7 +224,6 @@ pub const OPTIONAL_KEYS: &[OptionalKey] = &[
 ];
 
 impl MonoMrnConfig {
-
     /// Last, so that a single absurd field is named by its own check first.
     fn check_feature_map(&self) -> Result<(), ConfigError> {
         let voxels: usize = self.grid.dims.iter().product();

@@ -362,7 +362,9 @@ impl Checkpoint {
         {
             train.insert("mask_loss_steps".into(), "as-printed".into());
         }
-        let parsed: MonoMrnConfig = toml::Value::Table(config).try_into().map_err(config_error)?;
+        let parsed: MonoMrnConfig = toml::Value::Table(config)
+            .try_into()
+            .map_err(config_error)?;
         self.header.config_toml = parsed.without_ineffective_keys().to_toml_string();
         Ok(self)
     }
@@ -746,9 +748,21 @@ mod tests {
         use crate::config::{CoarseGradient, MrnHead, ScalOutputs};
         let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
         for (file, head, gradient) in [
-            ("assets/demo.ckpt", MrnHead::Corrected, CoarseGradient::MrnOnly),
-            ("assets/demo-kitti.ckpt", MrnHead::Shared, CoarseGradient::Flows),
-            ("fixtures/checkpoint-v1.ckpt", MrnHead::Shared, CoarseGradient::Flows),
+            (
+                "assets/demo.ckpt",
+                MrnHead::Corrected,
+                CoarseGradient::MrnOnly,
+            ),
+            (
+                "assets/demo-kitti.ckpt",
+                MrnHead::Shared,
+                CoarseGradient::Flows,
+            ),
+            (
+                "fixtures/checkpoint-v1.ckpt",
+                MrnHead::Shared,
+                CoarseGradient::Flows,
+            ),
         ] {
             let path = root.join(file);
             let bytes = std::fs::read(&path).unwrap();
@@ -762,8 +776,15 @@ mod tests {
                 "{file}"
             );
             assert_eq!(config.mask.detach_input, Some(true), "{file}");
-            assert_eq!(config.train.scal_outputs, Some(ScalOutputs::Sequence), "{file}");
-            assert_eq!(config.train.momentum, None, "{file}: AdamW reads no momentum");
+            assert_eq!(
+                config.train.scal_outputs,
+                Some(ScalOutputs::Sequence),
+                "{file}"
+            );
+            assert_eq!(
+                config.train.momentum, None,
+                "{file}: AdamW reads no momentum"
+            );
 
             assert!(model.mrn.is_some(), "{file}");
         }
