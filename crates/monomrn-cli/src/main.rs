@@ -5,7 +5,10 @@
 //! as it ends any Unix tool, instead of a panic in the next `println!`.
 
 mod cmd;
+mod guard;
 mod output;
+mod output_set;
+mod report;
 
 use std::process::ExitCode;
 

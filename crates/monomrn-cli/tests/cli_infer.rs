@@ -577,7 +577,8 @@ fn infer_runs_on_the_real_middlebury_photo() {
     assert_eq!(scene["model_camera"]["size"], serde_json::json!([640, 480]));
     assert_eq!(scene["camera_placement"], "preset");
     assert_eq!(scene, report["scene"]);
-    // The shipped model with the seen free space carved agrees with the sensor (issue 15's bar).
+    // The shipped model with the seen free space carved agrees with the sensor: at most 5 % of the seen free
+    // space filled, at least half of the surface pixels hit.
     let a = &report["depth_agreement"];
     let carved = &a["carved"];
     assert!(

@@ -1,8 +1,10 @@
-//! The fault campaign of issue 14, kept as regression tests: malformed, truncated, absurd and special files
-//! for every reader, each given to the command that reads it. Every case must fail with exit 1 and one line
-//! `error: ...` that names the file or the field, and leave no output behind: no `--out` folder, no run
-//! files, no staging folder. (Bad argument values, which exit 2, are `cli_arguments.rs`; outputs that name
-//! inputs are `cli_no_clobber.rs`; kills during training are `cli_train.rs`.)
+//! Fault cases kept as regression tests: malformed, truncated, absurd and special files for every reader,
+//! each given to the command that reads it. Every case must fail with exit 1 and one line `error: ...` that
+//! names the file or the field, and leave no output behind: no `--out` folder, no run files, no staging
+//! folder. Then the outputs that would land on an input (each input byte-identical afterwards), writes
+//! through links, FIFOs and devices, datasets never overwritten, predictions and runs that know what made
+//! them, images decoded within limits, and nothing left behind. (Bad argument values, which exit 2, are
+//! `cli_arguments.rs`; kills during training are `cli_train.rs`.)
 
 mod common;
 
@@ -595,4 +597,590 @@ fn a_float64_depth_npy_is_accepted() {
         .unwrap();
     common::assert_success(&o);
     assert!(out.join("prediction.npy").is_file());
+}
+
+/// Every regular file under `root` with its bytes, and every link with its target, sorted: what "the input
+/// is byte-identical afterwards" compares.
+fn snapshot(root: &Path) -> Vec<(PathBuf, String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![root.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            let meta = std::fs::symlink_metadata(&p).unwrap();
+            if meta.file_type().is_symlink() {
+                let target = std::fs::read_link(&p).unwrap().display().to_string();
+                out.push((p, format!("link {target}"), Vec::new()));
+            } else if meta.is_dir() {
+                stack.push(p);
+            } else if meta.is_file() {
+                let bytes = std::fs::read(&p).unwrap();
+                out.push((p, "file".into(), bytes));
+            } else {
+                out.push((p, "special".into(), Vec::new()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// Runs `args`, expects exit `code` and one line `error: ...` holding `says`; returns stderr.
+fn refused_with(args: &[String], code: i32, says: &str) -> String {
+    let o = monomrn().args(args).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(code), "{args:?}: {stderr}");
+    assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: {stderr}");
+    assert!(
+        stderr.contains(says),
+        "{args:?}: expected {says:?}: {stderr}"
+    );
+    stderr
+}
+
+/// A run folder as `train` leaves it: a checkpoint and the run's other files.
+fn run_folder(c: &Campaign) -> PathBuf {
+    let run = c.path("run");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::copy(&c.checkpoint, run.join("latest.ckpt")).unwrap();
+    std::fs::copy(&c.config, run.join("config.toml")).unwrap();
+    std::fs::write(run.join("metrics.jsonl"), "{\"step\":1}\n").unwrap();
+    std::fs::write(run.join("run.json"), "{}\n").unwrap();
+    std::fs::write(run.join("plot.png"), "a plot").unwrap();
+    run
+}
+
+/// An output named as any input (a flag's file, a file of `--data`, a file of a run folder, the checkpoint
+/// a run folder resolves to, a hard link to an input, one of `--out`'s files) is refused before any work with
+/// exit 1 and one line, and every input is byte for byte as it was.
+#[test]
+fn an_output_never_lands_on_an_input() {
+    let c = Campaign::new();
+    let run = run_folder(&c);
+    let s = |p: &Path| p.display().to_string();
+    let (ckpt, data, config) = (s(&c.checkpoint), s(&c.data), s(&c.config));
+    let image = c.data.join("NYUtest/NYU0005_0000_color.jpg");
+    let depth = c.data.join("NYUtest/NYU0005_0000.png");
+    let bin = c.data.join("NYUtest/NYU0005_0000.bin");
+    let pose = c.file("pose.txt", pose(IDENTITY));
+    let out_dir = c.path("outdir");
+    std::fs::create_dir_all(&out_dir).unwrap();
+    std::fs::copy(&image, out_dir.join("input.png")).unwrap();
+    std::fs::copy(&c.checkpoint, out_dir.join("prediction.npy")).unwrap();
+    let hard = c.path("hard.ckpt");
+    std::fs::hard_link(&c.checkpoint, &hard).unwrap();
+    let infer = |extra: &[&str]| {
+        let mut a = strings(&[
+            "infer",
+            "--checkpoint",
+            &ckpt,
+            "--image",
+            &s(&image),
+            "--depth",
+            &s(&depth),
+            "--intrinsics",
+            "64.857,64.857,40,30",
+            "--out",
+            &s(&c.path("out")),
+        ]);
+        a.extend(strings(extra));
+        a
+    };
+    let eval = |checkpoint: &str, json: &Path| {
+        strings(&[
+            "eval",
+            "--checkpoint",
+            checkpoint,
+            "--data",
+            &data,
+            "--json",
+            &s(json),
+        ])
+    };
+    let robustness = |checkpoint: &str, flag: &str, to: &Path| {
+        strings(&[
+            "robustness",
+            "--checkpoint",
+            checkpoint,
+            "--data",
+            &data,
+            flag,
+            &s(to),
+        ])
+    };
+    let predict = |json: &Path| {
+        strings(&[
+            "predict",
+            "--checkpoint",
+            &s(&run),
+            "--data",
+            &data,
+            "--out",
+            &s(&c.path("preds")),
+            "--json",
+            &s(json),
+        ])
+    };
+    let destroy = "would destroy";
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (infer(&["--json", &s(&image)]), "the image --image"),
+        (infer(&["--json", &s(&depth)]), "the depth map --depth"),
+        (
+            infer(&["--gt", &s(&bin), "--json", &s(&bin)]),
+            "the ground truth --gt",
+        ),
+        (
+            infer(&["--pose", &pose, "--json", &pose]),
+            "the pose --pose",
+        ),
+        (infer(&["--json", &ckpt]), "the checkpoint"),
+        (eval(&s(&run), &run.join("latest.ckpt")), "the checkpoint"),
+        (
+            eval(&s(&run), &run.join("metrics.jsonl")),
+            "a file of the run",
+        ),
+        (eval(&ckpt, &hard), "the checkpoint"),
+        (eval(&ckpt, &bin), "a file of the dataset"),
+        (
+            robustness(&s(&run), "--json", &run.join("latest.ckpt")),
+            destroy,
+        ),
+        (
+            robustness(&s(&run), "--plot", &run.join("plot.png")),
+            "a file of the run",
+        ),
+        (robustness(&ckpt, "--plot", &c.checkpoint), "the checkpoint"),
+        (robustness(&ckpt, "--json", &image), "a file of the dataset"),
+        (predict(&run.join("config.toml")), "a file of the run"),
+        (predict(&depth), "a file of the dataset"),
+        (
+            strings(&[
+                "train",
+                "--config",
+                &config,
+                "--data",
+                &data,
+                "--out",
+                &s(&c.path("newrun")),
+                "--json",
+                &s(&c.data.join("NYUtrain/NYU0001_0000.bin")),
+            ]),
+            "a file of the dataset",
+        ),
+        (
+            strings(&["bench", "model", "--config", &config, "--json", &config]),
+            "the config",
+        ),
+        (
+            strings(&[
+                "infer",
+                "--checkpoint",
+                &ckpt,
+                "--image",
+                &s(&out_dir.join("input.png")),
+                "--intrinsics",
+                "64.857,64.857,40,30",
+                "--out",
+                &s(&out_dir),
+            ]),
+            "the image --image",
+        ),
+        (
+            strings(&[
+                "infer",
+                "--checkpoint",
+                &s(&out_dir.join("prediction.npy")),
+                "--image",
+                &s(&image),
+                "--intrinsics",
+                "64.857,64.857,40,30",
+                "--out",
+                &s(&out_dir),
+            ]),
+            "the checkpoint",
+        ),
+        (
+            strings(&[
+                "demo",
+                "--checkpoint",
+                &s(&out_dir.join("prediction.npy")),
+                "--out",
+                &s(&out_dir),
+            ]),
+            "the checkpoint",
+        ),
+    ];
+    let before = snapshot(c.dir.path());
+    for (args, says) in &cases {
+        refused_with(args, 1, says);
+        assert_eq!(snapshot(c.dir.path()), before, "{args:?} changed an input");
+    }
+}
+
+/// `--json` through a symbolic link writes the link's target and keeps the link; a FIFO is written as a
+/// stream (the reader gets the report), `/dev/null` and a character device made by mknod stay devices.
+#[cfg(unix)]
+#[test]
+fn writes_go_to_what_the_user_named() {
+    use std::os::unix::fs::FileTypeExt;
+    let c = Campaign::new();
+    let stats = |json: &Path| {
+        let o = monomrn()
+            .args(["stats", "--config"])
+            .arg(&c.config)
+            .arg("--json")
+            .arg(json)
+            .output()
+            .unwrap();
+        common::assert_success(&o);
+        o
+    };
+    // A link to the user's file, and a link to that link.
+    let target = c.path("report.json");
+    std::fs::write(&target, "old").unwrap();
+    let link = c.path("link.json");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let link2 = c.path("link2.json");
+    std::os::unix::fs::symlink("link.json", &link2).unwrap();
+    stats(&link2);
+    for l in [&link, &link2] {
+        assert!(
+            std::fs::symlink_metadata(l)
+                .unwrap()
+                .file_type()
+                .is_symlink()
+        );
+    }
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&target).unwrap()).unwrap();
+    assert!(written.is_object());
+    // A link to this process's stdout: the report is printed.
+    let fd1 = c.path("stdout.json");
+    std::os::unix::fs::symlink("/proc/self/fd/1", &fd1).unwrap();
+    let o = stats(&fd1);
+    assert!(String::from_utf8_lossy(&o.stdout).contains("\"gru\""));
+    assert!(
+        std::fs::symlink_metadata(&fd1)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    // A FIFO, read by a thread.
+    let fifo = PathBuf::from(c.fifo("report.fifo"));
+    let reader = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
+    };
+    stats(&fifo);
+    assert!(reader.join().unwrap().contains("\"gru\""));
+    assert!(
+        std::fs::symlink_metadata(&fifo)
+            .unwrap()
+            .file_type()
+            .is_fifo()
+    );
+    // /dev/null, and a character device of our own where mknod is allowed (root).
+    stats(Path::new("/dev/null"));
+    assert!(
+        std::fs::symlink_metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device()
+    );
+    let node = c.path("null-device");
+    let made = std::process::Command::new("mknod")
+        .arg(&node)
+        .args(["c", "1", "3"])
+        .status()
+        .is_ok_and(|s| s.success());
+    if made {
+        stats(&node);
+        assert!(
+            std::fs::symlink_metadata(&node)
+                .unwrap()
+                .file_type()
+                .is_char_device()
+        );
+    }
+}
+
+/// `synth` into a folder that holds files is refused, the dataset byte-identical; `--force` replaces the
+/// folder whole (nothing of the old one is left).
+#[test]
+fn synth_never_overwrites_a_dataset() {
+    let c = Campaign::new();
+    std::fs::write(c.data.join("mine.txt"), "user's notes").unwrap();
+    let before = snapshot(&c.data);
+    let synth = |force: bool| {
+        let mut a = strings(&[
+            "synth", "--kind", "nyu", "--scenes", "2", "--scale", "0.125", "--out",
+        ]);
+        a.push(c.data.display().to_string());
+        if force {
+            a.push("--force".into());
+        }
+        a
+    };
+    refused_with(&synth(false), 1, "is not empty");
+    assert_eq!(snapshot(&c.data), before);
+    common::assert_success(&monomrn().args(synth(true)).output().unwrap());
+    assert!(!c.data.join("mine.txt").exists());
+    assert!(
+        !c.data.join("NYUtest").exists(),
+        "2 scenes have no test scene"
+    );
+    assert_eq!(
+        std::fs::read_dir(c.data.join("NYUtrain")).unwrap().count(),
+        6
+    );
+    assert_eq!(
+        c.leftovers(&[c.data.clone(), c.config.clone(), c.checkpoint.clone()]),
+        Vec::<String>::new()
+    );
+}
+
+/// A `predict` rerun redoes the frames whose files do not check out (a cut `.npy`, an empty scene file) and
+/// skips the rest; another checkpoint's rerun into the folder is refused with every file as it was. Each
+/// scene file records the checkpoint's digest and the split.
+#[test]
+fn a_predict_rerun_knows_what_made_the_files() {
+    let c = Campaign::new();
+    let out = c.path("preds");
+    let predict = |ckpt: &Path| {
+        monomrn()
+            .args(["predict", "--split", "train", "--checkpoint"])
+            .arg(ckpt)
+            .arg("--data")
+            .arg(&c.data)
+            .arg("--out")
+            .arg(&out)
+            .output()
+            .unwrap()
+    };
+    common::assert_success(&predict(&c.checkpoint));
+    let scene: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("NYU0001_0000.scene.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(scene["source"]["split"], "train");
+    assert!(
+        scene["source"]["checkpoint_digest"]
+            .as_str()
+            .unwrap()
+            .starts_with("crc32-")
+    );
+    std::fs::write(out.join("NYU0001_0000.npy"), vec![0u8; 100]).unwrap();
+    std::fs::write(out.join("NYU0002_0000.scene.json"), "").unwrap();
+    let o = predict(&c.checkpoint);
+    common::assert_success(&o);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("2 frames written, 2 already there"),
+        "{stdout}"
+    );
+    assert_eq!(
+        ssc_core::npy::read_labels(&out.join("NYU0001_0000.npy"))
+            .unwrap()
+            .shape,
+        vec![30, 18, 30]
+    );
+    // Another checkpoint: the same weights with another seed in its config, so other bytes.
+    let mut other = monomrn::train::Checkpoint::read(&c.checkpoint).unwrap();
+    let config = MonoMrnConfig::from_toml_str(&other.header.config_toml)
+        .unwrap()
+        .with_override("train.seed=9")
+        .unwrap();
+    other.header.config_toml = config.to_toml_string();
+    let other_path = c.path("other.ckpt");
+    other.write(&other_path).unwrap();
+    let before = snapshot(&out);
+    let o = predict(&other_path);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("holds the predictions of checkpoint"),
+        "{stderr}"
+    );
+    assert_eq!(snapshot(&out), before);
+}
+
+/// `train --resume` on a dataset of the same scenes whose files changed is refused in one line, the run as
+/// it was.
+#[test]
+fn resume_on_another_dataset_is_refused() {
+    let c = Campaign::new();
+    let run = c.path("run");
+    let train = |data: &str, resume: bool| {
+        let mut a = strings(&[
+            "train",
+            "--config",
+            &c.config.display().to_string(),
+            "--data",
+            data,
+            "--out",
+        ]);
+        a.push(run.display().to_string());
+        a.extend(strings(&[
+            "--max-train-samples",
+            "1",
+            "--max-val-samples",
+            "0",
+            "--quiet",
+        ]));
+        if resume {
+            a.push("--resume".into());
+        }
+        a
+    };
+    let data = c.data.display().to_string();
+    common::assert_success(&monomrn().args(train(&data, false)).output().unwrap());
+    let other = c.dataset_with("other", |stem| {
+        let jpg = stem.with_file_name("NYU0005_0000_color.jpg");
+        let mut bytes = std::fs::read(&jpg).unwrap();
+        let n = bytes.len();
+        bytes[n - 3] ^= 1; // same size, other content
+        std::fs::write(&jpg, bytes).unwrap();
+    });
+    let before = snapshot(&run);
+    refused_with(&train(&other, true), 1, "differs from the one the run");
+    assert_eq!(snapshot(&run), before);
+}
+
+/// A PNG of 12000x12000 (a header that small compresses to a few hundred bytes) is refused from its header,
+/// as an image and as a depth map; a JPEG cut to a third and given a new end-of-image marker is refused,
+/// given to `infer` and inside a dataset.
+#[test]
+fn images_are_decoded_within_limits_and_whole() {
+    let c = Campaign::new();
+    let bomb = c.file("bomb.png", png_header_only(12000, 12000));
+    let real = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../fixtures/real/motorcycle_left.jpg"
+    );
+    let bytes = std::fs::read(real).unwrap();
+    let mut third = bytes[..bytes.len() / 3].to_vec();
+    third.extend_from_slice(&[0xFF, 0xD9]);
+    let cut = c.file("third.jpg", &third);
+    let image = c
+        .data
+        .join("NYUtest/NYU0005_0000_color.jpg")
+        .display()
+        .to_string();
+    let infer = |image: &str, depth: Option<&str>| {
+        let mut a = strings(&[
+            "infer",
+            "--checkpoint",
+            &c.checkpoint.display().to_string(),
+            "--image",
+            image,
+        ]);
+        if let Some(d) = depth {
+            a.extend(strings(&["--depth", d]));
+        }
+        a.extend(strings(&[
+            "--intrinsics",
+            "64.857,64.857,40,30",
+            "--out",
+            &c.path("out").display().to_string(),
+        ]));
+        a
+    };
+    let corrupt = strings(&[
+        "corrupt",
+        "--kind",
+        "dark",
+        "--severity",
+        "1",
+        &bomb,
+        &c.path("x.png").display().to_string(),
+    ]);
+    refused_with(&corrupt, 1, "megapixels");
+    refused_with(&infer(&bomb, None), 1, "megapixels");
+    refused_with(&infer(&image, Some(&bomb)), 1, "12000x12000");
+    refused_with(&infer(&cut, None), 1, "cut short");
+    let data = c.dataset_with("cut", |stem| {
+        let jpg = stem.with_file_name("NYU0005_0000_color.jpg");
+        let whole = std::fs::read(&jpg).unwrap();
+        let mut third = whole[..whole.len() / 3].to_vec();
+        third.extend_from_slice(&[0xFF, 0xD9]);
+        std::fs::write(&jpg, third).unwrap();
+    });
+    let eval = strings(&[
+        "eval",
+        "--checkpoint",
+        &c.checkpoint.display().to_string(),
+        "--data",
+        &data,
+    ]);
+    refused_with(&eval, 1, "NYU0005_0000_color.jpg");
+    // The whole photo decodes.
+    assert!(ssc_core::files::decode_image(&bytes).is_ok());
+}
+
+/// The signature, header and end of a PNG of `w`x`h` 8-bit grey pixels, without image data.
+fn png_header_only(w: u32, h: u32) -> Vec<u8> {
+    fn crc(bytes: &[u8]) -> u32 {
+        let mut c = 0xFFFF_FFFFu32;
+        for &b in bytes {
+            c ^= u32::from(b);
+            for _ in 0..8 {
+                c = if c & 1 == 1 {
+                    0xEDB8_8320 ^ (c >> 1)
+                } else {
+                    c >> 1
+                };
+            }
+        }
+        !c
+    }
+    let chunk = |kind: &[u8; 4], data: &[u8]| {
+        let mut out = (data.len() as u32).to_be_bytes().to_vec();
+        let mut body = kind.to_vec();
+        body.extend_from_slice(data);
+        out.extend_from_slice(&body);
+        out.extend_from_slice(&crc(&body).to_be_bytes());
+        out
+    };
+    let mut ihdr = w.to_be_bytes().to_vec();
+    ihdr.extend_from_slice(&h.to_be_bytes());
+    ihdr.extend_from_slice(&[8, 0, 0, 0, 0]);
+    let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
+    png.extend(chunk(b"IHDR", &ihdr));
+    png.extend(chunk(b"IEND", &[]));
+    png
+}
+
+/// Staging folders of killed `infer`/`demo` runs beside `--out` are removed by the next run (a live
+/// process's are kept); focal lengths below one pixel are refused (exit 2).
+#[test]
+fn nothing_is_left_behind_and_cameras_are_real() {
+    let c = Campaign::new();
+    let dead = c.path(".monomrn-out-999999999-abc");
+    std::fs::create_dir_all(dead.join("x")).unwrap();
+    let live = c.path(&format!(".monomrn-out-{}-abc", std::process::id()));
+    std::fs::create_dir_all(&live).unwrap();
+    let infer = |intrinsics: &str| {
+        monomrn()
+            .args(["infer", "--checkpoint"])
+            .arg(&c.checkpoint)
+            .arg("--image")
+            .arg(c.data.join("NYUtest/NYU0005_0000_color.jpg"))
+            .arg("--depth")
+            .arg(c.data.join("NYUtest/NYU0005_0000.png"))
+            .args(["--intrinsics", intrinsics, "--out"])
+            .arg(c.path("out"))
+            .output()
+            .unwrap()
+    };
+    common::assert_success(&infer("64.857,64.857,40,30"));
+    assert!(!dead.exists(), "a dead run's staging folder is left");
+    assert!(live.exists(), "a live run's staging folder was removed");
+    let o = infer("1e-30,1e-30,40,30");
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("at least 1 pixel"));
 }

@@ -469,6 +469,9 @@ pub struct Setup {
     pub selected_on: String,
     /// Scenes scored (`None`: all).
     pub max_eval_samples: Option<usize>,
+    /// [`crate::data::dataset_digest`] of the dataset (empty in results of earlier versions).
+    #[serde(default)]
+    pub dataset_digest: String,
 }
 
 impl Setup {
@@ -480,6 +483,7 @@ impl Setup {
             scored_on: options.scored_on.name().to_string(),
             selected_on: options.selected_on.name().to_string(),
             max_eval_samples: options.max_eval_samples,
+            dataset_digest: crate::data::dataset_digest(&options.data_root).unwrap_or_default(),
         }
     }
 }
@@ -684,7 +688,7 @@ fn write_json_atomically(path: &Path, value: &impl Serialize) -> Result<(), Abla
     // A path that is not UTF-8 has no JSON string; it is an error, not a panic.
     let text = serde_json::to_string_pretty(value)
         .map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
-    ssc_core::npy::write_atomic(path, text.as_bytes()).map_err(io)
+    ssc_core::atomic::write_atomic(path, text.as_bytes()).map_err(io)
 }
 
 /// Mean and sample standard deviation (0 for a single value).

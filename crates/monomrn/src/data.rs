@@ -18,5 +18,6 @@ pub use augment::{
 };
 pub use dataset::{
     DataError, ImageTransform, ImageTransformFn, Sample, SampleCamera, Split, SscDataset,
+    dataset_digest,
 };
 pub use loader::{HostBatch, Prefetcher, epoch_order, sample_rng};

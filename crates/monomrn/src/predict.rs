@@ -6,8 +6,12 @@
 //!   `scene.json` goes to `sequences/XX/scenes/NNNNNN.json`, outside the folder the server reads.
 //! * **NYUv2**: `NYUxxxx_0000.npy` (uint8, 60x36x60, MonoScene's target grid) and `NYUxxxx_0000.scene.json`.
 //!
-//! Every file is written atomically; a frame whose files both exist is done, so a rerun (after a kill, or
-//! with more frames) skips it. A frame that cannot be read is reported by name and the others go on.
+//! Every file is written atomically. The folder records what made it, in `predict.json` ([`PredictionSource`]:
+//! the checkpoint's digest and the split), and so does every frame's scene file. A rerun (after a kill, or
+//! with more frames) skips a frame only when its scene file names the same source and its labels check out
+//! (size and header); any other frame is predicted again. A folder of another checkpoint or split is refused
+//! whole. A frame that cannot be read is reported by name and the others go on. A run that created the
+//! folder and wrote no frame removes it again.
 
 use std::path::{Path, PathBuf};
 
@@ -35,6 +39,19 @@ pub enum PredictError {
     /// The output folder could not be created or claimed.
     #[error(transparent)]
     Claim(#[from] TrainError),
+    /// The output folder holds the predictions of another checkpoint or split.
+    #[error(
+        "--out {} holds the predictions of checkpoint {} on the {} split, not of {} on the {} split; choose another --out",
+        out.display(), recorded.checkpoint_digest, recorded.split, given.checkpoint_digest, given.split
+    )]
+    Foreign {
+        /// The output folder.
+        out: PathBuf,
+        /// What its `predict.json` records.
+        recorded: PredictionSource,
+        /// What this run predicts with.
+        given: PredictionSource,
+    },
     /// The dataset's frames do not fit the model.
     #[error("batch starting at {first_sample}")]
     Batch {
@@ -44,6 +61,40 @@ pub enum PredictError {
         #[source]
         source: crate::model::BatchError,
     },
+}
+
+/// The record of a prediction folder: `OUT/predict.json`.
+pub const PREDICT_MANIFEST: &str = "predict.json";
+
+/// What made a folder's predictions, recorded in [`PREDICT_MANIFEST`] and in each frame's scene file.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct PredictionSource {
+    /// The checkpoint file's [`file_digest`].
+    pub checkpoint_digest: String,
+    /// The split predicted (`test`, `benchmark`, ...).
+    pub split: String,
+}
+
+/// A digest of a file's bytes: `crc32-XXXXXXXX-<size>` (CRC-32 of the content and its length), which tells
+/// two checkpoints apart without a cryptographic hash.
+///
+/// # Errors
+/// The I/O error of reading the file.
+pub fn file_digest(path: &Path) -> std::io::Result<String> {
+    let bytes = ssc_core::files::read_capped(path, ssc_core::files::MAX_ARRAY_BYTES)?;
+    Ok(format!(
+        "crc32-{:08x}-{}",
+        crc32fast::hash(&bytes),
+        bytes.len()
+    ))
+}
+
+/// A frame's scene file: its [`SceneDescription`] and what predicted it.
+#[derive(Serialize)]
+struct FrameScene<'a> {
+    #[serde(flatten)]
+    scene: &'a SceneDescription,
+    source: &'a PredictionSource,
 }
 
 /// A frame that could not be predicted, and why.
@@ -93,21 +144,72 @@ impl PredictionFiles {
         }
     }
 
-    fn done(&self) -> bool {
-        self.labels.is_file() && self.scene.is_file()
+    /// Whether the frame is done by `source`: its scene file names `source`, and its labels have the size
+    /// (KITTI `.label`) or the header and shape (NYU `.npy`) of `dims`.
+    fn done(&self, source: &PredictionSource, kind: DatasetKind, dims: [usize; 3]) -> bool {
+        let recorded = ssc_core::files::read_text(&self.scene)
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| serde_json::from_value::<PredictionSource>(v["source"].clone()).ok());
+        if recorded.as_ref() != Some(source) {
+            return false;
+        }
+        match kind {
+            DatasetKind::Kitti => std::fs::metadata(&self.labels)
+                .is_ok_and(|m| m.is_file() && m.len() == 2 * dims.iter().product::<usize>() as u64),
+            DatasetKind::Nyu => ssc_core::npy::read_npy(&self.labels)
+                .is_ok_and(|a| a.shape == dims && matches!(a.data, ssc_core::npy::NpyData::U8(_))),
+        }
     }
 }
 
-/// Runs `model` (in validation mode, on a device without autodiff) over every frame of `dataset` whose files
-/// are not in `out` yet, `batch_size` frames at a time; `progress(done, total)` after each batch.
+/// Runs `model` (in validation mode, on a device without autodiff) over every frame of `dataset` that `source`
+/// has not predicted into `out` yet, `batch_size` frames at a time; `progress(done, total)` after each batch.
 ///
 /// # Errors
 /// [`PredictError::NotAFolder`]; [`PredictError::Claim`] when `out` cannot be created or another process
-/// holds it; [`PredictError::Batch`] when the dataset's frames do not fit the model. Unreadable frames and
-/// failed writes are [`PredictSummary::failed`].
+/// holds it; [`PredictError::Foreign`] for a folder of another checkpoint or split; [`PredictError::Batch`]
+/// when the dataset's frames do not fit the model. Unreadable frames and failed writes are
+/// [`PredictSummary::failed`].
 pub fn predict(
     model: &MonoMrn,
     dataset: &SscDataset,
+    source: &PredictionSource,
+    out: &Path,
+    batch_size: usize,
+    device: &Device,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<PredictSummary, PredictError> {
+    if out.exists() && !out.is_dir() {
+        return Err(PredictError::NotAFolder {
+            path: out.to_path_buf(),
+        });
+    }
+    let created = !out.exists();
+    let io = |e| TrainError::Io {
+        path: out.to_path_buf(),
+        source: e,
+    };
+    std::fs::create_dir_all(out).map_err(io)?;
+    let claim = RunLock::acquire(out);
+    let outcome = claim.map_err(PredictError::from).and_then(|claim| {
+        let summary = predict_into(model, dataset, source, out, batch_size, device, progress);
+        drop(claim);
+        summary
+    });
+    // A folder this run made and wrote no frame into holds nothing of value (at most the record).
+    let wrote = outcome.as_ref().is_ok_and(|s| s.written > 0);
+    if created && !wrote {
+        let _ = std::fs::remove_dir_all(out);
+    }
+    outcome
+}
+
+/// [`predict`] into the claimed folder `out`.
+fn predict_into(
+    model: &MonoMrn,
+    dataset: &SscDataset,
+    source: &PredictionSource,
     out: &Path,
     batch_size: usize,
     device: &Device,
@@ -115,22 +217,35 @@ pub fn predict(
 ) -> Result<PredictSummary, PredictError> {
     let config = model.config();
     let kind = config.dataset.kind;
-    if out.exists() && !out.is_dir() {
-        return Err(PredictError::NotAFolder {
-            path: out.to_path_buf(),
-        });
-    }
-    std::fs::create_dir_all(out).map_err(|e| TrainError::Io {
-        path: out.to_path_buf(),
+    let manifest = out.join(PREDICT_MANIFEST);
+    let io = |e| TrainError::Io {
+        path: manifest.clone(),
         source: e,
-    })?;
-    let _claim = RunLock::acquire(out)?;
+    };
+    if manifest.exists() {
+        let text = ssc_core::files::read_text(&manifest).map_err(io)?;
+        let recorded: PredictionSource = serde_json::from_str(&text)
+            .map_err(|e| io(std::io::Error::new(std::io::ErrorKind::InvalidData, e)))?;
+        if &recorded != source {
+            return Err(PredictError::Foreign {
+                out: out.to_path_buf(),
+                recorded,
+                given: source.clone(),
+            });
+        }
+    } else {
+        let mut json =
+            serde_json::to_string_pretty(source).map_err(|e| io(std::io::Error::other(e)))?;
+        json.push('\n');
+        ssc_core::atomic::write_atomic(&manifest, json.as_bytes()).map_err(io)?;
+    }
     let labels = kind.label_set();
     let eval_dims = config.grid.eval_dims();
     let mut summary = PredictSummary::default();
     let todo: Vec<usize> = (0..dataset.len())
         .filter(|&i| {
-            let done = PredictionFiles::of(out, kind, &dataset.sample_name(i)).done();
+            let done = PredictionFiles::of(out, kind, &dataset.sample_name(i))
+                .done(source, kind, eval_dims);
             summary.skipped += usize::from(done);
             !done
         })
@@ -164,7 +279,7 @@ pub fn predict(
             let per_frame = predicted.len() / cameras.len();
             for ((name, camera), frame_labels) in cameras.iter().zip(predicted.chunks(per_frame)) {
                 let files = PredictionFiles::of(out, kind, name);
-                match write_frame(&files, kind, camera, frame_labels, &labels, config) {
+                match write_frame(&files, kind, camera, frame_labels, &labels, config, source) {
                     Ok(()) => summary.written += 1,
                     Err(e) => summary.failed.push(FailedFrame {
                         name: name.clone(),
@@ -202,6 +317,7 @@ fn write_frame(
     predicted: &[u8],
     label_set: &LabelSet,
     config: &crate::config::ModelSettings,
+    source: &PredictionSource,
 ) -> Result<(), String> {
     let placement = CameraPlacement {
         cam_from_world: camera.cam_from_world,
@@ -220,8 +336,13 @@ fn write_frame(
     for dir in [&files.scene, &files.labels].map(|p| p.parent().unwrap_or(Path::new("."))) {
         std::fs::create_dir_all(dir).map_err(|e| format!("creating {}: {e}", dir.display()))?;
     }
-    scene
-        .write(&files.scene)
+    let mut json = serde_json::to_string_pretty(&FrameScene {
+        scene: &scene,
+        source,
+    })
+    .map_err(|e| format!("writing {}: {e}", files.scene.display()))?;
+    json.push('\n');
+    ssc_core::atomic::write_atomic(&files.scene, json.as_bytes())
         .map_err(|e| format!("writing {}: {e}", files.scene.display()))?;
     match kind {
         DatasetKind::Kitti => {

@@ -78,13 +78,27 @@ pub enum TrainError {
     },
     /// Another process trains into the run directory.
     #[error(
-        "{dir} is in use by process {pid} (another train or ablate); wait for it to finish or choose another --out"
+        "{dir} is in use by process {pid} (another monomrn train, ablate or predict); wait for it to finish or choose another --out"
     )]
     Locked {
         /// The run directory.
         dir: PathBuf,
         /// The process holding it.
         pid: u32,
+    },
+    /// `--resume` on another dataset than the run was started on.
+    #[error(
+        "the dataset {data} differs from the one the run in {run_dir} was started on (its files, sizes or times changed: {recorded} then, {found} now); resume with the run's dataset or choose another --out"
+    )]
+    DatasetChanged {
+        /// The run directory.
+        run_dir: PathBuf,
+        /// The dataset root given.
+        data: PathBuf,
+        /// The digest `run.json` records.
+        recorded: String,
+        /// The digest of the dataset given.
+        found: String,
     },
     /// `--resume` without a checkpoint.
     #[error("nothing to resume: {path} does not exist")]

@@ -334,7 +334,7 @@ fn write_grey16(path: &Path, map: &DepthMap, raw: Vec<u16>) -> Result<(), DepthE
     DynamicImage::ImageLuma16(buf)
         .write_to(&mut Cursor::new(&mut bytes), image::ImageFormat::Png)
         .map_err(image_err)?;
-    npy::write_atomic(path, &bytes).map_err(|source| DepthError::Io {
+    crate::atomic::write_atomic(path, &bytes).map_err(|source| DepthError::Io {
         path: path.into(),
         source,
     })

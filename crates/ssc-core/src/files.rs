@@ -56,6 +56,13 @@ pub fn read_text(path: &Path) -> io::Result<String> {
         .map_err(|e| io::Error::new(io::ErrorKind::InvalidData, e))
 }
 
+/// Most pixels an image or depth map may have to be decoded: 40 megapixels, more than any camera these models
+/// run on (KITTI's frames are 0.47, NYU's 0.31). A PNG of 12000x12000 compresses to a few hundred kilobytes and
+/// would decode to gigabytes; its header is read first and it is refused before anything is allocated.
+pub const MAX_IMAGE_PIXELS: u64 = 40_000_000;
+/// Most bytes one decode may allocate (the `image` crate's own bound, given to every decoder).
+pub const MAX_DECODE_BYTES: u64 = 512 << 20;
+
 /// An image file of at most [`MAX_IMAGE_BYTES`], decoded by [`decode_image`].
 ///
 /// # Errors
@@ -64,25 +71,143 @@ pub fn read_image(path: &Path) -> image::ImageResult<image::DynamicImage> {
     decode_image(&read_capped(path, MAX_IMAGE_BYTES).map_err(image::ImageError::IoError)?)
 }
 
-/// An encoded image decoded, the format from its content; a JPEG must be whole ([`jpeg_is_complete`]).
+/// The width and height a PNG file's header gives, read without decoding it; `None` for a file that is no
+/// PNG (a `.npy` depth map).
+///
+/// # Errors
+/// The I/O error of reading the header, or a PNG header the decoder refuses.
+pub fn png_dimensions(path: &Path) -> image::ImageResult<Option<(u32, u32)>> {
+    let mut magic = [0u8; 8];
+    let n = std::fs::File::open(path)
+        .and_then(|mut f| f.read(&mut magic))
+        .map_err(image::ImageError::IoError)?;
+    if n < 8 || magic != *b"\x89PNG\r\n\x1a\n" {
+        return Ok(None);
+    }
+    let reader = image::ImageReader::with_format(
+        io::BufReader::new(std::fs::File::open(path).map_err(image::ImageError::IoError)?),
+        image::ImageFormat::Png,
+    );
+    reader.into_dimensions().map(Some)
+}
+
+/// An encoded image decoded, the format from its content, within [`MAX_IMAGE_PIXELS`] and
+/// [`MAX_DECODE_BYTES`] (checked on the header, before the decoder allocates anything). A JPEG must be whole
+/// ([`decode_jpeg`]).
+///
+/// # Errors
+/// An image too large, a JPEG cut short, or the decoder's error.
+pub fn decode_image(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
+    let format = image::guess_format(bytes)?;
+    if format == image::ImageFormat::Jpeg {
+        return decode_jpeg(bytes);
+    }
+    let (width, height) =
+        image::ImageReader::with_format(io::Cursor::new(bytes), format).into_dimensions()?;
+    check_pixels(width, height)?;
+    let mut reader = image::ImageReader::with_format(io::Cursor::new(bytes), format);
+    let mut limits = image::Limits::default();
+    limits.max_alloc = Some(MAX_DECODE_BYTES);
+    reader.limits(limits);
+    reader.decode()
+}
+
+/// Refuses an image of more than [`MAX_IMAGE_PIXELS`], from the size its header gives.
+fn check_pixels(width: u32, height: u32) -> image::ImageResult<()> {
+    let pixels = u64::from(width) * u64::from(height);
+    if pixels > MAX_IMAGE_PIXELS {
+        return Err(image::ImageError::IoError(io::Error::new(
+            io::ErrorKind::InvalidData,
+            format!(
+                "the image is {width}x{height} ({:.0} megapixels); at most {} are decoded",
+                pixels as f64 / 1e6,
+                MAX_IMAGE_PIXELS / 1_000_000
+            ),
+        )));
+    }
+    Ok(())
+}
+
+/// A JPEG decoded as RGB, refused unless its entropy-coded data is complete. The `image` crate's decoder fills
+/// the rows of a file cut short with grey and reports nothing, also when the cut file was given a new
+/// end-of-image marker, so half a photo would be trained on or scored as if whole.
+///
+/// The check: the file must carry an end-of-image marker after its last scan ([`jpeg_is_complete`]), and it
+/// is decoded by the same decoder in strict mode. For a sequential JPEG (baseline or extended, every camera's
+/// and every dataset's) it is decoded *without* its final marker: a complete scan ends exactly where the
+/// marker begins, while a scan cut short then runs out of data before its last block, which strict mode
+/// refuses. (With the marker there, the decoder would read zero bits from the marker on, without an error.) A
+/// progressive JPEG is decoded with its marker, strictly.
 ///
 /// # Errors
 /// A JPEG cut short, or the decoder's error.
-pub fn decode_image(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
-    if bytes.starts_with(&[0xFF, 0xD8]) && !jpeg_is_complete(bytes) {
-        return Err(image::ImageError::IoError(io::Error::new(
+pub fn decode_jpeg(bytes: &[u8]) -> image::ImageResult<image::DynamicImage> {
+    use zune_jpeg::errors::DecodeErrors;
+    use zune_jpeg::zune_core::bytestream::ZCursor;
+    use zune_jpeg::zune_core::colorspace::ColorSpace;
+    use zune_jpeg::zune_core::options::DecoderOptions;
+
+    let cut_short = |why: String| {
+        image::ImageError::IoError(io::Error::new(
             io::ErrorKind::UnexpectedEof,
-            "the JPEG is cut short (no end-of-image marker after its last scan)",
-        )));
+            format!("the JPEG is cut short or corrupt ({why})"),
+        ))
+    };
+    if !jpeg_is_complete(bytes) {
+        return Err(cut_short(
+            "no end-of-image marker after its last scan".to_string(),
+        ));
     }
-    image::load_from_memory(bytes)
+    let options = DecoderOptions::default()
+        .set_strict_mode(true)
+        .jpeg_set_out_colorspace(ColorSpace::RGB);
+    let sequential = matches!(jpeg_frame_marker(bytes), Some(0xC0 | 0xC1));
+    let end = bytes
+        .windows(2)
+        .rposition(|w| w == [0xFF, 0xD9])
+        .unwrap_or(bytes.len());
+    let data = if sequential { &bytes[..end] } else { bytes };
+    let mut jpeg = zune_jpeg::JpegDecoder::new_with_options(ZCursor::new(data), options);
+    jpeg.decode_headers()
+        .map_err(|e: DecodeErrors| cut_short(e.to_string()))?;
+    let info = jpeg
+        .info()
+        .ok_or_else(|| cut_short("no frame header".to_string()))?;
+    check_pixels(u32::from(info.width), u32::from(info.height))?;
+    let pixels = jpeg.decode().map_err(|e| cut_short(e.to_string()))?;
+    let (width, height) = (u32::from(info.width), u32::from(info.height));
+    image::RgbImage::from_raw(width, height, pixels)
+        .map(image::DynamicImage::ImageRgb8)
+        .ok_or_else(|| cut_short("fewer pixels than its header gives".to_string()))
+}
+
+/// The marker of a JPEG's frame header (`C0` baseline, `C1` extended sequential, `C2` progressive, ...),
+/// found by walking the segments from the start, so that the frames of thumbnails inside an APP segment are
+/// stepped over.
+fn jpeg_frame_marker(bytes: &[u8]) -> Option<u8> {
+    let mut i = 2;
+    while i + 4 <= bytes.len() {
+        if bytes[i] != 0xFF {
+            return None;
+        }
+        let marker = bytes[i + 1];
+        if marker == 0xFF {
+            i += 1;
+            continue;
+        }
+        if (0xC0..=0xCF).contains(&marker) && !matches!(marker, 0xC4 | 0xC8 | 0xCC) {
+            return Some(marker);
+        }
+        i += 2 + usize::from(u16::from_be_bytes([bytes[i + 2], bytes[i + 3]]));
+    }
+    None
 }
 
 /// Whether a JPEG stream ends: an end-of-image marker (FF D9) after the start of its last scan (FF DA).
-/// The JPEG decoder fills a truncated file's missing rows with grey and reports nothing, so half a photo would
-/// be trained on or scored as if whole. Neither marker can occur inside entropy-coded data (an FF byte there
-/// is followed by 00 or a restart marker), and an embedded EXIF thumbnail's markers all come before the main
-/// image's scans, so the last FF DA is the main image's last scan.
+/// Neither marker can occur inside entropy-coded data (an FF byte there is followed by 00 or a restart
+/// marker), and an embedded EXIF thumbnail's markers all come before the main image's scans, so the last FF DA
+/// is the main image's last scan. A file cut short and given a new end marker passes this check; the strict
+/// decode of [`decode_jpeg`] refuses it.
 pub fn jpeg_is_complete(bytes: &[u8]) -> bool {
     let last = |marker: u8| bytes.windows(2).rposition(|w| w == [0xFF, marker]);
     match (last(0xDA), last(0xD9)) {
@@ -126,6 +251,43 @@ mod tests {
                 assert!(e.to_string().contains("cut short"), "{e}");
             }
         }
+    }
+
+    /// A real camera JPEG decodes to the pixels the `image` crate gives it; cut to a third and given a new
+    /// end-of-image marker, it is refused (the lenient decoder returns a picture that is mostly flat grey).
+    #[test]
+    fn a_jpeg_cut_short_and_re_terminated_is_refused() {
+        let path = concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../fixtures/real/motorcycle_left.jpg"
+        );
+        let bytes = std::fs::read(path).unwrap();
+        let ours = decode_image(&bytes).unwrap().to_rgb8();
+        let theirs = image::load_from_memory(&bytes).unwrap().to_rgb8();
+        assert!(
+            ours == theirs,
+            "the strict decode differs from the image crate's"
+        );
+        for fraction in [3, 2] {
+            let mut cut = bytes[..bytes.len() / fraction].to_vec();
+            cut.extend_from_slice(&[0xFF, 0xD9]);
+            assert!(
+                image::load_from_memory(&cut).is_ok(),
+                "the lenient decoder accepts it"
+            );
+            let e = decode_image(&cut).unwrap_err();
+            assert!(e.to_string().contains("cut short"), "{e}");
+        }
+    }
+
+    /// Dimensions past the pixel bound are refused from the header, before the decoder allocates.
+    #[test]
+    fn images_too_large_are_refused_from_their_header() {
+        let img = image::GrayImage::new(8001, 5000);
+        let mut bytes = std::io::Cursor::new(Vec::new());
+        img.write_to(&mut bytes, image::ImageFormat::Png).unwrap();
+        let e = decode_image(&bytes.into_inner()).unwrap_err();
+        assert!(e.to_string().contains("megapixels"), "{e}");
     }
 
     #[test]

@@ -27,9 +27,10 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::atomic::write_atomic;
 use crate::camera::{Intrinsics, matmul_4x4};
 use crate::labels::{kitti_learning_map_inv, kitti_remap_id, kitti_remap_lut};
-use crate::npy::{files_with_extensions, write_atomic};
+use crate::npy::files_with_extensions;
 
 /// MonoScene's image crop `[:370, :1220]`, as (width, height).
 pub const KITTI_CROP: (usize, usize) = (1220, 370);

@@ -8,6 +8,7 @@
 //! `ssc-synth` and drawing it (meshes, figures, the viewer) in `ssc-export`, both on top of this one.
 #![cfg_attr(not(test), warn(clippy::unwrap_used))]
 
+pub mod atomic;
 pub mod camera;
 pub mod depth;
 pub mod downsample;

@@ -8,8 +8,8 @@
 //!   it accepts every bool, integer and float dtype of either endianness and converts each value to a `u8`
 //!   label, failing on values that are not integers in `0..=255` (NaN, 3.5, −1, 300).
 //!
-//! [`write_atomic`] (temp file + rename) and [`files_with_extensions`] (sorted listing) are the two file helpers
-//! every ssc-core reader and writer shares.
+//! [`files_with_extensions`] (sorted listing) is the folder listing every ssc-core reader shares; every writer
+//! goes through [`crate::atomic::write_atomic`].
 //!
 //! ```
 //! # let dir = tempfile::tempdir().unwrap();
@@ -22,10 +22,12 @@
 //! assert_eq!(read_labels(&path).unwrap().labels, vec![0, 1, 2, 3, 4, 255]);
 //! ```
 
-use std::io::{self, Write};
+use std::io;
 use std::path::{Path, PathBuf};
 
 use npyz::{DType, TypeChar, WriterBuilder};
+
+use crate::atomic::write_atomic;
 
 #[cfg(test)]
 pub(crate) mod reference;
@@ -158,34 +160,6 @@ mod sealed {
 const STRICT_DTYPES: &str = "|u1, <u2, <i4, <i8, <f4 or <f8";
 const LABEL_DTYPES: &str = "a bool, integer or float dtype";
 
-/// Unix permissions of every written file (`rw-r--r--`, what a default umask gives).
-pub const OUTPUT_FILE_MODE: u32 = 0o644;
-
-/// Writes `bytes` to `path` through a temporary file in the same folder, flushed to disk, and a rename, so that
-/// a failure or a crash never leaves a half-written file under the final name (the temporary file is removed
-/// on failure). Every writer of the workspace goes through it: label grids, dataset files, exports, reports,
-/// checkpoints and the rewritten training log.
-///
-/// # Errors
-/// The I/O error of creating, writing or renaming the temporary file.
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
-    let mut builder = tempfile::Builder::new();
-    // tempfile creates 0600 files; outputs should be readable like any file the user writes.
-    #[cfg(unix)]
-    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(
-        OUTPUT_FILE_MODE,
-    ));
-    let mut tmp = builder.tempfile_in(dir)?;
-    tmp.write_all(bytes)?;
-    tmp.as_file().sync_all()?;
-    tmp.persist(path).map_err(|e| e.error)?;
-    Ok(())
-}
-
 /// The files of `dir` whose extension is one of `extensions`, as `(stem, path)` sorted by stem, then path.
 /// One listing for the NYU scenes, the KITTI frames and `monomrn score`'s folders, so none of them depends on
 /// the filesystem's order (MonoScene's unsorted `glob` does).
@@ -271,12 +245,29 @@ struct RawNpy<'a> {
     data: &'a [u8],
 }
 
+/// npyz quotes a malformed header whole, over several lines; an error is one line naming the file, so the
+/// quote is joined and cut to 160 characters.
+fn one_line(e: io::Error) -> io::Error {
+    let text: String = e
+        .to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ");
+    let cut: String = text.chars().take(160).collect();
+    let text = if cut.len() < text.len() {
+        cut + "..."
+    } else {
+        text
+    };
+    io::Error::new(e.kind(), text)
+}
+
 fn parse<'a>(path: &Path, bytes: &'a [u8], expected: &'static str) -> Result<RawNpy<'a>, NpyError> {
     // `from_reader` advances the slice to the first data byte, so what is left is the data section.
     let mut data = bytes;
     let header = npyz::NpyHeader::from_reader(&mut data).map_err(|source| NpyError::Header {
         path: path.into(),
-        source,
+        source: one_line(source),
     })?;
     let file = npyz::NpyFile::with_header(header, data);
     let dtype = match file.dtype() {

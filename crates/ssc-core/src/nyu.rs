@@ -37,11 +37,12 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::atomic::write_atomic;
 use crate::camera::{Intrinsics, inverse_4x4};
 use crate::downsample::{DownsampleError, downsample_label};
 use crate::grid::{NYU_CRP_DOWNSCALE, NYU_FULL_DIMS, NYU_TARGET_DOWNSCALE, VoxelGrid};
 use crate::labels::{IGNORE_LABEL, map_nyu_37_to_12};
-use crate::npy::{files_with_extensions, write_atomic};
+use crate::npy::files_with_extensions;
 
 /// MonoScene's NYU camera: fx = fy = 518.8579, cx = 320, cy = 240 (`NYUDataset.cam_k`).
 pub const NYU_INTRINSICS: Intrinsics = Intrinsics {

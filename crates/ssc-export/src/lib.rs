@@ -303,9 +303,9 @@ pub fn write_scene(dir: &Path, scene: &SceneExport) -> Result<ExportedFiles, Exp
     Ok(files)
 }
 
-/// [`ssc_core::npy::write_atomic`], the error naming the file.
+/// [`ssc_core::atomic::write_atomic`], the error naming the file.
 fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ExportError> {
-    ssc_core::npy::write_atomic(path, bytes).map_err(|source| ExportError::Write {
+    ssc_core::atomic::write_atomic(path, bytes).map_err(|source| ExportError::Write {
         path: path.to_owned(),
         source,
     })

@@ -241,7 +241,7 @@ pub fn write_image(path: &Path, img: &RgbImage) -> Result<(), SynthError> {
         )
         .map_err(err)?;
     }
-    ssc_core::npy::write_atomic(path, &bytes).map_err(io_err(path))
+    ssc_core::atomic::write_atomic(path, &bytes).map_err(io_err(path))
 }
 
 /// Writes NYU scene `index` under `root` (its split folder is created if needed), with its `_camera.txt` when

@@ -2,7 +2,7 @@
 //! from the same base config with the same budget and scored on one split, written as Markdown tables. Every
 //! result records the split that scored it and the split its base config's choices were selected on.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use monomrn::ablation::{
@@ -13,7 +13,13 @@ use monomrn::config::MonoMrnConfig;
 use monomrn::train::RunInfo;
 
 use super::train::{Progress, git_revision};
+use crate::guard::Guard;
 use crate::output::{write_atomic, write_json};
+
+/// The study's tables, rewritten after every variant.
+const ABLATION_MD: &str = "ablation.md";
+/// The study's results as JSON, rewritten with the tables.
+const ABLATION_JSON: &str = "ablation.json";
 
 /// Flags of `monomrn ablate`.
 #[derive(clap::Args)]
@@ -120,6 +126,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let (Some(config_path), Some(data), Some(out)) = (&args.config, &args.data, &args.out) else {
         unreachable!("clap requires --config, --data and --out unless --list");
     };
+    Guard::new()
+        .reads("the config", config_path)
+        .reads_dataset(data)
+        .owns_folder("a file of the study", out)
+        .writes_into("--out", out, [ABLATION_MD, ABLATION_JSON])
+        .writes("--json", args.json.as_deref())
+        .check()?;
     let mut base = MonoMrnConfig::load(config_path)?.with_overrides(&args.overrides)?;
     if let Some(e) = args.epochs {
         base.train.epochs = e;
@@ -146,7 +159,33 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for v in &chosen {
         variant_config(&base, v)?;
     }
+    let created = !out.exists();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
+    let outcome = run_study(&args, &base, &chosen);
+    if outcome.is_err() && created {
+        remove_empty_folders(out);
+    }
+    outcome
+}
+
+/// Removes `dir` and the folders in it when they hold no file: what a study that failed before any variant
+/// finished leaves (the variants' own runs remove their files).
+fn remove_empty_folders(dir: &Path) {
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for e in entries.flatten() {
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
+                remove_empty_folders(&e.path());
+            }
+        }
+    }
+    let _ = std::fs::remove_dir(dir);
+}
+
+/// Trains and scores the `chosen` variants of `base` into the study folder, rewriting the tables after each.
+fn run_study(args: &Args, base: &MonoMrnConfig, chosen: &[&'static Variant]) -> anyhow::Result<()> {
+    let (Some(config_path), Some(data), Some(out)) = (&args.config, &args.data, &args.out) else {
+        unreachable!("clap requires --config, --data and --out unless --list");
+    };
 
     // One study per seed: the base config with that seed, in its own directory.
     let studies: Vec<(MonoMrnConfig, PathBuf)> = if args.seeds.is_empty() {
@@ -253,8 +292,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             );
         }
         let (md, done) = tables()?;
-        write_atomic(&out.join("ablation.md"), md.as_bytes())?;
-        write_json(&out.join("ablation.json"), &done)?;
+        write_atomic(&out.join(ABLATION_MD), md.as_bytes())?;
+        write_json(&out.join(ABLATION_JSON), &done)?;
     }
     let (md, done) = tables()?;
     if let Some(path) = &args.json {

@@ -26,6 +26,7 @@ use monomrn::train::argmax_labels;
 use serde::Serialize;
 
 use super::stats::scene_labels;
+use crate::guard::Guard;
 use crate::output::write_json;
 
 /// Depth of the synthetic input's wall, metres from the camera, per dataset scale: a plausible mid-range
@@ -502,6 +503,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     } else {
         args.config.clone()
     };
+    configs
+        .iter()
+        .fold(Guard::new(), |g, c| g.reads("the config", c))
+        .reads_opt("the twin's timings --twin", args.twin.as_deref())
+        .writes("--json", args.json.as_deref())
+        .check()?;
     let opened = args.device.open()?;
     let device = if args.backward {
         opened.device.clone().autodiff()

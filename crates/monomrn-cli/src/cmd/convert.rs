@@ -13,6 +13,7 @@ use ssc_core::grid::{NYU_CRP_DOWNSCALE, NYU_TARGET_DOWNSCALE, VoxelGrid};
 use ssc_core::npy::encode_npy;
 use ssc_core::nyu::{read_bin, targets};
 
+use crate::guard::Guard;
 use crate::output::write_atomic;
 
 /// Flags of `monomrn convert`.
@@ -59,7 +60,14 @@ struct NyuMeta {
     voxel_size_1_16_m: f32,
 }
 
+/// The files `convert nyu-bin` writes: the 1:4 and 1:16 targets and the metadata.
+const CONVERTED_FILES: [&str; 3] = ["target_1_4.npy", "target_1_16.npy", "meta.json"];
+
 fn convert_nyu_bin(file: &Path, out: &Path) -> anyhow::Result<()> {
+    Guard::new()
+        .reads("the scene", file)
+        .writes_into("--out", out, CONVERTED_FILES)
+        .check()?;
     let vol = read_bin(file)?;
     let (t4, t16) = targets(&vol).with_context(|| format!("converting {}", file.display()))?;
     let full = VoxelGrid::nyu_full(vol.vox_origin_m);
@@ -78,9 +86,7 @@ fn convert_nyu_bin(file: &Path, out: &Path) -> anyhow::Result<()> {
         voxel_size_1_4_m: g4.voxel_size_m,
         voxel_size_1_16_m: g16.voxel_size_m,
     };
-    let p4 = out.join("target_1_4.npy");
-    let p16 = out.join("target_1_16.npy");
-    let pm = out.join("meta.json");
+    let [p4, p16, pm] = CONVERTED_FILES.map(|name| out.join(name));
     let b4 = encode_npy(&p4, &g4.dims, &t4)?;
     let b16 = encode_npy(&p16, &g16.dims, &t16)?;
     let mut bm = serde_json::to_string_pretty(&meta).context("serialising meta.json")?;

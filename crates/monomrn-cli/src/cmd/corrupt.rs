@@ -9,6 +9,7 @@ use ssc_synth::corrupt::{
     encode_image, read_rgb,
 };
 
+use crate::guard::Guard;
 use crate::output::write_atomic;
 
 /// Flags of `monomrn corrupt`.
@@ -76,11 +77,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let kind = args.kind;
     let levels = args.levels.resolve()?;
     let severity = args.severity.resolve(&levels);
-    crate::output::refuse_overwriting_inputs(
-        "the output",
-        Some(&args.output),
-        &[("the input image", &args.input)],
-    )?;
+    Guard::new()
+        .reads("the input image", &args.input)
+        .writes("the output", Some(&args.output))
+        .check()?;
     let format = OutputFormat::from_path(&args.output)?;
     let image = read_rgb(&args.input)?;
     let options = CorruptOptions {

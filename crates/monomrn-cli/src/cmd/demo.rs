@@ -25,10 +25,9 @@ use ssc_core::grid::VoxelGrid;
 use ssc_synth::dataset::{kitti_sample, nyu_sample};
 
 use super::DatasetArg;
-use super::infer::{
-    AgreementReport, INPUT_PNG, print_agreement, print_files, print_masks, print_report,
-    print_scores, write_outputs,
-};
+use crate::guard::Guard;
+use crate::output_set::{INPUT_PNG, output_names, write_outputs};
+use crate::report::{AgreementReport, Outcome};
 
 /// The shipped indoor demo checkpoint, relative to the workspace root.
 pub const DEMO_CHECKPOINT: &str = "assets/demo.ckpt";
@@ -200,6 +199,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(shown.default_out));
+    // After loading, which writes nothing: the default folder depends on the checkpoint's kind.
+    Guard::new()
+        .reads_checkpoint(&ckpt)
+        .writes_into("--out", &out, output_names())
+        .check()?;
 
     let t = Instant::now();
     let scene_data = DemoScene::synthesize(kind, args.seed, &config)?;
@@ -249,23 +253,23 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         args.seed,
         out.join(INPUT_PNG).display()
     );
-    print_scores(&config, &prediction, target)?;
-    print_agreement(&AgreementReport::new(
-        &SensorView::new(&scene, depth),
-        &prediction,
-    ));
-    print_masks(&config, &prediction, Some(target))?;
-    print_report(
-        &opened.adapter,
-        &[
+    let agreement = AgreementReport::new(&SensorView::new(&scene, depth), &prediction);
+    Outcome {
+        adapter: &opened.adapter,
+        config: &config,
+        prediction: &prediction,
+        ground_truth: Some(target),
+        agreement: Some(&agreement),
+        stages: &[
             ("load checkpoint", load_s),
             ("synthesize + render scene", synth_s),
             ("prepare inputs", prepare_s),
         ],
-        &prediction,
         write_s,
         started,
-    );
-    print_files(&out, &files);
+        out: &out,
+        files: &files,
+    }
+    .print()?;
     Ok(())
 }

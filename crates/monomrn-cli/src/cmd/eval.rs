@@ -9,7 +9,9 @@ use monomrn::data::{Split, SscDataset};
 use monomrn::model::MonoMrn;
 use monomrn::train::{InitialMask, NoEvents, evaluate_with, load_checkpoint};
 
-use crate::output::{mask_report_text, write_json};
+use crate::guard::Guard;
+use crate::output::write_json;
+use crate::report::mask_report_text;
 
 /// Dataset split to evaluate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -96,20 +98,17 @@ pub struct OpenedEval {
 }
 
 impl EvalInput {
-    /// Refuses an output (`flag`) that names the checkpoint this input reads, before anything is loaded.
-    pub fn refuse_as_output(
-        &self,
-        flag: &str,
-        output: Option<&std::path::Path>,
-    ) -> anyhow::Result<()> {
-        let checkpoint = monomrn::train::resolve_checkpoint(&self.checkpoint)?;
-        crate::output::refuse_overwriting_inputs(flag, output, &[("the checkpoint", &checkpoint)])
+    /// The output guard with what this input reads: the checkpoint (a run folder's files and the checkpoint it
+    /// resolves to) and every file of the dataset. The command adds its outputs and checks it.
+    pub fn guard(&self) -> Guard {
+        Guard::new()
+            .reads_checkpoint(&self.checkpoint)
+            .reads_dataset(&self.data)
     }
 
-    /// Refuses a `--json` output that names the checkpoint, then loads the checkpoint and opens the split, so
-    /// that `eval`, `robustness` and `predict` read them the same way.
-    pub fn open(&self, json: Option<&std::path::Path>) -> anyhow::Result<OpenedEval> {
-        self.refuse_as_output("--json", json)?;
+    /// Loads the checkpoint and opens the split, so that `eval`, `robustness` and `predict` read them the same
+    /// way.
+    pub fn open(&self) -> anyhow::Result<OpenedEval> {
         let device = self.device.device()?;
         let (model, config, path) = load_checkpoint(&self.checkpoint, &device)?;
         let mut dataset = SscDataset::open(&self.data, &config, split_of(self.split))?;
@@ -147,7 +146,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         batch,
         device,
         ..
-    } = args.input.open(args.json.as_deref())?;
+    } = {
+        args.input
+            .guard()
+            .writes("--json", args.json.as_deref())
+            .check()?;
+        args.input.open()?
+    };
     let initial_mask = if args.oracle_mask {
         InitialMask::Oracle
     } else {

@@ -1,36 +1,26 @@
 //! `monomrn infer`: a checkpoint on the user's own image and camera. Input handling (image fitting, depth and
-//! pose files, default camera placement) is [`monomrn::infer`]; this file parses flags, writes the outputs
-//! through one [`ssc_export::write_scene`] call and prints timings. [`write_outputs`] and
-//! [`print_report`] are shared with `monomrn demo`.
+//! pose files, default camera placement) is [`monomrn::infer`]; this file parses flags and runs the model.
+//! The output set ([`crate::output_set`]) and the printed report ([`crate::report`]) are shared with
+//! `monomrn demo`.
 
-use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::Context;
 use image::RgbImage;
 use monomrn::config::{DatasetKind, MonoMrnConfig};
-use monomrn::infer::DepthAgreement;
 use monomrn::infer::{
-    CameraPlacement, DepthFormat, PlacementSource, Prediction, PreparedInput, SceneDescription,
-    SensorView, default_placement, prepare_input, read_depth, read_pose, run_inference,
+    CameraPlacement, DepthFormat, PlacementSource, PreparedInput, SceneDescription, SensorView,
+    default_placement, prepare_input, read_depth, read_pose, run_inference,
 };
-use monomrn::loss::GridOccupancy;
 use monomrn::train::load_checkpoint;
 use ssc_core::camera::Intrinsics;
-use ssc_core::metrics::{MetricReport, SscMetrics};
-use ssc_export::{ExportCamera, SceneExport, write_scene};
+use ssc_core::depth::DepthMap;
+use ssc_core::metrics::MetricReport;
 
-use crate::output::mask_report_text;
-
-/// Name of the label grid written by `infer` and `demo`.
-pub const PREDICTION_NPY: &str = "prediction.npy";
-/// Name of the SemanticKITTI submission file (KITTI models only).
-pub const PREDICTION_LABEL: &str = "prediction.label";
-/// Name of the model-size input image.
-pub const INPUT_PNG: &str = "input.png";
-/// Name of the grid's placement and cameras ([`SceneDescription`]).
-pub const SCENE_JSON: &str = "scene.json";
+use crate::guard::Guard;
+use crate::output_set::{output_names, write_outputs};
+use crate::report::{AgreementReport, Outcome, Outputs};
 
 /// `--depth-format` values.
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -137,27 +127,25 @@ struct InferReport {
     files: Vec<PathBuf>,
 }
 
-/// How the outputs agree with the depth map: the network's coarse and final outputs, then what was written
-/// after carving the free space (absent with `--free-space keep`).
-#[derive(serde::Serialize)]
-pub struct AgreementReport {
-    coarse: DepthAgreement,
-    r#final: DepthAgreement,
-    carved: Option<DepthAgreement>,
-    /// Voxels of the final output that carving emptied.
-    carved_voxels: usize,
-}
-
-/// One value for the coarse output y0 and one for the final output.
-#[derive(serde::Serialize)]
-pub struct Outputs<T> {
-    coarse: T,
-    r#final: T,
-}
-
 /// Runs `monomrn infer`.
 pub fn run(args: Args) -> anyhow::Result<()> {
     let started = Instant::now();
+    let gt_invalid = args
+        .gt
+        .as_deref()
+        .filter(|p| p.extension().is_some_and(|e| e == "label"))
+        .map(|p| p.with_extension("invalid"));
+    Guard::new()
+        .reads_checkpoint(&args.checkpoint)
+        .reads("the image --image", &args.image)
+        .reads_opt("the depth map --depth", args.depth.as_deref())
+        .reads_opt("the calibration --calib", args.calib.as_deref())
+        .reads_opt("the pose --pose", args.pose.as_deref())
+        .reads_opt("the ground truth --gt", args.gt.as_deref())
+        .reads_opt("the ground truth's .invalid", gt_invalid.as_deref())
+        .writes("--json", args.json.as_deref())
+        .writes_into("--out", &args.out, output_names())
+        .check()?;
     let opened = args.device.open()?;
     let device = opened.device.clone();
     let t = Instant::now();
@@ -167,11 +155,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let t = Instant::now();
     let image = read_image(&args.image)?;
     let depth = match &args.depth {
-        Some(p) => Some(read_depth(
-            p,
-            args.depth_format.into(),
-            config.dataset.kind,
-        )?),
+        Some(p) => Some(read_depth_of(&image, p, args.depth_format, &config)?),
         None => None,
     };
     let (intrinsics, calib_pose) = camera_from_args(&args)?;
@@ -246,25 +230,22 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         f.intrinsics.cx,
         f.intrinsics.cy
     );
-    let scores = match &gt {
-        Some(gt) => Some(print_scores(&config, &prediction, gt)?),
-        None => None,
-    };
-    if let Some(a) = &agreement {
-        print_agreement(a);
-    }
-    let masks = print_masks(&config, &prediction, gt.as_deref())?;
-    print_report(
-        &opened.adapter,
-        &[
+    let (scores, masks) = Outcome {
+        adapter: &opened.adapter,
+        config: &config,
+        prediction: &prediction,
+        ground_truth: gt.as_deref(),
+        agreement: agreement.as_ref(),
+        stages: &[
             ("load checkpoint", load_s),
             ("read + prepare inputs", prepare_s),
         ],
-        &prediction,
         write_s,
         started,
-    );
-    print_files(&args.out, &files);
+        out: &args.out,
+        files: &files,
+    }
+    .print()?;
     if let Some(path) = &args.json {
         let report = InferReport {
             checkpoint: ckpt_path,
@@ -281,48 +262,25 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     Ok(())
 }
 
-impl AgreementReport {
-    /// The network's coarse and final outputs against the depth map's `view`; nothing carved.
-    pub fn new(view: &SensorView, prediction: &Prediction) -> Self {
-        Self {
-            coarse: view.agreement(&prediction.coarse_labels),
-            r#final: view.agreement(&prediction.final_labels),
-            carved: None,
-            carved_voxels: 0,
+/// The depth map of `image`: a PNG's size is read from its header and compared with the image's before it is
+/// decoded, so that a depth map of another size costs no decoding.
+fn read_depth_of(
+    image: &RgbImage,
+    path: &Path,
+    format: DepthFormatArg,
+    config: &MonoMrnConfig,
+) -> anyhow::Result<DepthMap> {
+    if let Some((w, h)) = ssc_core::files::png_dimensions(path)? {
+        if (w, h) != image.dimensions() {
+            anyhow::bail!(
+                "depth map {} is {w}x{h}, its image is {}x{}",
+                path.display(),
+                image.width(),
+                image.height()
+            );
         }
     }
-
-    /// Empties the voxels of `labels` (the final output) that the depth map sees as free, and scores the
-    /// result.
-    fn carve(&mut self, view: &SensorView, labels: &mut [u8]) {
-        self.carved_voxels = view.carve(labels);
-        self.carved = Some(view.agreement(labels));
-    }
-}
-
-/// Prints how the outputs agree with the depth map.
-pub fn print_agreement(a: &AgreementReport) {
-    println!(
-        "depth agreement ({} voxels seen free, {} depth pixels in the grid):",
-        a.r#final.seen_free_voxels, a.r#final.surface_pixels
-    );
-    let carved = a.carved.as_ref().map(|c| ("carved", c));
-    for (name, x) in [("coarse y0", &a.coarse), ("final", &a.r#final)]
-        .into_iter()
-        .chain(carved)
-    {
-        println!(
-            "  {name:<10} free-space violations {:>6.2}%  surface hits {:>6.2}%",
-            100.0 * x.free_space_violations,
-            100.0 * x.surface_hits
-        );
-    }
-    if a.carved.is_some() {
-        println!(
-            "  carving the seen free space emptied {} voxels of the final output (--free-space keep: none)",
-            a.carved_voxels
-        );
-    }
+    Ok(read_depth(path, format.into(), config.dataset.kind)?)
 }
 
 /// Decodes an image as RGB8, naming the file on failure.
@@ -332,17 +290,18 @@ pub fn read_image(path: &Path) -> anyhow::Result<RgbImage> {
         .to_rgb8())
 }
 
-/// `--intrinsics`: four finite numbers, the focal lengths positive (where the principal point may lie
+/// `--intrinsics`: four finite numbers, the focal lengths at least one pixel (where the principal point may lie
 /// depends on the image, which `prepare_input` checks).
 fn parse_intrinsics(s: &str) -> Result<Intrinsics, String> {
     let numbers: Result<Vec<f64>, _> = s.split(',').map(|v| v.trim().parse::<f64>()).collect();
     match numbers.as_deref() {
         Ok(&[fx, fy, cx, cy]) if [fx, fy, cx, cy].iter().all(|v| v.is_finite()) => {
-            if fx > 0.0 && fy > 0.0 {
+            // A focal length below one pixel is no camera (1e-30 would put every voxel on one pixel).
+            if fx >= 1.0 && fy >= 1.0 {
                 Ok(Intrinsics { fx, fy, cx, cy })
             } else {
                 Err(format!(
-                    "the focal lengths must be positive, got fx={fx} fy={fy}"
+                    "the focal lengths must be at least 1 pixel, got fx={fx} fy={fy}"
                 ))
             }
         }
@@ -412,208 +371,4 @@ fn read_ground_truth(
         );
     }
     Ok(labels)
-}
-
-/// Writes every output into `dir`. Everything is written into a hidden staging folder beside `dir` first, then
-/// moved in (one rename per file, or of the whole folder when `dir` does not exist yet), so a failure leaves no
-/// partial output. Returns the final paths.
-pub fn write_outputs(
-    dir: &Path,
-    config: &MonoMrnConfig,
-    input: &PreparedInput,
-    scene: &SceneDescription,
-    prediction: &Prediction,
-    ground_truth: Option<&[u8]>,
-    title: &str,
-) -> anyhow::Result<Vec<PathBuf>> {
-    if dir.exists() && !dir.is_dir() {
-        anyhow::bail!("--out {} exists and is not a folder", dir.display());
-    }
-    let parent = match dir.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    std::fs::create_dir_all(&parent).with_context(|| format!("creating {}", parent.display()))?;
-    let staging = tempfile::Builder::new()
-        .prefix(".monomrn-out-")
-        .tempdir_in(&parent)
-        .with_context(|| format!("creating a staging folder in {}", parent.display()))?;
-    let stage = staging.path();
-    let grid = input.placement.eval_grid;
-
-    let npy_path = stage.join(PREDICTION_NPY);
-    let npy = ssc_core::npy::encode_npy(&npy_path, &grid.dims, &prediction.final_labels)?;
-    std::fs::write(&npy_path, npy).with_context(|| format!("writing {}", npy_path.display()))?;
-    if config.dataset.kind == DatasetKind::Kitti && grid.dims == ssc_core::grid::KITTI_DIMS {
-        ssc_core::kitti::write_prediction_label(
-            &stage.join(PREDICTION_LABEL),
-            &prediction.final_labels,
-        )?;
-    }
-    let scene_path = stage.join(SCENE_JSON);
-    scene
-        .write(&scene_path)
-        .with_context(|| format!("writing {}", scene_path.display()))?;
-    let png_path = stage.join(INPUT_PNG);
-    input
-        .image_rgb
-        .save(&png_path)
-        .with_context(|| format!("writing {}", png_path.display()))?;
-
-    let labels = config.dataset.kind.label_set();
-    let [w, h] = input.fit.model_size;
-    let scene = SceneExport {
-        title,
-        grid,
-        class_names: &labels.class_names,
-        palette_rgb: &labels.palette_rgb,
-        prediction: &prediction.final_labels,
-        coarse: Some(&prediction.coarse_labels),
-        ground_truth,
-        camera: Some(ExportCamera {
-            intrinsics: input.fit.intrinsics,
-            cam_from_world: input.placement.cam_from_world,
-            image_size: ssc_core::camera::ImageSize {
-                width: w,
-                height: h,
-            },
-        }),
-        image: Some(&input.image_rgb),
-    };
-    write_scene(stage, &scene)?;
-
-    let names: Vec<OsString> = std::fs::read_dir(stage)
-        .with_context(|| format!("listing {}", stage.display()))?
-        .map(|e| e.map(|e| e.file_name()))
-        .collect::<Result<_, _>>()
-        .with_context(|| format!("listing {}", stage.display()))?;
-    if !dir.exists() {
-        let kept = staging.keep();
-        if let Err(e) = std::fs::rename(&kept, dir) {
-            let _ = std::fs::remove_dir_all(&kept);
-            return Err(e).with_context(|| format!("moving outputs to {}", dir.display()));
-        }
-        set_dir_mode(dir);
-    } else {
-        let owned = [PREDICTION_NPY, PREDICTION_LABEL, INPUT_PNG, SCENE_JSON];
-        let owned: Vec<&str> = owned.into_iter().chain(ssc_export::SCENE_FILES).collect();
-        crate::output::replace_file_set(stage, dir, &names, &owned)?;
-    }
-    let mut files: Vec<PathBuf> = names.iter().map(|n| dir.join(n)).collect();
-    files.sort();
-    Ok(files)
-}
-
-/// tempfile creates folders 0700; an output folder is an ordinary one (0755).
-fn set_dir_mode(dir: &Path) {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::PermissionsExt;
-        let _ = std::fs::set_permissions(dir, std::fs::Permissions::from_mode(0o755));
-    }
-}
-
-/// SC IoU / mIoU of the coarse and final predictions against `gt` (MonoScene's protocol, 255 ignored).
-pub fn score(config: &MonoMrnConfig, labels: &[u8], gt: &[u8]) -> anyhow::Result<MetricReport> {
-    let mut m = SscMetrics::new(config.dataset.num_classes);
-    m.add_batch(labels, gt)?;
-    Ok(m.report(&config.dataset.kind.label_set().class_names))
-}
-
-/// Prints the masks' statistics, against `gt` (evaluation-grid labels) when given.
-pub fn print_masks(
-    config: &MonoMrnConfig,
-    prediction: &Prediction,
-    gt: Option<&[u8]>,
-) -> anyhow::Result<monomrn::mask_stats::MaskReport> {
-    let truth = match gt {
-        Some(gt) => {
-            let f = config.grid.eval_upsample;
-            let [x, y, z] = config.grid.eval_dims();
-            Some(GridOccupancy::from_labels(gt, [1, x, y, z], f)?)
-        }
-        None => None,
-    };
-    let report = prediction.mask_report(truth.as_ref());
-    print!("{}", mask_report_text(&report));
-    Ok(report)
-}
-
-/// Prints the scores of the coarse and final outputs.
-pub fn print_scores(
-    config: &MonoMrnConfig,
-    prediction: &Prediction,
-    gt: &[u8],
-) -> anyhow::Result<Outputs<MetricReport>> {
-    let coarse = score(config, &prediction.coarse_labels, gt)?;
-    let final_ = score(config, &prediction.final_labels, gt)?;
-    for (name, r) in [("coarse y0", &coarse), ("final", &final_)] {
-        println!(
-            "{name:<12} SC IoU {:.2}%  precision {:.2}%  recall {:.2}%  SSC mIoU {:.2}%",
-            100.0 * r.completion.iou,
-            100.0 * r.completion.precision,
-            100.0 * r.completion.recall,
-            100.0 * r.ssc.miou
-        );
-    }
-    Ok(Outputs {
-        coarse,
-        r#final: final_,
-    })
-}
-
-/// Prints the latency of every stage and the peak memory.
-pub fn print_report(
-    adapter: &str,
-    before: &[(&str, f64)],
-    prediction: &Prediction,
-    write_s: f64,
-    started: Instant,
-) {
-    let t = &prediction.timings;
-    println!(
-        "latency ({adapter}, {} CPU threads):",
-        rayon::current_num_threads()
-    );
-    for (name, s) in before {
-        println!("  {name:<32} {:>9.1} ms", 1e3 * s);
-    }
-    println!("  {:<32} {:>9.1} ms", "upload tensors", 1e3 * t.upload_s);
-    println!("  {:<32} {:>9.1} ms", "forward pass", 1e3 * t.forward_s);
-    println!(
-        "    {:<30} {:>9.1} ms",
-        "encoder + coarse + heads + masks",
-        1e3 * t.coarse_and_heads_s
-    );
-    for (i, (s, step)) in t.mrn_steps_s.iter().zip(&prediction.gru_steps).enumerate() {
-        println!(
-            "    {:<30} {:>9.1} ms  ({} active voxels)",
-            format!("MRN step y{}", i + 1),
-            1e3 * s,
-            step.active
-        );
-    }
-    println!("  {:<32} {:>9.1} ms", "arg-max to labels", 1e3 * t.argmax_s);
-    println!("  {:<32} {:>9.1} ms", "write outputs", 1e3 * write_s);
-    println!(
-        "  {:<32} {:>9.1} ms",
-        "total",
-        1e3 * started.elapsed().as_secs_f64()
-    );
-    match crate::output::peak_rss_mib() {
-        Some(mib) => println!("peak memory (VmHWM) {mib:.0} MiB"),
-        None => println!("peak memory: unavailable (no /proc/self/status)"),
-    }
-}
-
-/// Prints where the files are.
-pub fn print_files(dir: &Path, files: &[PathBuf]) {
-    println!("wrote {} files to {}:", files.len(), dir.display());
-    for f in files {
-        println!("  {}", f.display());
-    }
-    println!(
-        "open {} in a browser to explore the scene",
-        dir.join("viewer.html").display()
-    );
 }

@@ -4,8 +4,9 @@
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
+use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use monomrn::predict::predict;
+use monomrn::predict::{PredictionSource, file_digest, predict};
 
 use super::eval::{EvalInput, OpenedEval};
 use crate::output::write_json;
@@ -19,8 +20,10 @@ use crate::output::write_json;
 SemanticKITTI: OUT/sequences/XX/predictions/NNNNNN.label (uint16 raw ids, 256x256x32, the submission layout;
 --split benchmark is sequences 11-21, every frame with an image) and OUT/sequences/XX/scenes/NNNNNN.json.
 NYUv2: OUT/NYUxxxx_0000.npy (uint8 60x36x60) and OUT/NYUxxxx_0000.scene.json (see infer's scene.json).
-Files are written atomically and a rerun skips the frames already written. A frame that cannot be read is
-reported by name and the others go on; the exit status is 1 when any failed.")]
+Files are written atomically. OUT/predict.json and every scene file record the checkpoint's digest and the
+split; a rerun skips a frame only when its scene file records the same and its labels check out (size and
+header), predicts the others again, and refuses a folder of another checkpoint or split. A frame that cannot
+be read is reported by name and the others go on; the exit status is 1 when any failed.")]
 pub struct Args {
     #[command(flatten)]
     pub input: EvalInput,
@@ -37,8 +40,18 @@ pub struct Args {
 
 /// Runs `monomrn predict`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let opened: OpenedEval = args.input.open(args.json.as_deref())?;
+    args.input
+        .guard()
+        .writes("--json", args.json.as_deref())
+        .writes_folder("--out", &args.out)
+        .check()?;
+    let opened: OpenedEval = args.input.open()?;
     let dataset = &opened.dataset;
+    let source = PredictionSource {
+        checkpoint_digest: file_digest(&opened.path)
+            .with_context(|| format!("reading checkpoint {}", opened.path.display()))?,
+        split: format!("{:?}", args.input.split).to_lowercase(),
+    };
     let bar = if args.quiet || !std::io::stderr().is_terminal() {
         ProgressBar::hidden()
     } else {
@@ -53,6 +66,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let summary = predict(
         &opened.model,
         dataset,
+        &source,
         &args.out,
         opened.batch,
         &opened.device,

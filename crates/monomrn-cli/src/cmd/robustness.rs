@@ -125,7 +125,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         dataset,
         batch,
         device,
-    } = args.input.open(args.json.as_deref())?;
+    } = {
+        args.input
+            .guard()
+            .writes("--json", args.json.as_deref())
+            .writes("--plot", args.plot.as_deref())
+            .check()?;
+        args.input.open()?
+    };
     if kinds.is_empty() {
         kinds = match config.dataset.kind {
             DatasetKind::Nyu => NYU_DEFAULT_KINDS.to_vec(),

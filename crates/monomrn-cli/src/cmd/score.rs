@@ -21,6 +21,7 @@ use ssc_core::metrics::{MetricReport, SscMetrics};
 use ssc_core::npy::{files_with_extensions, read_labels};
 
 use super::DatasetArg;
+use crate::guard::Guard;
 use crate::output::write_json;
 
 /// Flags of `monomrn score`.
@@ -254,11 +255,11 @@ fn print_table(out: &mut impl Write, report: &MetricReport, files: usize) -> std
 
 /// Runs `monomrn score`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    crate::output::refuse_overwriting_inputs(
-        "--json",
-        args.json.as_deref(),
-        &[("--pred", &args.pred), ("--gt", &args.gt)],
-    )?;
+    Guard::new()
+        .reads_all("--pred", &args.pred)
+        .reads_all("--gt", &args.gt)
+        .writes("--json", args.json.as_deref())
+        .check()?;
     let labels = DatasetKind::from(args.dataset).label_set();
     let pairs = pair_up(&args.pred, &args.gt)?;
     let metrics = score_all(&pairs, args.dataset, labels.num_classes())?;

@@ -14,6 +14,7 @@ use monomrn::config::{DatasetKind, MonoMrnConfig};
 use monomrn::model::MonoMrn;
 use monomrn::model::cost::{ModelCost, model_cost, occupancy_from_labels};
 
+use crate::guard::Guard;
 use crate::output::write_json;
 
 /// Flags of `monomrn stats`.
@@ -173,11 +174,11 @@ pub fn table(s: &ModelCost) -> String {
 
 /// Runs `monomrn stats`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let mut inputs = vec![("the config", args.config.as_path())];
-    if let Some(scene) = &args.scene {
-        inputs.push(("the scene", scene));
-    }
-    crate::output::refuse_overwriting_inputs("--json", args.json.as_deref(), &inputs)?;
+    Guard::new()
+        .reads("the config", &args.config)
+        .reads_opt("the scene", args.scene.as_deref())
+        .writes("--json", args.json.as_deref())
+        .check()?;
     let config = MonoMrnConfig::load(&args.config)?;
     let labels = scene_labels(&config, args.scene.as_deref(), args.seed)?;
     let occupancy = occupancy_from_labels(&labels, config.grid.dims, config.grid.eval_upsample);

@@ -10,7 +10,7 @@
 //! is the same with either. The default is the dataset's own camera and the standard look, so a seed gives the
 //! files it always gave (and the figures measured on them stay reproducible).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Instant;
 
@@ -23,12 +23,16 @@ use ssc_synth::dataset::{
     KITTI_TEST_STREAM, kitti_sample_with, nyu_sample_with, write_image, write_kitti,
     write_kitti_test, write_nyu,
 };
-use ssc_synth::preview::RgbImage;
 use ssc_synth::preview::{colorize_depth, contact_sheet};
 use ssc_synth::variation::Variation;
 
 use super::DatasetArg;
+use crate::guard::Guard;
 use crate::output::write_json;
+use crate::output_set::{replace_folder, stage_beside};
+
+/// The contact sheet `--preview` writes into the dataset folder.
+const PREVIEW_PNG: &str = "preview.png";
 
 /// Flags of `monomrn synth`.
 #[derive(clap::Args)]
@@ -59,9 +63,13 @@ pub struct Args {
     /// Random seed; the same seed gives the same files.
     #[arg(long, default_value_t = 42)]
     pub seed: u64,
-    /// Output folder (created if missing; existing scene files are overwritten).
+    /// Output folder: created, or an empty folder (a folder holding files is refused unless --force).
     #[arg(long)]
     pub out: PathBuf,
+    /// Replace a non-empty --out whole with the new dataset (the old folder is deleted once the new one is
+    /// in place).
+    #[arg(long)]
+    pub force: bool,
     /// Image scale (1 = 640x480 NYU / 1241x376 KITTI, or the random camera's own size); below 1 for small test
     /// images. KITTI's calib.txt and a random camera's _camera.txt are scaled with it; readers of NYU-camera
     /// scenes scale the fixed NYU intrinsics by the image size.
@@ -157,8 +165,23 @@ impl Args {
 
 /// Runs `monomrn synth` (clap and [`Args::usage_error`] checked the flags).
 pub fn run(args: Args) -> anyhow::Result<()> {
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
+    Guard::new()
+        .writes_folder("--out", &args.out)
+        .writes("--json", args.json.as_deref())
+        .check()?;
+    if args.out.exists() && !args.out.is_dir() {
+        anyhow::bail!("--out {} exists and is not a folder", args.out.display());
+    }
+    let holds_files = std::fs::read_dir(&args.out).is_ok_and(|mut d| d.next().is_some());
+    if holds_files && !args.force {
+        anyhow::bail!(
+            "--out {} is not empty; a dataset is never overwritten (pass --force to replace the folder whole)",
+            args.out.display()
+        );
+    }
+    // Written into a staging folder and moved in whole: a failed or killed run leaves no half dataset.
+    let staging = stage_beside(&args.out)?;
+    let root = staging.path().to_path_buf();
     let bar = ProgressBar::new(args.scenes + args.test_scenes);
     bar.set_style(
         ProgressStyle::with_template("{msg} [{bar:40}] {pos}/{len} scenes ({elapsed}, eta {eta})")
@@ -175,11 +198,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             let (path, view) = match args.kind {
                 DatasetArg::Nyu => {
                     let s = nyu_sample_with(args.seed, i, args.scale, variation);
-                    (write_nyu(&args.out, i, &s)?, s.view)
+                    (write_nyu(&root, i, &s)?, s.view)
                 }
                 DatasetArg::Kitti => {
                     let s = kitti_sample_with(args.seed, i, args.scale, variation);
-                    (write_kitti(&args.out, i, &s)?, s.view)
+                    (write_kitti(&root, i, &s)?, s.view)
                 }
             };
             if args.preview && i < PREVIEW_SCENES {
@@ -203,7 +226,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .into_par_iter()
         .try_for_each(|j| -> anyhow::Result<()> {
             let s = kitti_sample_with(args.seed, KITTI_TEST_STREAM + j, args.scale, variation);
-            write_kitti_test(&args.out, j, &s)?;
+            write_kitti_test(&root, j, &s)?;
             bar.inc(1);
             Ok(())
         })?;
@@ -225,38 +248,46 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         } else {
             (1, 620)
         };
-        write_preview(
-            &args.out.join("preview.png"),
+        write_image(
+            &root.join(PREVIEW_PNG),
             &contact_sheet(&pairs, columns, tile_w),
         )?;
     }
-    if args.stats {
-        stats(&args, &written, seconds)?;
+    let checks = if args.stats {
+        Some(check_scenes(&args, &written)?)
+    } else {
+        None
+    };
+    replace_folder(staging, &args.out)?;
+    if args.preview {
+        eprintln!("preview: {}", args.out.join(PREVIEW_PNG).display());
+    }
+    if let Some(checks) = checks {
+        stats(&args, &checks, seconds)?;
     }
     Ok(())
 }
 
-fn write_preview(path: &Path, sheet: &RgbImage) -> anyhow::Result<()> {
-    write_image(path, sheet)?;
-    eprintln!("preview: {}", path.display());
-    Ok(())
-}
-
-fn stats(args: &Args, written: &[PathBuf], seconds: f64) -> anyhow::Result<()> {
-    let checks: Vec<SceneCheck> = written
+/// Every written scene read back through the dataset readers (`--stats`).
+fn check_scenes(args: &Args, written: &[PathBuf]) -> anyhow::Result<Vec<SceneCheck>> {
+    Ok(written
         .par_iter()
         .map(|p| match args.kind {
             DatasetArg::Nyu => check_nyu(p),
             DatasetArg::Kitti => check_kitti(p),
         })
-        .collect::<Result<_, _>>()?;
+        .collect::<Result<_, _>>()?)
+}
+
+/// Prints (and with `--json` writes) the round-trip figures of [`check_scenes`].
+fn stats(args: &Args, checks: &[SceneCheck], seconds: f64) -> anyhow::Result<()> {
     let names: Vec<String> = match args.kind {
         DatasetArg::Nyu => NYU_CLASS_NAMES.iter().map(|s| s.to_string()).collect(),
         DatasetArg::Kitti => KITTI_CLASS_NAMES.iter().map(|s| s.to_string()).collect(),
     };
     let mut total = SceneCheck::default();
     let mut with_class = vec![0u64; names.len()];
-    for c in &checks {
+    for c in checks {
         total.add(c);
         for (k, &n) in c.class_voxels.iter().enumerate().take(names.len()) {
             with_class[k] += u64::from(n > 0);
@@ -326,6 +357,7 @@ mod tests {
             preview: false,
             stats: false,
             json: None,
+            force: false,
         }
     }
 

@@ -12,6 +12,7 @@ use monomrn::train::{
     EpochReport, EvalScores, RunInfo, StepReport, StopReason, TrainEvents, TrainOptions, train,
 };
 
+use crate::guard::Guard;
 use crate::output::write_json;
 
 /// Flags of `monomrn train`.
@@ -71,10 +72,20 @@ pub struct Args {
 
 /// Runs `monomrn train`.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let run_files = monomrn::train::RUN_FILES.map(|name| args.out.join(name));
-    let mut inputs: Vec<(&str, &Path)> = vec![("the config", &args.config)];
-    inputs.extend(run_files.iter().map(|p| ("a file of the run", p.as_path())));
-    crate::output::refuse_overwriting_inputs("--json", args.json.as_deref(), &inputs)?;
+    Guard::new()
+        .reads("the config", &args.config)
+        .reads_dataset(&args.data)
+        .owns_folder("a file of the run", &args.out)
+        .writes_into(
+            "--out",
+            &args.out,
+            // `--config RUN/config.toml --resume` reads the run's own config, which the run rewrites as it was.
+            monomrn::train::RUN_FILES
+                .into_iter()
+                .filter(|&name| name != monomrn::train::RUN_CONFIG),
+        )
+        .writes("--json", args.json.as_deref())
+        .check()?;
     let mut config = MonoMrnConfig::load(&args.config)?.with_overrides(&args.overrides)?;
     if let Some(e) = args.epochs {
         config.train.epochs = e;

@@ -704,6 +704,49 @@ fn check_image_and_depth(raw: &RawSample, image: [usize; 2]) -> Result<(), DataE
     }
 }
 
+/// A digest of the dataset under `root`: every file's path below it, size and modification time, in sorted
+/// order (`crc32-XXXXXXXX-<files>`). Two datasets with as many scenes of the same names but other contents
+/// differ in it; one folder copied with its times kept does not. A resumed run and a reused ablation result
+/// compare it with the one they recorded. Links are followed; folders more than 8 levels down are not read.
+///
+/// # Errors
+/// The I/O error of listing a folder.
+pub fn dataset_digest(root: &Path) -> std::io::Result<String> {
+    fn walk(dir: &Path, depth: usize, out: &mut Vec<(PathBuf, u64, u128)>) -> std::io::Result<()> {
+        for entry in std::fs::read_dir(dir)? {
+            let path = entry?.path();
+            let Ok(meta) = std::fs::metadata(&path) else {
+                continue;
+            };
+            if meta.is_dir() {
+                if depth < 8 {
+                    walk(&path, depth + 1, out)?;
+                }
+            } else {
+                let modified = meta
+                    .modified()
+                    .ok()
+                    .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
+                    .map_or(0, |d| d.as_nanos());
+                out.push((path, meta.len(), modified));
+            }
+        }
+        Ok(())
+    }
+    let mut files = Vec::new();
+    walk(root, 0, &mut files)?;
+    files.sort();
+    let mut hasher = crc32fast::Hasher::new();
+    for (path, size, modified) in &files {
+        let relative = path.strip_prefix(root).unwrap_or(path);
+        hasher.update(relative.to_string_lossy().as_bytes());
+        hasher.update(&[0]);
+        hasher.update(&size.to_le_bytes());
+        hasher.update(&modified.to_le_bytes());
+    }
+    Ok(format!("crc32-{:08x}-{}", hasher.finalize(), files.len()))
+}
+
 #[cfg(test)]
 #[path = "dataset_tests.rs"]
 mod tests;

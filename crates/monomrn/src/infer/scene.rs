@@ -152,7 +152,7 @@ impl SceneDescription {
     pub fn write(&self, path: &Path) -> std::io::Result<()> {
         let mut json = serde_json::to_string_pretty(self).map_err(std::io::Error::other)?;
         json.push('\n');
-        ssc_core::npy::write_atomic(path, json.as_bytes())
+        ssc_core::atomic::write_atomic(path, json.as_bytes())
     }
 }
 

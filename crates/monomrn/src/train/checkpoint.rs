@@ -110,8 +110,11 @@ pub enum CheckpointError {
         /// Version found.
         actual: u32,
     },
-    /// Shorter (or longer) than its header says: an interrupted copy or a truncated file.
-    #[error("checkpoint {path} is truncated: {actual} bytes, its header announces {expected}")]
+    /// Shorter (or longer) than its header says: an interrupted copy, a truncated file, or bytes appended.
+    #[error(
+        "checkpoint {path} {}: {actual} bytes, its header announces {expected}",
+        if .actual < .expected { "is truncated" } else { "has bytes appended after its end" }
+    )]
     Truncated {
         /// The file.
         path: PathBuf,
@@ -454,7 +457,7 @@ impl Checkpoint {
             path: path.to_path_buf(),
             source,
         };
-        ssc_core::npy::write_atomic(path, &self.to_bytes()).map_err(io)
+        ssc_core::atomic::write_atomic(path, &self.to_bytes()).map_err(io)
     }
 }
 

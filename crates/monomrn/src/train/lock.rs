@@ -33,7 +33,13 @@ impl RunLock {
                 .open(&path)
             {
                 Ok(mut f) => {
-                    writeln!(f, "{}", std::process::id()).map_err(io_error(&path))?;
+                    // A claim that cannot be written (a full disk) is removed: an empty claim would be left.
+                    if let Err(e) =
+                        writeln!(f, "{}", std::process::id()).and_then(|()| f.sync_all())
+                    {
+                        let _ = std::fs::remove_file(&path);
+                        return Err(io_error(&path)(e));
+                    }
                     return Ok(Self { path });
                 }
                 Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
@@ -65,7 +71,7 @@ impl RunLock {
 
 impl RunLock {
     /// Removes the temporary files an atomic write leaves behind when its process is killed between
-    /// creating and renaming one (`ssc_core::npy::write_atomic` names them `.tmp*`). Only the holder of the
+    /// creating and renaming one (`ssc_core::atomic::write_atomic` names them `.tmp*`). Only the holder of the
     /// directory may: no live writer can own them then.
     ///
     /// # Errors

@@ -40,7 +40,7 @@ impl MetricsLog {
             }
         }
         // Replaced, never truncated in place: a kill here leaves the old log whole.
-        ssc_core::npy::write_atomic(&log.path, kept.as_bytes()).map_err(io_error(&log.path))?;
+        ssc_core::atomic::write_atomic(&log.path, kept.as_bytes()).map_err(io_error(&log.path))?;
         Ok(log)
     }
 

@@ -84,7 +84,7 @@ pub fn write_plot(
         &mut std::io::Cursor::new(&mut bytes),
         image::ImageFormat::Png,
     )?;
-    ssc_core::npy::write_atomic(path, &bytes).map_err(image::ImageError::IoError)
+    ssc_core::atomic::write_atomic(path, &bytes).map_err(image::ImageError::IoError)
 }
 
 /// Pixel row of `fraction` (0 bottom, 1 top) in `panel`.

@@ -55,9 +55,34 @@ pub(super) fn write_run_files(
         "monomrn_version": env!("CARGO_PKG_VERSION"),
         // `display`: a path that is not UTF-8 has no JSON string (json! would panic on it).
         "data_root": options.data_root.display().to_string(),
+        "dataset_digest": crate::data::dataset_digest(&options.data_root)
+            .map_err(io_error(&options.data_root))?,
         "config": RUN_CONFIG,
     });
     let info_path = run_dir.join(RUN_INFO);
     let text = serde_json::to_string_pretty(&info).unwrap_or_default();
     std::fs::write(&info_path, text + "\n").map_err(io_error(&info_path))
+}
+
+/// Refuses to resume the run in `run_dir` on another dataset than `run.json` records (a run without the
+/// record, from an earlier version, is resumed).
+pub(super) fn check_dataset(run_dir: &Path, data_root: &Path) -> Result<(), TrainError> {
+    let info_path = run_dir.join(RUN_INFO);
+    let recorded = ssc_core::files::read_text(&info_path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["dataset_digest"].as_str().map(str::to_string));
+    let Some(recorded) = recorded else {
+        return Ok(());
+    };
+    let found = crate::data::dataset_digest(data_root).map_err(io_error(data_root))?;
+    if found != recorded {
+        return Err(TrainError::DatasetChanged {
+            run_dir: run_dir.to_path_buf(),
+            data: data_root.to_path_buf(),
+            recorded,
+            found,
+        });
+    }
+    Ok(())
 }

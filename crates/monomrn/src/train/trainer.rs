@@ -19,7 +19,8 @@ use super::events::{EpochReport, EvalScores, StepReport, StopReason, TrainEvents
 use super::lock::RunLock;
 use super::metrics_log::MetricsLog;
 use super::run_files::{
-    BEST_CHECKPOINT, LATEST_CHECKPOINT, METRICS_LOG, RUN_FILES, RunInfo, write_run_files,
+    BEST_CHECKPOINT, LATEST_CHECKPOINT, METRICS_LOG, RUN_FILES, RunInfo, check_dataset,
+    write_run_files,
 };
 use super::schedule::PolyLr;
 use super::{TrainError, io_error};
@@ -285,11 +286,16 @@ impl<'a> Trainer<'a> {
         let data = RunData::open(config, options)?;
         let run_dir = &options.run_dir;
         let latest_path = run_dir.join(LATEST_CHECKPOINT);
+        if !run_dir.is_dir() {
+            return Err(TrainError::NothingToResume { path: latest_path });
+        }
+        // Claimed first: a run still writing its first checkpoint is busy, not without one.
+        let lock = RunLock::acquire(run_dir)?;
         if !latest_path.is_file() {
             return Err(TrainError::NothingToResume { path: latest_path });
         }
-        let lock = RunLock::acquire(run_dir)?;
         lock.remove_stale_temporaries()?;
+        check_dataset(run_dir, &options.data_root)?;
         let ckpt = Checkpoint::read(&latest_path)?;
         // Compared as configs, not as text: a checkpoint of an earlier version serialises fields that have
         // since gained defaults differently.
