@@ -734,7 +734,7 @@ fn an_output_never_lands_on_an_input() {
             "the pose --pose",
         ),
         (infer(&["--json", &ckpt]), "the checkpoint"),
-        (eval(&s(&run), &run.join("latest.ckpt")), "the checkpoint"),
+        (eval(&s(&run), &run.join("latest.ckpt")), destroy),
         (
             eval(&s(&run), &run.join("metrics.jsonl")),
             "a file of the run",
@@ -824,10 +824,14 @@ fn an_output_never_lands_on_an_input() {
 fn writes_go_to_what_the_user_named() {
     use std::os::unix::fs::FileTypeExt;
     let c = Campaign::new();
+    let labels = c.path("labels.npy");
+    ssc_core::npy::write_npy(&labels, &[2, 2, 2], &[0u8, 1, 2, 3, 0, 1, 2, 3]).unwrap();
     let stats = |json: &Path| {
         let o = monomrn()
-            .args(["stats", "--config"])
-            .arg(&c.config)
+            .args(["score", "--dataset", "nyu", "--pred"])
+            .arg(&labels)
+            .arg("--gt")
+            .arg(&labels)
             .arg("--json")
             .arg(json)
             .output()
@@ -858,7 +862,7 @@ fn writes_go_to_what_the_user_named() {
     let fd1 = c.path("stdout.json");
     std::os::unix::fs::symlink("/proc/self/fd/1", &fd1).unwrap();
     let o = stats(&fd1);
-    assert!(String::from_utf8_lossy(&o.stdout).contains("\"gru\""));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("\"ssc\""));
     assert!(
         std::fs::symlink_metadata(&fd1)
             .unwrap()
@@ -872,7 +876,7 @@ fn writes_go_to_what_the_user_named() {
         std::thread::spawn(move || std::fs::read_to_string(fifo).unwrap())
     };
     stats(&fifo);
-    assert!(reader.join().unwrap().contains("\"gru\""));
+    assert!(reader.join().unwrap().contains("\"ssc\""));
     assert!(
         std::fs::symlink_metadata(&fifo)
             .unwrap()
@@ -1117,7 +1121,7 @@ fn images_are_decoded_within_limits_and_whole() {
     assert!(ssc_core::files::decode_image(&bytes).is_ok());
 }
 
-/// The signature, header and end of a PNG of `w`x`h` 8-bit grey pixels, without image data.
+/// A PNG whose header gives `w`x`h` 8-bit grey pixels, with no image data.
 fn png_header_only(w: u32, h: u32) -> Vec<u8> {
     fn crc(bytes: &[u8]) -> u32 {
         let mut c = 0xFFFF_FFFFu32;
@@ -1146,6 +1150,11 @@ fn png_header_only(w: u32, h: u32) -> Vec<u8> {
     ihdr.extend_from_slice(&[8, 0, 0, 0, 0]);
     let mut png = b"\x89PNG\r\n\x1a\n".to_vec();
     png.extend(chunk(b"IHDR", &ihdr));
+    // An empty zlib stream: the decoder reads the header up to the first data chunk.
+    png.extend(chunk(
+        b"IDAT",
+        &[0x78, 0x9c, 0x03, 0x00, 0x00, 0x00, 0x00, 0x01],
+    ));
     png.extend(chunk(b"IEND", &[]));
     png
 }

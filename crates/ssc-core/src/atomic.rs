@@ -29,10 +29,11 @@ const MAX_LINKS: usize = 40;
 /// The I/O error of resolving the links, or of creating, writing or renaming the temporary file; a link chain
 /// longer than 40 links is refused.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    let target = link_target(path)?;
-    match std::fs::metadata(&target) {
+    // Asked of the name itself: the kernel follows every link, `/proc/self/fd/1` to a pipe included, whose
+    // target (`pipe:[N]`) is no path.
+    match std::fs::metadata(path) {
         Ok(meta) if is_stream(&meta) => {
-            let mut file = std::fs::OpenOptions::new().write(true).open(&target)?;
+            let mut file = std::fs::OpenOptions::new().write(true).open(path)?;
             file.write_all(bytes)?;
             return file.flush();
         }
@@ -41,7 +42,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
         }
         _ => {}
     }
-    replace_file(&target, bytes)
+    replace_file(&link_target(path)?, bytes)
 }
 
 /// The file a name ends at once every symbolic link on the way is followed (itself when it is no link). The

@@ -120,7 +120,7 @@ pub enum CorruptionError {
         source: std::io::Error,
     },
     /// The input file is not an image the `image` crate decodes (PNG or JPEG).
-    #[error("{path} is not a PNG or JPEG image")]
+    #[error("{path} cannot be decoded as a PNG or JPEG image")]
     Decode {
         /// The input file.
         path: PathBuf,
