@@ -343,6 +343,7 @@ fn stats(args: &Args, checks: &[SceneCheck], seconds: f64) -> anyhow::Result<()>
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     fn args(kind: DatasetArg, out: &Path, scenes: u64) -> Args {
         Args {
@@ -416,7 +417,9 @@ mod tests {
             );
         }
         let random_bin = std::fs::read(train.join("NYU0001_0000.bin")).unwrap();
-        run(args(DatasetArg::Nyu, dir.path(), 2)).unwrap();
+        let mut again = args(DatasetArg::Nyu, dir.path(), 2);
+        again.force = true; // the set is replaced whole: the random cameras' files go with it
+        run(again).unwrap();
         assert!(!train.join("NYU0001_0000_camera.txt").exists());
         let nyu_bin = std::fs::read(train.join("NYU0001_0000.bin")).unwrap();
         // Same room (labels after the 76-byte header), another camera pose.
