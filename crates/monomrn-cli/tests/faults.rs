@@ -355,7 +355,7 @@ fn every_bad_input_fails_with_one_line_and_leaves_nothing() {
         Case {
             what: "a checkpoint whose weights do not fit its config",
             args: eval(&misfit_ckpt, &data),
-            names: "misfit.ckpt: model record: Record validation error: Apply errors: coarse.to_hidden.weight: shape mismatch".into(),
+            names: "misfit.ckpt: model record: Record validation error: Apply errors: coarse.net.to_hidden.weight: shape mismatch".into(),
         },
         Case {
             what: "checkpoint /dev/zero",
