@@ -956,6 +956,7 @@ mod tests {
                 scored_on: "test".into(),
                 selected_on: "holdout".into(),
                 max_eval_samples: None,
+                dataset_digest: String::new(),
             },
             steps: 10,
             train_seconds: 90.0,

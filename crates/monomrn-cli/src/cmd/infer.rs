@@ -270,15 +270,15 @@ fn read_depth_of(
     format: DepthFormatArg,
     config: &MonoMrnConfig,
 ) -> anyhow::Result<DepthMap> {
-    if let Some((w, h)) = ssc_core::files::png_dimensions(path)? {
-        if (w, h) != image.dimensions() {
-            anyhow::bail!(
-                "depth map {} is {w}x{h}, its image is {}x{}",
-                path.display(),
-                image.width(),
-                image.height()
-            );
-        }
+    if let Some((w, h)) = ssc_core::files::png_dimensions(path)?
+        && (w, h) != image.dimensions()
+    {
+        anyhow::bail!(
+            "depth map {} is {w}x{h}, its image is {}x{}",
+            path.display(),
+            image.width(),
+            image.height()
+        );
     }
     Ok(read_depth(path, format.into(), config.dataset.kind)?)
 }
