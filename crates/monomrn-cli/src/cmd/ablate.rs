@@ -161,7 +161,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let created = !out.exists();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let outcome = run_study(&args, &base, &chosen);
+    let outcome = run_study(&args, &base, &chosen, (selected_on, scored_on));
     if outcome.is_err() && created {
         remove_empty_folders(out);
     }
@@ -181,8 +181,14 @@ fn remove_empty_folders(dir: &Path) {
     let _ = std::fs::remove_dir(dir);
 }
 
-/// Trains and scores the `chosen` variants of `base` into the study folder, rewriting the tables after each.
-fn run_study(args: &Args, base: &MonoMrnConfig, chosen: &[&'static Variant]) -> anyhow::Result<()> {
+/// Trains and scores the `chosen` variants of `base` into the study folder, rewriting the tables after each;
+/// the variants are chosen on the split `selected_on` and scored on `scored_on`.
+fn run_study(
+    args: &Args,
+    base: &MonoMrnConfig,
+    chosen: &[&'static Variant],
+    (selected_on, scored_on): (StudySplit, StudySplit),
+) -> anyhow::Result<()> {
     let (Some(config_path), Some(data), Some(out)) = (&args.config, &args.data, &args.out) else {
         unreachable!("clap requires --config, --data and --out unless --list");
     };
