@@ -15,7 +15,7 @@ pub enum Compute {
     /// Burn's wgpu backend: Vulkan, Metal or DX12, or Mesa's lavapipe (Vulkan on the CPU) where there is no GPU.
     /// Cargo feature `wgpu`.
     Wgpu,
-    /// Burn's CUDA backend. Cargo feature `cuda`, which cannot be built without network access (README, "GPU").
+    /// Burn's CUDA backend. Cargo feature `cuda`, which cannot be built without network access (`docs/gpu.md`).
     Cuda,
 }
 

@@ -444,7 +444,7 @@ impl MrnSection {
 /// coarse baseline does and the MRN learns to refine `h` for a readout it does not move. The presets use
 /// `mrn-only` with `MrnHead::Corrected`: with `flows`, `y0` ended 3.2 mIoU below the coarse stage trained alone
 /// and the final SC IoU below it too; with `mrn-only` and a correction head the MRN beat that baseline on every
-/// one of three seeds (README, "Table 3 at 6 epochs").
+/// one of three seeds (`docs/ablations.md`, "Table 3 at 6 epochs").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum CoarseGradient {
@@ -461,8 +461,8 @@ pub enum CoarseGradient {
 /// Sec. 3.1 writes the model as two stages `F1(θ1)` (image to `h0`, `m0`) and `F2(θ2)` (`h0`, `m0`, `x0` to
 /// `Ŷ`), which could read as `F2` owning the head that produces `Ŷ`. A shared head keeps `h_t` in `h0`'s space,
 /// so the first step starts from `y0`; an own head has to learn that readout from scratch and, in the 4-epoch
-/// screens of the README ("Choices where the paper is silent"), refined less. `corrected` (the presets) is
-/// both: the shared readout plus a head of the MRN's own that starts at zero.
+/// screens of `docs/ablations.md` ("3 and 4 iterations and the silent choices"), refined less.
+/// `corrected` (the presets) is both: the shared readout plus a head of the MRN's own that starts at zero.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MrnHead {

@@ -270,7 +270,9 @@ fn read_depth_of(
     format: DepthFormatArg,
     config: &MonoMrnConfig,
 ) -> anyhow::Result<DepthMap> {
-    if let Some((w, h)) = ssc_core::files::png_dimensions(path)?
+    let header = ssc_core::files::png_dimensions(path)
+        .with_context(|| format!("reading depth map {}", path.display()))?;
+    if let Some((w, h)) = header
         && (w, h) != image.dimensions()
     {
         anyhow::bail!(
