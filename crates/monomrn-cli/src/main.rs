@@ -43,6 +43,8 @@ enum Command {
     Stats(cmd::stats::Args),
     /// Train a model from a TOML config; resumable, with checkpoints and a metrics log.
     Train(cmd::train::Args),
+    /// Train the depth stage of a `depth.source = "stage"` config alone (SILog); resumable like train.
+    TrainDepth(cmd::train::DepthArgs),
     /// Evaluate a checkpoint on a dataset split (MonoScene's protocol), coarse and final outputs.
     Eval(cmd::eval::Args),
     /// Run the paper's ablation study (Tables 3-6): train and score every variant, write the tables.
@@ -79,6 +81,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Robustness(args) => cmd::robustness::run(args),
         Command::Stats(args) => cmd::stats::run(args),
         Command::Train(args) => cmd::train::run(args),
+        Command::TrainDepth(args) => cmd::train::run_depth(args),
         Command::Eval(args) => cmd::eval::run(args),
         Command::Ablate(args) => cmd::ablate::run(args),
         Command::Infer(args) => cmd::infer::run(args),

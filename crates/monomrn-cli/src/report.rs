@@ -1,7 +1,8 @@
 //! What `infer` and `demo` print (and `infer --json` writes) after a run: the scores against the ground
-//! truth, the agreement with the depth map, the masks' statistics, the latency of every stage and where the
+//! truth, the predicted depth against the depth map (a model that predicts its depth), the agreement with the
+//! depth map, the masks' statistics, the latency of every stage and where the
 //! files are. [`Outcome::print`] prints them all in one order for both commands; `eval` shares
-//! [`mask_report_text`].
+//! [`mask_report_text`] and [`depth_metrics_text`].
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -37,8 +38,9 @@ pub struct Outcome<'a> {
 }
 
 impl Outcome<'_> {
-    /// Prints the scores (with ground truth), the depth agreement (with a depth map), the masks, the
-    /// latencies and the files; returns the scores and mask statistics for a JSON report.
+    /// Prints the scores (with ground truth), the predicted depth's metrics and the depth agreement (with a
+    /// depth map), the masks, the latencies and the files; returns the scores and mask statistics for a JSON
+    /// report.
     ///
     /// # Errors
     /// Ground truth of the wrong size for the config's grid.
@@ -47,6 +49,12 @@ impl Outcome<'_> {
             Some(gt) => Some(print_scores(self.config, self.prediction, gt)?),
             None => None,
         };
+        if let Some(d) = &self.prediction.depth {
+            println!(
+                "predicted depth vs the depth map: {}",
+                depth_metrics_text(d)
+            );
+        }
         if let Some(a) = self.agreement {
             print_agreement(a);
         }
@@ -228,6 +236,14 @@ fn print_files(dir: &Path, files: &[PathBuf]) {
         "open {} in a browser to explore the scene",
         dir.join("viewer.html").display()
     );
+}
+
+/// Eigen et al.'s eight depth metrics on one line.
+pub fn depth_metrics_text(d: &ssc_core::depth_metrics::DepthMetrics) -> String {
+    format!(
+        "abs_rel {:.4}, sq_rel {:.4}, RMS {:.4} m, RMS log {:.4}, log10 {:.4}, delta1 {:.4}, delta2 {:.4}, delta3 {:.4}",
+        d.abs_rel, d.sq_rel, d.rmse, d.rmse_log, d.log10, d.delta1, d.delta2, d.delta3
+    )
 }
 
 /// The mask statistics as text lines: each mask's coverage (and agreement with the ground truth when known),

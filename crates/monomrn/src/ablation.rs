@@ -30,7 +30,7 @@ use crate::mask_report::MaskReport;
 use crate::model::cost::{model_cost, trainable_params};
 use crate::train::{
     Checkpoint, InitialMask, LATEST_CHECKPOINT, NoEvents, RunInfo, TrainError, TrainEvents,
-    TrainOptions, evaluate, evaluate_with, load_model, train,
+    TrainOptions, evaluate, evaluate_with, load_model, resolve_depth_stage, train,
 };
 
 /// One trained configuration of the study.
@@ -528,6 +528,9 @@ pub struct VariantResult {
     pub oracle: Option<Scores>,
     /// Scenes per second of the scoring forward passes.
     pub fps: f64,
+    /// The predicted depth against the split's depth maps, for a model that predicts its depth.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<ssc_core::depth_metrics::DepthMetrics>,
 }
 
 /// The result file in each variant's run directory.
@@ -582,6 +585,8 @@ pub fn run_variant(
         id: variant.id,
         source,
     };
+    // A depth stage's measured RMS is the δ the variant trains and is scored with.
+    let config = resolve_depth_stage(&config).map_err(train_error)?;
     let train_options = TrainOptions {
         data_root: options.data_root.clone(),
         run_dir: run_dir.clone(),
@@ -657,6 +662,7 @@ pub fn run_variant(
         r#final: headline(&scores.r#final),
         oracle: oracle.as_ref().map(headline),
         fps: scores.fps,
+        depth: scores.depth,
     };
     write_json_atomically(&run_dir.join(RESULT_FILE), &result)?;
     Ok((result, false))
@@ -813,6 +819,35 @@ pub fn markdown_tables(results: &[VariantResult]) -> String {
                 cell(stat(&rs, |r| r.oracle.map_or(0.0, |o| o.sc_iou)), n),
                 cell(stat(&rs, miou), n),
                 cell(stat(&rs, |r| r.oracle.map_or(0.0, |o| o.ssc_miou)), n),
+            ));
+        }
+        out.push('\n');
+    }
+    let with_depth: Vec<&str> = VARIANTS
+        .iter()
+        .map(|v| v.id)
+        .filter(|id| of(id).iter().any(|r| r.depth.is_some()))
+        .collect();
+    if !with_depth.is_empty() {
+        out.push_str("**Predicted depth against the split's depth maps (the depth stage every variant reads)**\n\n");
+        out.push_str("| Variant | Seeds | abs_rel | sq_rel | RMS (m) | RMS log | δ1 (%) | δ2 (%) | δ3 (%) |\n");
+        out.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        for id in with_depth {
+            let ds: Vec<ssc_core::depth_metrics::DepthMetrics> =
+                of(id).into_iter().filter_map(|r| r.depth).collect();
+            let mean = |f: fn(&ssc_core::depth_metrics::DepthMetrics) -> f64| {
+                ds.iter().map(f).sum::<f64>() / ds.len() as f64
+            };
+            out.push_str(&format!(
+                "| `{id}` | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.1} | {:.1} | {:.1} |\n",
+                ds.len(),
+                mean(|d| d.abs_rel),
+                mean(|d| d.sq_rel),
+                mean(|d| d.rmse),
+                mean(|d| d.rmse_log),
+                100.0 * mean(|d| d.delta1),
+                100.0 * mean(|d| d.delta2),
+                100.0 * mean(|d| d.delta3),
             ));
         }
         out.push('\n');
@@ -983,6 +1018,7 @@ mod tests {
             },
             oracle: None,
             fps: 1.0,
+            depth: None,
         }
     }
 

@@ -266,6 +266,22 @@ pub enum DepthSource {
     File,
     /// A depth head on the encoder, trained with depth supervision when ground truth exists.
     Head,
+    /// A depth network of its own ([`crate::model::depth_stage`]), trained first by `monomrn train-depth`,
+    /// then frozen inside the scene model: the paper's AdaBins role, run from the image alone.
+    Stage,
+}
+
+impl DepthSource {
+    /// Whether every sample must come with a depth map (the `file` source reads it as the model's input; the
+    /// other sources predict depth and use a given map only as ground truth).
+    pub fn needs_file(self) -> bool {
+        self == Self::File
+    }
+
+    /// Whether the model predicts its depth from the image (a head or a stage): then it has depth metrics.
+    pub fn predicted(self) -> bool {
+        !self.needs_file()
+    }
 }
 
 /// `[depth]`.
@@ -279,6 +295,15 @@ pub struct DepthSection {
     pub rms_error_m: f32,
     /// Largest depth the head can predict, metres (NYU 10, KITTI 80: the AdaBins ranges).
     pub max_depth_m: f32,
+    /// `source = "stage"`: the depth network's encoder and decoder (its own weights, not `[encoder]`'s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub encoder: Option<EncoderSection>,
+    /// `source = "stage"`: the `monomrn train-depth` checkpoint (or run directory) a scene-model training
+    /// starts from. Its validation RMS replaces `rms_error_m`, and its weights are copied in and frozen, so the
+    /// scene checkpoint carries the depth network and needs this file no more. A relative path is relative to
+    /// the config file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage: Option<PathBuf>,
 }
 
 /// Projection used for the MRN input `x` (Table 4).
@@ -732,6 +757,34 @@ pub mod defaults {
     }
 }
 
+/// Joins a relative `file` (the config field `field`) to the folder of the config at `config_path`.
+fn relative_to_config(
+    file: &mut Option<PathBuf>,
+    field: &str,
+    config_path: &Path,
+) -> Result<(), ConfigError> {
+    let (Some(w), Some(dir)) = (file.as_ref(), config_path.parent()) else {
+        return Ok(());
+    };
+    if w.is_absolute() {
+        return Ok(());
+    }
+    let joined = dir.join(w);
+    // The config is stored as TOML (run directories, checkpoints), which holds UTF-8 paths only.
+    if joined.to_str().is_none() {
+        return Err(ConfigError::Parse {
+            path: config_path.to_path_buf(),
+            line: 1,
+            message: format!(
+                "{field} is relative to the config's folder, whose name is not UTF-8 ({}); give an absolute path",
+                joined.display()
+            ),
+        });
+    }
+    *file = Some(joined);
+    Ok(())
+}
+
 /// `configs/synth-tiny.toml`, embedded so that a binary without the repository still has a model to build.
 pub const SYNTH_TINY_TOML: &str = include_str!("../../../configs/synth-tiny.toml");
 
@@ -776,25 +829,10 @@ impl MonoMrnConfig {
             path: path.to_path_buf(),
             source: Box::new(e),
         })?;
-        // A relative `encoder.pretrained` is relative to the config file, so presets can sit next to weights.
-        if let (Some(w), Some(dir)) = (&config.encoder.pretrained, path.parent())
-            && w.is_relative()
-        {
-            let joined = dir.join(w);
-            // The config is stored as TOML (run directories, checkpoints), which holds UTF-8 paths only.
-            if joined.to_str().is_none() {
-                return Err(ConfigError::Parse {
-                    path: path.to_path_buf(),
-                    line: 1,
-                    message: format!(
-                        "encoder.pretrained is relative to the config's folder, whose name is not UTF-8 ({}); \
-                         give an absolute path",
-                        joined.display()
-                    ),
-                });
-            }
-            config.encoder.pretrained = Some(joined);
-        }
+        // A relative `encoder.pretrained` or `depth.stage` is relative to the config file, so presets can sit
+        // next to weights.
+        relative_to_config(&mut config.encoder.pretrained, "encoder.pretrained", path)?;
+        relative_to_config(&mut config.depth.stage, "depth.stage", path)?;
         Ok(config)
     }
 
@@ -914,6 +952,7 @@ mod tests {
             "nyu-paper.toml",
             "kitti-paper.toml",
             "synth-tiny.toml",
+            "synth-tiny-rgb.toml",
             "synth-tiny-kitti.toml",
         ] {
             let path = configs_dir().join(name);

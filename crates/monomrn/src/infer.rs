@@ -356,7 +356,7 @@ pub fn prepare_input(
             max_m: config.depth.max_depth_m,
         });
     }
-    if depth.is_none() && config.depth.source != DepthSource::Head {
+    if depth.is_none() && config.depth.source.needs_file() {
         return Err(InferError::MissingDepth {
             source_kind: config.depth.source,
         });
@@ -422,6 +422,10 @@ pub struct Prediction {
     pub gru_steps: Vec<GruStepCost>,
     /// Stage timings.
     pub timings: StageTimings,
+    /// The model's predicted depth (a depth head or stage) against the given depth map, on every pixel
+    /// ([`ssc_core::depth_metrics`]; a user's photo has no NYU border to crop); `None` when the model reads the
+    /// map as its input or none was given.
+    pub depth: Option<ssc_core::depth_metrics::DepthMetrics>,
 }
 
 impl Prediction {
@@ -467,6 +471,25 @@ pub fn run_inference(
     let coarse_labels = argmax_labels(out.logits[0].clone(), upsample);
     let final_labels = argmax_labels(out.final_logits().clone(), upsample);
     let argmax_s = t2.elapsed().as_secs_f64();
+    let depth = match &input.depth_m {
+        Some(given) if out.depth_source.predicted() => {
+            let region = ssc_core::depth_metrics::DepthRegion {
+                eigen_crop: false,
+                ..crate::train::depth_region(model.config())
+            };
+            let pred: Vec<f32> = out
+                .depth_m
+                .clone()
+                .into_data()
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .expect("converted to f32");
+            ssc_core::depth_metrics::DepthEval::new(region)
+                .add(&pred, given, w, h)
+                .expect("the map was fitted to the model's input")
+        }
+        _ => None,
+    };
     let mrn_steps_s: Vec<f64> = stats.iter().map(|s| s.elapsed.as_secs_f64()).collect();
     let coarse_and_heads_s = (forward_s - mrn_steps_s.iter().sum::<f64>()).max(0.0);
     Ok(Prediction {
@@ -481,6 +504,7 @@ pub fn run_inference(
             mrn_steps_s,
             argmax_s,
         },
+        depth,
     })
 }
 

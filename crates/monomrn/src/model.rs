@@ -1,8 +1,9 @@
 //! The network: coarse MSSC stage and the Masked Recurrent Network (MonoMRN, arXiv:2507.17661, Sec. 3).
 //!
 //! Components, one file each (paper section in brackets): [`encoder`] (ResNet + light FPN decoder, [3.2]),
-//! [`depth`] (depth head and its loss), [`projection`] (surface / sight / distance attention, [3.2], [3.3.2]),
-//! [`aic`] (AIC module and 3D channel attention, Sec. 6 of the appendix), [`coarse`] (the coarse 3D network and MSSC head),
+//! [`depth`] (depth head), [`depth_stage`] (the separately trained depth network), [`projection`] (surface /
+//! sight / distance attention, [3.2], [3.3.2]), [`aic`] (AIC module and 3D channel attention, Sec. 6 of the
+//! appendix), [`coarse`] (the coarse 3D network and MSSC head),
 //! [`ms_gru`] (dense and masked-sparse GRU, [3.3.1]), [`mask_updater`] ([3.3.3]), [`mrn`] (the Masked Recurrent
 //! Network that runs them, [3.3]), [`coarse_stage`] (the coarse stage that runs the first five, [3.2]),
 //! [`network`] (the whole model: the coarse stage, then the MRN); [`io`] holds the batch and output types,
@@ -15,6 +16,7 @@ pub mod coarse_stage;
 pub mod conv;
 pub mod cost;
 pub mod depth;
+pub mod depth_stage;
 pub mod encoder;
 pub mod geometry;
 pub mod io;

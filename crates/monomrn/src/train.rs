@@ -10,6 +10,7 @@
 
 mod budget;
 mod checkpoint;
+mod depth_stage;
 mod evaluate;
 mod events;
 mod lock;
@@ -24,7 +25,9 @@ pub use checkpoint::{
     CHECKPOINT_MAGIC, CHECKPOINT_VERSION, Checkpoint, CheckpointError, CheckpointHeader,
     load_checkpoint, load_checkpoint_bytes, load_model, resolve_checkpoint,
 };
-pub use evaluate::{InitialMask, argmax_labels, class_names, evaluate, evaluate_with};
+pub use evaluate::{
+    InitialMask, argmax_labels, class_names, depth_region, evaluate, evaluate_depth, evaluate_with,
+};
 pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, TrainEvents};
 pub use lock::{LOCK_FILE, RunLock};
 pub use plot::write_plot;
@@ -33,7 +36,10 @@ pub use run_files::{
     RUN_FILES, RUN_INFO, RunInfo,
 };
 pub use schedule::PolyLr;
-pub use trainer::{EpochEnd, TrainOptions, TrainSummary, Trainer, parameter_values, train};
+pub use trainer::{
+    EpochEnd, Objective, TrainOptions, TrainSummary, Trainer, parameter_values,
+    resolve_depth_stage, train, train_for,
+};
 
 use std::path::{Path, PathBuf};
 
@@ -132,6 +138,14 @@ pub enum TrainError {
         /// What was wrong.
         #[source]
         source: crate::model::BatchError,
+    },
+    /// The depth stage a scene run starts from (`depth.stage`) is missing or does not fit the config.
+    #[error("depth stage {path}: {reason}")]
+    DepthStage {
+        /// The checkpoint (or data folder) concerned.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
     },
     /// Drawing the plot failed.
     #[error("writing plot {path}")]

@@ -11,6 +11,7 @@
 pub mod atomic;
 pub mod camera;
 pub mod depth;
+pub mod depth_metrics;
 pub mod downsample;
 pub mod files;
 pub mod grid;

@@ -15,7 +15,7 @@ use std::time::Instant;
 use anyhow::Context;
 use burn::prelude::*;
 use burn::tensor::Distribution;
-use monomrn::config::{GruKind, MonoMrnConfig};
+use monomrn::config::{DepthSource, GruKind, MonoMrnConfig};
 use monomrn::loss::{GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss};
 use monomrn::model::cost::occupancy_from_labels;
 use monomrn::model::geometry::standard_geometry;
@@ -280,7 +280,7 @@ fn bench_parts(
         mask_logits: shapes.mask_logits.iter().map(like).collect(),
         masks: Vec::new(),
         depth_m: depth.clone(),
-        depth_predicted: false,
+        depth_source: DepthSource::File,
         gru_steps: Vec::new(),
     };
     let mut parts: Vec<(&'static str, PartFn<'_>)> = vec![

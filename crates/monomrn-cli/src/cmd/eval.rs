@@ -11,7 +11,7 @@ use monomrn::train::{InitialMask, NoEvents, evaluate_with, load_checkpoint};
 
 use crate::guard::Guard;
 use crate::output::write_json;
-use crate::report::mask_report_text;
+use crate::report::{depth_metrics_text, mask_report_text};
 
 /// Dataset split to evaluate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -197,10 +197,13 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         "mIoU", c.ssc.miou, f.ssc.miou
     ));
     out.push_str(&mask_report_text(&scores.mask));
+    if let Some(d) = &scores.depth {
+        out.push_str(&format!("predicted depth: {}\n", depth_metrics_text(d)));
+    }
     use std::io::Write;
     std::io::stdout().write_all(out.as_bytes())?;
     if let Some(json_path) = &args.json {
-        let report = serde_json::json!({
+        let mut report = serde_json::json!({
             "coarse": scores.coarse,
             "final": scores.r#final,
             "fps": scores.fps,
@@ -210,6 +213,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "checkpoint": path.display().to_string(),
             "split": format!("{:?}", args.input.split).to_lowercase(),
         });
+        if let Some(d) = &scores.depth {
+            report["depth"] = serde_json::json!(d);
+        }
         write_json(json_path, &report)?;
     }
     Ok(())

@@ -81,7 +81,8 @@ pub struct Args {
     /// RGB image (PNG, JPEG, ...), any size.
     #[arg(long, value_name = "RGB")]
     pub image: PathBuf,
-    /// Depth map of the image, same size (required unless the model has a depth head).
+    /// Depth map of the image, same size: the model's input when it reads depth from a file; for a model that
+    /// predicts depth (a depth stage or head) only a judge: the depth metrics and the agreement report.
     #[arg(long, value_name = "D")]
     pub depth: Option<PathBuf>,
     /// How to decode --depth.
@@ -104,9 +105,10 @@ pub struct Args {
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
     /// With --depth: what to do with the voxels the depth map sees as free space. A sensor that sees through a
-    /// voxel proves it empty; the network, which sees only its input, may still fill it.
-    #[arg(long, value_enum, default_value = "carve")]
-    pub free_space: FreeSpace,
+    /// voxel proves it empty; the network, which sees only its input, may still fill it. Default: carve for a
+    /// model that reads the map as its input, keep for one that predicts depth from the image.
+    #[arg(long, value_enum)]
+    pub free_space: Option<FreeSpace>,
     /// Write the report (scores, masks, depth agreement, timings) as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -123,6 +125,9 @@ struct InferReport {
     masks: monomrn::mask_stats::MaskReport,
     /// Against `--depth`.
     depth_agreement: Option<AgreementReport>,
+    /// The predicted depth against `--depth` (Eigen et al.'s metrics), for a model that predicts depth.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    depth: Option<ssc_core::depth_metrics::DepthMetrics>,
     timings_s: monomrn::infer::StageTimings,
     files: Vec<PathBuf>,
 }
@@ -196,7 +201,14 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let agreement = depth.as_ref().map(|d| {
         let view = SensorView::new(&scene, d);
         let mut a = AgreementReport::new(&view, &prediction);
-        if args.free_space == FreeSpace::Carve {
+        let free_space = args
+            .free_space
+            .unwrap_or(if config.depth.source.needs_file() {
+                FreeSpace::Carve
+            } else {
+                FreeSpace::Keep
+            });
+        if free_space == FreeSpace::Carve {
             a.carve(&view, &mut prediction.final_labels);
         }
         a
@@ -254,6 +266,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             scores,
             masks,
             depth_agreement: agreement,
+            depth: prediction.depth,
             timings_s: prediction.timings.clone(),
             files,
         };

@@ -174,6 +174,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                     "coarse": c.scores.coarse,
                     "final": c.scores.r#final,
                     "mask": c.scores.mask,
+                    "depth": c.scores.depth,
                 })
             })
             .collect();
@@ -212,8 +213,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 /// The text table: one row per condition, coarse/final SC IoU and mIoU in percent.
 fn table(conditions: &[Condition], samples: usize, split: SplitArg) -> String {
     let mut out = format!("{samples} samples of {split:?}\n");
+    // A model that predicts its depth sees the corruption in its depth too: its abs_rel and delta1 per row.
+    let depth = conditions.iter().any(|c| c.scores.depth.is_some());
     out.push_str(&format!(
-        "{:<22}{:>9}{:>11}{:>11}{:>11}{:>11}{:>10}{:>10}{:>11}\n",
+        "{:<22}{:>9}{:>11}{:>11}{:>11}{:>11}{:>10}{:>10}{:>11}",
         "condition",
         "severity",
         "SC coarse",
@@ -224,6 +227,11 @@ fn table(conditions: &[Condition], samples: usize, split: SplitArg) -> String {
         "m0 IoU",
         "GRU GMAC"
     ));
+    out.push_str(if depth {
+        "   abs_rel    delta1\n"
+    } else {
+        "\n"
+    });
     let pct = |r: &MetricReport| (100.0 * r.completion.iou, 100.0 * r.ssc.miou);
     for c in conditions {
         let (sc0, m0) = pct(&c.scores.coarse);
@@ -233,12 +241,16 @@ fn table(conditions: &[Condition], samples: usize, split: SplitArg) -> String {
             .map_or_else(|| "-".to_owned(), |s| s.to_string());
         let mask = &c.scores.mask;
         out.push_str(&format!(
-            "{:<22}{sev:>9}{sc0:>11.2}{sc1:>11.2}{m0:>11.2}{m1:>11.2}{:>10.2}{:>10.2}{:>11.3}\n",
+            "{:<22}{sev:>9}{sc0:>11.2}{sc1:>11.2}{m0:>11.2}{m1:>11.2}{:>10.2}{:>10.2}{:>11.3}",
             c.label(),
             100.0 * mask.m0.coverage,
             100.0 * mask.m0.iou.unwrap_or(0.0),
             mask.gru_macs() / 1e9,
         ));
+        match &c.scores.depth {
+            Some(d) => out.push_str(&format!("{:>10.4}{:>10.4}\n", d.abs_rel, d.delta1)),
+            None => out.push('\n'),
+        }
     }
     out
 }

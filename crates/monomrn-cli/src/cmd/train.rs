@@ -9,7 +9,8 @@ use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use monomrn::config::MonoMrnConfig;
 use monomrn::train::{
-    EpochReport, EvalScores, RunInfo, StepReport, StopReason, TrainEvents, TrainOptions, train,
+    EpochReport, EvalScores, Objective, RunInfo, StepReport, StopReason, TrainEvents, TrainOptions,
+    train_for,
 };
 
 use crate::guard::Guard;
@@ -70,8 +71,32 @@ pub struct Args {
     pub quiet: bool,
 }
 
+/// Flags of `monomrn train-depth`: those of `train`.
+#[derive(clap::Args)]
+#[command(after_help = "Examples:
+  monomrn train-depth --config configs/synth-tiny-rgb.toml --data data/synth-nyu --out runs/depth --epochs 20
+  monomrn train --config configs/synth-tiny-rgb.toml --data data/synth-nyu --out runs/rgb --set depth.stage=runs/depth/latest.ckpt
+
+Trains the depth stage of a depth.source = \"stage\" config alone, by the SILog loss against the training
+split's depth maps, validated by its depth metrics (best.ckpt: the lowest RMS). A scene model trained with
+depth.stage naming the result reads its frozen predictions, and takes its validation RMS as
+depth.rms_error_m. Same run directory, resume and --max-minutes as train.")]
+pub struct DepthArgs {
+    #[command(flatten)]
+    pub train: Args,
+}
+
+/// Runs `monomrn train-depth`.
+pub fn run_depth(args: DepthArgs) -> anyhow::Result<()> {
+    run_for(Objective::Depth, args.train)
+}
+
 /// Runs `monomrn train`.
 pub fn run(args: Args) -> anyhow::Result<()> {
+    run_for(Objective::Scene, args)
+}
+
+fn run_for(objective: Objective, args: Args) -> anyhow::Result<()> {
     Guard::new()
         .reads("the config", &args.config)
         .reads_dataset(&args.data)
@@ -111,7 +136,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         },
     };
     let mut progress = Progress::new(args.quiet);
-    let summary = train(&config, &options, &mut progress)
+    let summary = train_for(objective, &config, &options, &mut progress)
         .with_context(|| format!("training into {}", args.out.display()))?;
     progress.bar.finish_and_clear();
     if !args.quiet {
@@ -211,10 +236,14 @@ impl TrainEvents for Progress {
     }
 
     fn on_epoch(&mut self, r: &EpochReport) {
-        let val = r
-            .val
-            .as_ref()
-            .map_or_else(|| "no validation split".to_string(), scores_text);
+        let val = match (&r.val, &r.depth_val) {
+            (Some(v), _) => scores_text(v),
+            (None, Some(d)) => format!(
+                "depth abs_rel {:.3}, RMS {:.3} m, delta1 {:.3}",
+                d.abs_rel, d.rmse, d.delta1
+            ),
+            (None, None) => "no validation split".to_string(),
+        };
         let best = if r.is_best { " (best)" } else { "" };
         self.line(format!(
             "epoch {} step {} train loss {:.4}; {val}{best} [{:.0} s]",

@@ -2,8 +2,40 @@
 //! where nothing reads them.
 
 use super::{
-    CoarseGradient, ConfigError, ConvKind, GruKind, MonoMrnConfig, MrnHead, OptimizerKind,
-    ProjectionKind, TopK,
+    CoarseGradient, ConfigError, ConvKind, DepthSource, EncoderSection, GruKind, MonoMrnConfig,
+    MrnHead, OptimizerKind, ProjectionKind, TopK,
+};
+
+/// The dotted names of an encoder section's fields, for its errors.
+struct EncoderFields {
+    base_width: &'static str,
+    feature_channels: &'static str,
+    input_downsample: &'static str,
+    layers: [&'static str; 4],
+}
+
+const ENCODER_FIELDS: EncoderFields = EncoderFields {
+    base_width: "encoder.base_width",
+    feature_channels: "encoder.feature_channels",
+    input_downsample: "encoder.input_downsample",
+    layers: [
+        "encoder.layers[0]",
+        "encoder.layers[1]",
+        "encoder.layers[2]",
+        "encoder.layers[3]",
+    ],
+};
+
+const DEPTH_ENCODER_FIELDS: EncoderFields = EncoderFields {
+    base_width: "depth.encoder.base_width",
+    feature_channels: "depth.encoder.feature_channels",
+    input_downsample: "depth.encoder.input_downsample",
+    layers: [
+        "depth.encoder.layers[0]",
+        "depth.encoder.layers[1]",
+        "depth.encoder.layers[2]",
+        "depth.encoder.layers[3]",
+    ],
 };
 
 fn positive(field: &'static str, value: usize) -> Result<(), ConfigError> {
@@ -320,45 +352,35 @@ impl MonoMrnConfig {
 
     /// The encoder, and whether the image survives its stride.
     fn check_encoder(&self) -> Result<(), ConfigError> {
+        self.check_encoder_section(&self.encoder, &ENCODER_FIELDS)
+    }
+
+    /// `[encoder]` or `[depth.encoder]`, its errors naming the section's fields.
+    fn check_encoder_section(
+        &self,
+        e: &EncoderSection,
+        f: &EncoderFields,
+    ) -> Result<(), ConfigError> {
         let d = &self.dataset;
-        let e = &self.encoder;
-        positive("encoder.base_width", e.base_width)?;
-        positive("encoder.feature_channels", e.feature_channels)?;
-        positive("encoder.input_downsample", e.input_downsample)?;
-        for (i, field) in [
-            "encoder.layers[0]",
-            "encoder.layers[1]",
-            "encoder.layers[2]",
-            "encoder.layers[3]",
-        ]
-        .into_iter()
-        .enumerate()
-        {
+        positive(f.base_width, e.base_width)?;
+        positive(f.feature_channels, e.feature_channels)?;
+        positive(f.input_downsample, e.input_downsample)?;
+        for (i, field) in f.layers.into_iter().enumerate() {
             positive(field, e.layers[i])?;
             at_most(field, e.layers[i], 64, "at most 64 blocks per stage")?;
         }
+        at_most(f.base_width, e.base_width, 512, "at most 512 channels")?;
         at_most(
-            "encoder.base_width",
-            e.base_width,
-            512,
-            "at most 512 channels",
-        )?;
-        at_most(
-            "encoder.feature_channels",
+            f.feature_channels,
             e.feature_channels,
             1024,
             "at most 1024 channels",
         )?;
-        at_most(
-            "encoder.input_downsample",
-            e.input_downsample,
-            64,
-            "at most 64",
-        )?;
+        at_most(f.input_downsample, e.input_downsample, 64, "at most 64")?;
         let min_side = d.image_size[0].min(d.image_size[1]);
         if min_side < e.input_downsample * crate::model::encoder::ENCODER_STRIDE {
             return Err(ConfigError::Conflict {
-                field: "encoder.input_downsample",
+                field: f.input_downsample,
                 other: "dataset.image_size",
                 reason: "the downsampled image must be at least 32 pixels (the encoder's stride) per side",
             });
@@ -367,6 +389,28 @@ impl MonoMrnConfig {
     }
 
     fn check_depth(&self) -> Result<(), ConfigError> {
+        let staged = self.depth.source == DepthSource::Stage;
+        match &self.depth.encoder {
+            Some(e) if staged => self.check_encoder_section(e, &DEPTH_ENCODER_FIELDS)?,
+            None if staged => {
+                return Err(ConfigError::Conflict {
+                    field: "depth.encoder",
+                    other: "depth.source",
+                    reason: "the \"stage\" source needs a [depth.encoder] section (its network)",
+                });
+            }
+            _ => {}
+        }
+        let unread = [
+            ("depth.encoder", self.depth.encoder.is_some()),
+            ("depth.stage", self.depth.stage.is_some()),
+        ];
+        if let Some((field, _)) = unread.into_iter().find(|&(_, set)| set && !staged) {
+            return Err(ConfigError::NoEffect {
+                field,
+                reason: "unless depth.source = \"stage\"",
+            });
+        }
         let r = self.depth.rms_error_m;
         in_range(
             "depth.rms_error_m",

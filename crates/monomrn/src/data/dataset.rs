@@ -516,7 +516,7 @@ impl SscDataset {
             .map(|v| f32::from(v) / 255.0)
             .collect();
         let mut depth = raw.depth.map(|d| apply_fit_depth(&d, &fit));
-        if depth.is_none() && self.config.depth.source != DepthSource::Head {
+        if depth.is_none() && self.config.depth.source.needs_file() {
             return Err(DataError::MissingDepth {
                 path: raw.depth_path,
                 source_kind: self.config.depth.source,

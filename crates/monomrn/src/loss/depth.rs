@@ -1,8 +1,9 @@
-//! The depth head's loss (`depth.source = "head"`): AdaBins' scale-invariant log loss against the batch's
-//! depth map, when the model predicted the depth it projected with.
+//! The depth loss: AdaBins' scale-invariant log loss against the batch's depth map, for the depth head
+//! (`depth.source = "head"`, trained with the scene model) and the depth stage (`monomrn train-depth`).
 
 use burn::prelude::*;
 
+use crate::config::DepthSource;
 use crate::model::MonoMrnOutput;
 
 /// SILog variance weight lambda (AdaBins, Bhat et al. CVPR'21, Eq. 3: lambda = 0.85).
@@ -12,14 +13,15 @@ pub const SILOG_ALPHA: f32 = 10.0;
 /// Smallest depth fed to the logarithm, metres.
 const MIN_DEPTH_M: f32 = 1e-3;
 
-/// The depth loss of a forward pass: [`depth_loss`] of the predicted depth against `truth`, when the model
-/// predicted its depth (`depth.source = "head"`) and the batch has ground truth; `None` otherwise.
+/// The depth loss of a forward pass: [`depth_loss`] of the predicted depth against `truth`, when the model's
+/// depth head predicted it (`depth.source = "head"`) and the batch has ground truth; `None` otherwise (a file's
+/// depth, or a frozen depth stage's, which `train-depth` trained alone).
 pub fn predicted_depth_loss(
     output: &MonoMrnOutput,
     truth: Option<&Tensor<3>>,
 ) -> Option<Tensor<1>> {
-    match (truth, output.depth_predicted) {
-        (Some(gt), true) => Some(depth_loss(output.depth_m.clone(), gt.clone())),
+    match (truth, output.depth_source) {
+        (Some(gt), DepthSource::Head) => Some(depth_loss(output.depth_m.clone(), gt.clone())),
         _ => None,
     }
 }

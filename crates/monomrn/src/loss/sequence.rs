@@ -418,7 +418,7 @@ mod tests {
             mask_logits: vec![],
             masks: vec![],
             depth_m: Tensor::zeros([1, 1, 1], &device),
-            depth_predicted: false,
+            depth_source: crate::config::DepthSource::File,
             gru_steps: vec![],
         };
         let mut config = SequenceLossConfig {

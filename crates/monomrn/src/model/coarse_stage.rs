@@ -2,7 +2,8 @@
 //! projection, coarse 3D network and MSSC head, from an image to `h0` and `y0`.
 //!
 //! [`CoarseStage::forward`] reads in the paper's order: 2D features, the depth the projections use (the depth
-//! head's prediction with `depth.source = "head"`, else the batch's depth map), the surface projection of the
+//! head's prediction with `depth.source = "head"`, the frozen depth stage's with `"stage"`, else the batch's
+//! depth map), the surface projection of the
 //! features into the grid, the 3D network to `h0`, the head to `y0`. Everything the Masked Recurrent Network
 //! ([`super::mrn`], Sec. 3.3) reads of this stage travels in one [`CoarseOutput`].
 
@@ -10,6 +11,7 @@ use burn::prelude::*;
 
 use super::coarse::{CoarseMssc, CoarseMsscConfig, MsscHead, MsscHeadConfig};
 use super::depth::{DepthHead, DepthHeadConfig};
+use super::depth_stage::DepthStage;
 use super::encoder::ImageEncoder;
 use super::io::SceneBatch;
 use super::projection::surface_projection;
@@ -22,6 +24,8 @@ pub struct CoarseStage {
     pub encoder: ImageEncoder,
     /// Depth head (`depth.source = "head"`).
     pub depth_head: Option<DepthHead>,
+    /// The depth network trained alone and frozen here (`depth.source = "stage"`).
+    pub depth_stage: Option<DepthStage>,
     /// Coarse 3D network, surface projection to `h0`.
     pub net: CoarseMssc,
     /// MSSC head of `y0` (and of every `y_t` unless `mrn.head = "own"`).
@@ -37,8 +41,9 @@ pub struct CoarseOutput {
     pub stride: usize,
     /// The depth map the projections use, `[b, H, W]` (metres).
     pub depth_m: Tensor<3>,
-    /// True when `depth_m` is the depth head's prediction (then [`crate::loss::depth_loss`] applies).
-    pub depth_predicted: bool,
+    /// Where `depth_m` came from: the batch's map (`File`), the depth head (`Head`, then
+    /// [`crate::loss::depth_loss`] trains it) or the frozen depth stage (`Stage`, no gradient).
+    pub depth_source: DepthSource,
     /// The surface projection the coarse 3D network read, `[b, C, X, Y, Z]`.
     pub x_surface: Tensor<5>,
     /// The coarse hidden state, `[b, hidden, X, Y, Z]`.
@@ -56,6 +61,12 @@ impl CoarseStage {
             encoder: config.encoder.init(device),
             depth_head: (config.depth.source == DepthSource::Head)
                 .then(|| DepthHeadConfig::new(f, config.depth.max_depth_m).init(device)),
+            depth_stage: match (&config.depth.encoder, config.depth.source) {
+                (Some(e), DepthSource::Stage) => {
+                    Some(DepthStage::init(e, config.depth.max_depth_m, device))
+                }
+                _ => None,
+            },
             net: CoarseMsscConfig {
                 net: config.coarse.clone(),
                 input_channels: f,
@@ -69,12 +80,12 @@ impl CoarseStage {
     /// Image to `y0`.
     ///
     /// # Panics
-    /// If the batch has no depth map and the stage no depth head
+    /// If the batch has no depth map and the stage predicts no depth
     /// ([`super::MonoMrn::check_batch`] reports it first).
     pub fn forward(&self, batch: &SceneBatch) -> CoarseOutput {
         let features = self.encoder.forward(batch.image.clone());
         let stride = self.encoder.output_stride();
-        let (depth_m, depth_predicted) = self.depth(features.clone(), batch);
+        let (depth_m, depth_source) = self.depth(features.clone(), batch);
         let x_surface = surface_projection(
             features.clone(),
             stride,
@@ -87,23 +98,28 @@ impl CoarseStage {
             features,
             stride,
             depth_m,
-            depth_predicted,
+            depth_source,
             x_surface,
             h0,
             y0,
         }
     }
 
-    /// The depth the projections use, `[b, H, W]` metres, and whether this stage predicted it.
-    fn depth(&self, features: Tensor<4>, batch: &SceneBatch) -> (Tensor<3>, bool) {
-        match &self.depth_head {
-            Some(head) => {
+    /// The depth the projections use, `[b, H, W]` metres, and where it came from.
+    fn depth(&self, features: Tensor<4>, batch: &SceneBatch) -> (Tensor<3>, DepthSource) {
+        match (&self.depth_head, &self.depth_stage) {
+            (Some(head), _) => {
                 let [_, _, ih, iw] = batch.image.dims();
-                (head.forward(features, [ih, iw]), true)
+                (head.forward(features, [ih, iw]), DepthSource::Head)
             }
-            None => (
+            // Detached: the scene losses do not reach the stage, which `train-depth` trained alone.
+            (None, Some(stage)) => (
+                stage.forward(batch.image.clone()).detach(),
+                DepthSource::Stage,
+            ),
+            (None, None) => (
                 batch.depth_m.clone().expect("checked: depth present"),
-                false,
+                DepthSource::File,
             ),
         }
     }

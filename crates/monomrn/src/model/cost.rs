@@ -18,6 +18,7 @@ use ssc_sparse::{ActiveSet, Rulebook};
 
 use super::aic::{AicModule, BottleneckAic};
 use super::coarse::MsscHead;
+use super::depth::DepthHead;
 use super::encoder::{ImageEncoder, ResidualBlock};
 use super::mrn::ReadoutHead;
 use super::ms_gru::{GRU_KERNEL, MsGru};
@@ -265,12 +266,21 @@ pub fn model_cost(
             macs: decoder,
         },
     ];
+    let depth_head_macs = |d: &DepthHead, cells| conv2d(&d.conv1, cells) + conv2d(&d.conv2, cells);
     if let Some(d) = &model.coarse.depth_head {
-        let macs = conv2d(&d.conv1, s1) + conv2d(&d.conv2, s1);
         modules.push(ModuleCost {
             name: "depth_head".into(),
             params: trainable_params(d),
-            macs,
+            macs: depth_head_macs(d, s1),
+        });
+    }
+    // The frozen depth stage runs a whole encoder of its own on every image.
+    if let Some(d) = &model.coarse.depth_stage {
+        let (backbone, decoder, cells) = encoder_macs(&d.encoder, [ih, iw]);
+        modules.push(ModuleCost {
+            name: "depth_stage".into(),
+            params: trainable_params(d),
+            macs: backbone + decoder + depth_head_macs(&d.head, cells),
         });
     }
     let cn = &model.coarse.net;

@@ -15,6 +15,7 @@ use ssc_core::camera::Intrinsics;
 use ssc_core::grid::VoxelGrid;
 
 use super::ms_gru::GruStepCost;
+use crate::config::DepthSource;
 
 /// Per-sample camera and grid geometry, host side (plain `Vec`s, in the model grid order of the module docs).
 ///
@@ -82,10 +83,10 @@ pub struct MonoMrnOutput {
     /// Binary masks `m0..mN`, each `[batch, 1, X, Y, Z]` at the model grid resolution (true = in the mask).
     pub masks: Vec<Tensor<5, Bool>>,
     /// Depth the projections used, `[batch, H, W]` metres: the head's prediction (differentiable) with
-    /// `depth.source = "head"`, else the given depth map.
+    /// `depth.source = "head"`, the frozen depth stage's (detached) with `"stage"`, else the given depth map.
     pub depth_m: Tensor<3>,
-    /// True when `depth_m` is the depth head's prediction (then [`crate::loss::depth_loss`] applies).
-    pub depth_predicted: bool,
+    /// Where `depth_m` came from (a depth head's prediction is what [`crate::loss::depth_loss`] trains).
+    pub depth_source: DepthSource,
     /// Per MS-GRU step: active voxels, candidate outputs and MACs of the masks that ran (empty for the coarse
     /// baseline).
     pub gru_steps: Vec<GruStepCost>,

@@ -87,6 +87,21 @@ impl MonoMrn {
         }
     }
 
+    /// The depth stage's prediction for a batch of images (`None` without a stage): what `train-depth` trains
+    /// and scores, without running the scene network.
+    ///
+    /// # Shapes
+    /// `image`: `[b, 3, H, W]` -> `[b, H, W]` metres.
+    pub fn predict_depth(&self, image: Tensor<4>) -> Option<Tensor<3>> {
+        self.coarse.depth_stage.as_ref().map(|s| s.forward(image))
+    }
+
+    /// Freezes the depth stage (no gradients, batch-norm statistics kept): how a scene model trains on it.
+    pub fn freeze_depth_stage(mut self) -> Self {
+        self.coarse.depth_stage = self.coarse.depth_stage.map(Module::freeze);
+        self
+    }
+
     /// Switches the GRU between dense and masked-sparse on the same weights (the benchmarks compare the two).
     pub fn set_gru(&mut self, gru: GruKind) {
         self.settings.mrn.gru = gru;
@@ -149,7 +164,7 @@ impl MonoMrn {
                 expected: vec![b, ih, iw],
                 actual: d.dims().to_vec(),
             }),
-            None if c.depth.source != DepthSource::Head => Err(BatchError::MissingDepth {
+            None if c.depth.source.needs_file() => Err(BatchError::MissingDepth {
                 configured: c.depth.source,
             }),
             _ => Ok(()),
@@ -168,10 +183,10 @@ impl MonoMrn {
             panic!("invalid batch: {e}");
         }
         let coarse = self.coarse.forward(batch);
-        let (y0, depth_m, depth_predicted) = (
+        let (y0, depth_m, depth_source) = (
             coarse.y0.clone(),
             coarse.depth_m.clone(),
-            coarse.depth_predicted,
+            coarse.depth_source,
         );
         let refined = match &self.mrn {
             Some(mrn) => mrn.forward(
@@ -195,7 +210,7 @@ impl MonoMrn {
             mask_logits: refined.mask_logits,
             masks: refined.masks,
             depth_m,
-            depth_predicted,
+            depth_source,
             gru_steps: refined.gru_steps,
         }
     }
@@ -335,7 +350,7 @@ mod tests {
         let mut b = batch(&c, 1, &device);
         let gt = b.depth_m.take().unwrap();
         let out = model.forward(&b, ForwardOptions::default());
-        assert!(out.depth_predicted);
+        assert_eq!(out.depth_source, DepthSource::Head);
         let loss = all_outputs_loss(&out) + crate::loss::depth_loss(out.depth_m.clone(), gt);
         assert_every_parameter_gets_a_gradient(&model, loss);
     }

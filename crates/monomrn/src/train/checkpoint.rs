@@ -221,8 +221,13 @@ pub struct CheckpointHeader {
     pub epoch_loss_sum: f64,
     /// Number of batches in `epoch_loss_sum`.
     pub epoch_loss_count: u64,
-    /// Best validation mIoU of the final output so far, and the step it was reached at.
+    /// Best validation mIoU of the final output so far (a depth-stage run: lowest depth RMS, metres), and the
+    /// step it was reached at.
     pub best: Option<(f64, u64)>,
+    /// A depth-stage run: the depth metrics of the validation this checkpoint was written after (its `rmse`
+    /// becomes the scene model's `depth.rms_error_m`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_val: Option<ssc_core::depth_metrics::DepthMetrics>,
     /// Training wall time so far, seconds.
     pub elapsed_s: f64,
     /// Whether the run reached its last epoch.
@@ -567,6 +572,7 @@ mod tests {
                 best: Some((0.25, 4)),
                 elapsed_s: 12.5,
                 finished: false,
+                depth_val: None,
             },
             model: vec![1, 2, 3, 4, 5],
             optimizer: vec![9, 8, 7],

@@ -6,11 +6,13 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use burn::prelude::*;
+use ssc_core::depth_metrics::{DepthEval, DepthMetrics, DepthRegion};
 use ssc_core::metrics::SscMetrics;
 
 use super::TrainError;
 use super::events::{EvalScores, TrainEvents};
-use crate::data::{Prefetcher, SscDataset};
+use crate::config::{DatasetKind, ModelSettings};
+use crate::data::{HostBatch, Prefetcher, SscDataset};
 use crate::loss::GridOccupancy;
 use crate::mask_report::MaskTally;
 use crate::model::resample::LineUpsampler;
@@ -89,6 +91,7 @@ pub fn evaluate_with(
     let mut coarse = SscMetrics::new(classes);
     let mut final_ = SscMetrics::new(classes);
     let mut masks = MaskTally::new();
+    let mut depth = DepthEval::new(depth_region(&config));
     events.on_validation_start(n);
     let start = Instant::now();
     let mut done = 0;
@@ -108,6 +111,9 @@ pub fn evaluate_with(
         coarse.add_batch(&y0, &batch.labels)?;
         final_.add_batch(&y_n, &batch.labels)?;
         masks.add_batch(&out.masks, &out.gru_steps, Some(&truth));
+        if out.depth_source.predicted() {
+            add_depth(&mut depth, out.depth_m, &batch);
+        }
         done += batch.len();
         events.on_validation_progress(done, n);
     }
@@ -119,7 +125,71 @@ pub fn evaluate_with(
         samples: done,
         fps: done as f64 / seconds.max(1e-9),
         mask: masks.report(),
+        depth: depth.metrics(),
     })
+}
+
+/// The pixels a dataset's depth is scored on: NYU inside Eigen's crop up to 10 m, KITTI everywhere up to 80 m
+/// (AdaBins' conventions), both capped by `depth.max_depth_m`.
+pub fn depth_region(config: &ModelSettings) -> DepthRegion {
+    let (cap, eigen_crop) = match config.dataset.kind {
+        DatasetKind::Nyu => (10.0, true),
+        DatasetKind::Kitti => (80.0, false),
+    };
+    DepthRegion {
+        max_depth_m: config.depth.max_depth_m.min(cap),
+        eigen_crop,
+    }
+}
+
+/// Scores a batch's predicted depth `[b, H, W]` against its depth maps, when it has them.
+fn add_depth(eval: &mut DepthEval, predicted: Tensor<3>, batch: &HostBatch) {
+    let Some(gt) = &batch.depth_m else { return };
+    let [w, h] = batch.image_size;
+    let pred: Vec<f32> = predicted
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("converted to f32");
+    for (p, g) in pred.chunks_exact(w * h).zip(gt.chunks_exact(w * h)) {
+        eval.add(p, g, w, h)
+            .expect("a batch's maps have the image's size");
+    }
+}
+
+/// Scores the depth stage alone (no scene network runs) over `dataset`: what `train-depth` validates with.
+/// `None` without a stage or without depth maps.
+///
+/// # Errors
+/// [`TrainError::Data`] for an unreadable sample.
+pub fn evaluate_depth(
+    model: &MonoMrn,
+    dataset: Arc<SscDataset>,
+    batch_size: usize,
+    device: &Device,
+    events: &mut dyn TrainEvents,
+) -> Result<Option<DepthMetrics>, TrainError> {
+    let config = model.config().clone();
+    let n = dataset.len();
+    let order: Vec<usize> = (0..n).collect();
+    let batches: Vec<Vec<usize>> = order
+        .chunks(batch_size.max(1))
+        .map(|c| c.to_vec())
+        .collect();
+    let mut depth = DepthEval::new(depth_region(&config));
+    events.on_validation_start(n);
+    let mut done = 0;
+    for batch in Prefetcher::new(dataset, batches, None, config.grid.eval_dims()) {
+        let batch = batch?;
+        let input = batch.to_scene_batch(device);
+        let Some(pred) = model.predict_depth(input.image) else {
+            return Ok(None);
+        };
+        add_depth(&mut depth, pred, &batch);
+        done += batch.len();
+        events.on_validation_progress(done, n);
+    }
+    Ok(depth.metrics())
 }
 
 /// Class names of a dataset config (docs/data-formats.md §1g).

@@ -24,15 +24,15 @@ pub struct StepReport {
     pub lr: f64,
     /// Total loss.
     pub loss: f64,
-    /// Sequential MSSC loss.
-    pub loss_mssc: f64,
+    /// Sequential MSSC loss (absent in a depth-stage run).
+    pub loss_mssc: Option<f64>,
     /// Sequential mask loss, when on.
     pub loss_mask: Option<f64>,
     /// Scene-class affinity loss, when on.
     pub loss_scal: Option<f64>,
     /// Frustum proportion loss, when on.
     pub loss_frustum: Option<f64>,
-    /// Depth-head loss, when the head is trained.
+    /// SILog depth loss, when a depth head or stage is trained.
     pub loss_depth: Option<f64>,
     /// Training throughput of this step (samples per second, data wait included).
     pub samples_per_s: f64,
@@ -54,6 +54,10 @@ pub struct EvalScores {
     /// What the masks covered and what the MRN steps cost on them.
     #[serde(default)]
     pub mask: MaskReport,
+    /// The predicted depth against the split's depth maps (Eigen et al.'s metrics,
+    /// [`ssc_core::depth_metrics`]); absent when the model reads depth from a file or the split has none.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<ssc_core::depth_metrics::DepthMetrics>,
 }
 
 /// End of an epoch.
@@ -67,7 +71,11 @@ pub struct EpochReport {
     pub train_loss: f64,
     /// Validation scores, when a validation split exists.
     pub val: Option<EvalScores>,
-    /// Whether this is the best final mIoU so far (then `best.ckpt` was written).
+    /// A depth-stage run's validation: its depth metrics.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub depth_val: Option<ssc_core::depth_metrics::DepthMetrics>,
+    /// Whether this is the best final mIoU (a depth-stage run: the lowest depth RMS) so far (then `best.ckpt`
+    /// was written).
     pub is_best: bool,
 }
 

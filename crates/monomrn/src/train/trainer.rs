@@ -14,7 +14,7 @@ use serde_json::json;
 
 use super::budget::TimeBudget;
 use super::checkpoint::{Checkpoint, CheckpointHeader, load_model};
-use super::evaluate::evaluate;
+use super::evaluate::{evaluate, evaluate_depth};
 use super::events::{EpochReport, EvalScores, StepReport, StopReason, TrainEvents};
 use super::lock::RunLock;
 use super::metrics_log::MetricsLog;
@@ -24,13 +24,25 @@ use super::run_files::{
 };
 use super::schedule::PolyLr;
 use super::{TrainError, io_error};
-use crate::config::{MonoMrnConfig, OptimizerKind};
+use crate::config::{DepthSource, MonoMrnConfig, OptimizerKind};
 use crate::data::{DataError, HostBatch, Prefetcher, Split, SscDataset, epoch_order};
 use crate::loss::{
     GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss, predicted_depth_loss,
 };
 use crate::mask_report::MaskTally;
 use crate::model::{ForwardOptions, MonoMrn};
+
+/// What a run trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Objective {
+    /// The scene model, by MonoMRN's losses (`monomrn train`); a depth stage in it is frozen.
+    #[default]
+    Scene,
+    /// The depth stage alone (`depth.source = "stage"`), by the SILog loss against the samples' depth maps
+    /// (`monomrn train-depth`); validated by its depth metrics, `best.ckpt` on the lowest RMS.
+    Depth,
+}
 
 /// How to run [`train`].
 #[derive(Debug, Clone)]
@@ -137,6 +149,7 @@ pub struct Trainer<'a> {
     _lock: RunLock,
     config: &'a MonoMrnConfig,
     options: &'a TrainOptions,
+    objective: Objective,
     train_set: Arc<SscDataset>,
     val_set: Option<Arc<SscDataset>>,
     batch_size: usize,
@@ -223,6 +236,20 @@ impl<'a> Trainer<'a> {
     /// # Errors
     /// [`TrainError::RunExists`], dataset, weights and I/O errors naming the file.
     pub fn start(config: &'a MonoMrnConfig, options: &'a TrainOptions) -> Result<Self, TrainError> {
+        Self::start_for(Objective::Scene, config, options)
+    }
+
+    /// [`Self::start`] for `objective`. A scene run of a `depth.source = "stage"` config starts from the depth
+    /// stage that `depth.stage` names.
+    ///
+    /// # Errors
+    /// As [`Self::start`]; [`TrainError::DepthStage`].
+    pub fn start_for(
+        objective: Objective,
+        config: &'a MonoMrnConfig,
+        options: &'a TrainOptions,
+    ) -> Result<Self, TrainError> {
+        check_objective(objective, config)?;
         let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
         let data = RunData::open(config, options)?;
         let latest_path = options.run_dir.join(LATEST_CHECKPOINT);
@@ -240,6 +267,9 @@ impl<'a> Trainer<'a> {
         // weights in the checkpoint).
         if let Some(report) = model.load_pretrained_encoder()? {
             tracing::info!(?report, "loaded the pretrained encoder");
+        }
+        if objective == Objective::Scene && config.depth.source == DepthSource::Stage {
+            model.coarse.depth_stage = Some(super::depth_stage::load_stage(config, &device)?);
         }
         let run_dir = &options.run_dir;
         let created_dir = !run_dir.exists();
@@ -271,7 +301,9 @@ impl<'a> Trainer<'a> {
             header,
             log: MetricsLog::open(run_dir.join(METRICS_LOG), None)?,
         };
-        Ok(Self::new(config, options, data, device, state, budget))
+        Ok(Self::new(
+            objective, config, options, data, device, state, budget,
+        ))
     }
 
     /// Continues the run in `options.run_dir` from its `latest.ckpt`, with the same config and dataset.
@@ -282,6 +314,19 @@ impl<'a> Trainer<'a> {
         config: &'a MonoMrnConfig,
         options: &'a TrainOptions,
     ) -> Result<Self, TrainError> {
+        Self::resume_for(Objective::Scene, config, options)
+    }
+
+    /// [`Self::resume`] for `objective`.
+    ///
+    /// # Errors
+    /// As [`Self::resume`].
+    pub fn resume_for(
+        objective: Objective,
+        config: &'a MonoMrnConfig,
+        options: &'a TrainOptions,
+    ) -> Result<Self, TrainError> {
+        check_objective(objective, config)?;
         let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
         let data = RunData::open(config, options)?;
         let run_dir = &options.run_dir;
@@ -326,10 +371,13 @@ impl<'a> Trainer<'a> {
             log: MetricsLog::open(run_dir.join(METRICS_LOG), Some(ckpt.header.step))?,
             header: ckpt.header,
         };
-        Ok(Self::new(config, options, data, device, state, budget))
+        Ok(Self::new(
+            objective, config, options, data, device, state, budget,
+        ))
     }
 
     fn new(
+        objective: Objective,
         config: &'a MonoMrnConfig,
         options: &'a TrainOptions,
         data: RunData,
@@ -341,6 +389,7 @@ impl<'a> Trainer<'a> {
             _lock: state.lock,
             config,
             options,
+            objective,
             train_set: data.train_set,
             val_set: data.val_set,
             batch_size: data.batch_size,
@@ -348,7 +397,10 @@ impl<'a> Trainer<'a> {
             schedule: PolyLr::new(config.train.lr, config.train.poly_power, data.total_steps),
             loss_config: SequenceLossConfig::from_config(config),
             device,
-            model: Some(state.model),
+            model: Some(match objective {
+                Objective::Scene => state.model.freeze_depth_stage(),
+                Objective::Depth => state.model,
+            }),
             optim: state.optim,
             header: state.header,
             log: state.log,
@@ -435,45 +487,20 @@ impl<'a> Trainer<'a> {
         events: &mut dyn TrainEvents,
     ) -> Result<(), TrainError> {
         let t_step = Instant::now();
-        let config = self.config;
-        let classes = config.dataset.num_classes;
-        let device = &self.device;
-        let input = host.to_scene_batch(device);
+        let input = host.to_scene_batch(&self.device);
         self.model()
             .check_batch(&input)
             .map_err(|source| TrainError::Batch {
                 first_sample: host.names[0].clone(),
                 source,
             })?;
-        device.seed(step_seed(config.train.seed, self.header.step));
-        // Logits at the model grid: the losses upsample them to the labels' grid themselves
-        // (`ClassSums::of_upsampled`), without materialising evaluation-grid tensors.
-        let output = self.model().forward(&input, ForwardOptions::model_grid());
-        let target = SscTarget::from_labels(&host.labels, host.label_dims, classes)?;
-        let occupancy =
-            GridOccupancy::from_labels(&host.labels, host.label_dims, config.grid.eval_upsample)?;
-        let mut masks = MaskTally::new();
-        masks.add_batch(&output.masks, &output.gru_steps, Some(&occupancy));
-        let loss_config = &self.loss_config;
-        let mask_target = (loss_config.mask_loss && !output.mask_logits.is_empty())
-            .then(|| MaskTarget::from_occupancy(&occupancy, device));
-        let frustum_target = match loss_config.frustum_size {
-            Some(size) => host.frustum_target(size, classes, device).transpose()?,
-            None => None,
+        self.device
+            .seed(step_seed(self.config.train.seed, self.header.step));
+        let losses = match self.objective {
+            Objective::Scene => self.scene_losses(host, &input)?,
+            Objective::Depth => self.depth_losses(host, &input)?,
         };
-        let losses = monomrn_loss(
-            &output,
-            &target,
-            mask_target.as_ref(),
-            frustum_target.as_ref(),
-            loss_config,
-        )?;
-        let depth = predicted_depth_loss(&output, input.depth_m.as_ref());
-        let total = match &depth {
-            Some(d) => losses.total.clone() + d.clone(),
-            None => losses.total.clone(),
-        };
-        let scalar = |t: &Tensor<1>| t.clone().into_scalar::<f32>() as f64;
+        let total = losses.total;
         let loss_value = scalar(&total);
         if !loss_value.is_finite() {
             return Err(TrainError::NonFiniteLoss {
@@ -502,13 +529,13 @@ impl<'a> Trainer<'a> {
             total_steps: h.total_steps,
             lr,
             loss: loss_value,
-            loss_mssc: scalar(&losses.mssc),
-            loss_mask: losses.mask.as_ref().map(scalar),
-            loss_scal: losses.scal.as_ref().map(scalar),
-            loss_frustum: losses.frustum.as_ref().map(scalar),
-            loss_depth: depth.as_ref().map(scalar),
+            loss_mssc: losses.mssc,
+            loss_mask: losses.mask,
+            loss_scal: losses.scal,
+            loss_frustum: losses.frustum,
+            loss_depth: losses.depth,
             samples_per_s: host.len() as f64 / t_step.elapsed().as_secs_f64().max(1e-9),
-            mask: masks.report(),
+            mask: losses.mask_report,
         };
         let mut line = serde_json::to_value(&report).unwrap_or_default();
         line["type"] = json!("step");
@@ -520,6 +547,86 @@ impl<'a> Trainer<'a> {
             self.save(LATEST_CHECKPOINT, events)?;
         }
         Ok(())
+    }
+
+    /// MonoMRN's losses of a batch (plus the depth head's SILog when it predicts the depth).
+    fn scene_losses(
+        &self,
+        host: &HostBatch,
+        input: &crate::model::SceneBatch,
+    ) -> Result<StepLosses, TrainError> {
+        let config = self.config;
+        let classes = config.dataset.num_classes;
+        let device = &self.device;
+        // Logits at the model grid: the losses upsample them to the labels' grid themselves
+        // (`ClassSums::of_upsampled`), without materialising evaluation-grid tensors.
+        let output = self.model().forward(input, ForwardOptions::model_grid());
+        let target = SscTarget::from_labels(&host.labels, host.label_dims, classes)?;
+        let occupancy =
+            GridOccupancy::from_labels(&host.labels, host.label_dims, config.grid.eval_upsample)?;
+        let mut masks = MaskTally::new();
+        masks.add_batch(&output.masks, &output.gru_steps, Some(&occupancy));
+        let loss_config = &self.loss_config;
+        let mask_target = (loss_config.mask_loss && !output.mask_logits.is_empty())
+            .then(|| MaskTarget::from_occupancy(&occupancy, device));
+        let frustum_target = match loss_config.frustum_size {
+            Some(size) => host.frustum_target(size, classes, device).transpose()?,
+            None => None,
+        };
+        let losses = monomrn_loss(
+            &output,
+            &target,
+            mask_target.as_ref(),
+            frustum_target.as_ref(),
+            loss_config,
+        )?;
+        // The depth head trains with the scene model; a depth stage is frozen and has no loss here.
+        let depth = predicted_depth_loss(&output, input.depth_m.as_ref());
+        let total = match &depth {
+            Some(d) => losses.total.clone() + d.clone(),
+            None => losses.total.clone(),
+        };
+        Ok(StepLosses {
+            total,
+            mssc: Some(scalar(&losses.mssc)),
+            mask: losses.mask.as_ref().map(scalar),
+            scal: losses.scal.as_ref().map(scalar),
+            frustum: losses.frustum.as_ref().map(scalar),
+            depth: depth.as_ref().map(scalar),
+            mask_report: masks.report(),
+        })
+    }
+
+    /// The depth stage's SILog loss against the batch's depth maps.
+    fn depth_losses(
+        &self,
+        host: &HostBatch,
+        input: &crate::model::SceneBatch,
+    ) -> Result<StepLosses, TrainError> {
+        let gt = input
+            .depth_m
+            .clone()
+            .ok_or_else(|| TrainError::DepthStage {
+                path: self.options.data_root.clone(),
+                reason: format!(
+                    "the batch of {} has no depth map to train the depth stage on",
+                    host.names[0]
+                ),
+            })?;
+        let pred = self
+            .model()
+            .predict_depth(input.image.clone())
+            .expect("checked: the config has a depth stage");
+        let total = crate::loss::depth_loss(pred, gt);
+        Ok(StepLosses {
+            depth: Some(scalar(&total)),
+            total,
+            mssc: None,
+            mask: None,
+            scal: None,
+            frustum: None,
+            mask_report: MaskTally::new().report(),
+        })
     }
 
     /// Ends the run: a run stopped by its budget is scored as it stands and checkpointed (it may never reach
@@ -534,7 +641,8 @@ impl<'a> Trainer<'a> {
     ) -> Result<TrainSummary, TrainError> {
         if stop == StopReason::TimeBudget && self.budget.steps() > 0 {
             let (val, is_best) = self.validate(events)?;
-            if val.is_some() {
+            // A depth run's validation is its `depth_val`, set by `validate`.
+            if val.is_some() || self.objective == Objective::Depth {
                 self.report_epoch(val.clone(), is_best, false, events)?;
                 self.last_val = val;
             }
@@ -583,6 +691,25 @@ impl<'a> Trainer<'a> {
         };
         let t = Instant::now();
         let valid = self.model().valid();
+        if self.objective == Objective::Depth {
+            let depth = evaluate_depth(
+                &valid,
+                val_set.clone(),
+                self.batch_size,
+                &self.options.device,
+                events,
+            )?;
+            self.budget.record_validation(t.elapsed().as_secs_f64());
+            let Some(depth) = depth else {
+                return Ok((None, false));
+            };
+            let is_best = self.header.best.is_none_or(|(b, _)| depth.rmse < b);
+            if is_best {
+                self.header.best = Some((depth.rmse, self.header.step));
+            }
+            self.header.depth_val = Some(depth);
+            return Ok((None, is_best));
+        }
         let scores = evaluate(
             &valid,
             val_set.clone(),
@@ -627,6 +754,9 @@ impl<'a> Trainer<'a> {
             step: h.step,
             train_loss: h.epoch_loss_sum / h.epoch_loss_count.max(1) as f64,
             val,
+            depth_val: (self.objective == Objective::Depth)
+                .then_some(h.depth_val)
+                .flatten(),
             is_best,
         };
         let mut line = serde_json::to_value(&report).unwrap_or_default();
@@ -679,10 +809,32 @@ pub fn train(
     options: &TrainOptions,
     events: &mut dyn TrainEvents,
 ) -> Result<TrainSummary, TrainError> {
-    let mut trainer = if options.resume {
-        Trainer::resume(config, options)?
+    train_for(Objective::Scene, config, options, events)
+}
+
+/// [`train`] for `objective`: `Objective::Depth` trains the depth stage of a `depth.source = "stage"` config
+/// (`monomrn train-depth`); a scene run of such a config reads that stage's checkpoint (`depth.stage`), takes
+/// its validation RMS as `depth.rms_error_m` (stored in the run's config) and trains on its frozen predictions.
+///
+/// # Errors
+/// As [`train`]; [`TrainError::DepthStage`].
+pub fn train_for(
+    objective: Objective,
+    config: &MonoMrnConfig,
+    options: &TrainOptions,
+    events: &mut dyn TrainEvents,
+) -> Result<TrainSummary, TrainError> {
+    let resolved;
+    let config = if objective == Objective::Scene {
+        resolved = resolve_depth_stage(config)?;
+        &resolved
     } else {
-        Trainer::start(config, options)?
+        config
+    };
+    let mut trainer = if options.resume {
+        Trainer::resume_for(objective, config, options)?
+    } else {
+        Trainer::start_for(objective, config, options)?
     };
     events.on_start(
         trainer.step_count(),
@@ -704,4 +856,44 @@ pub fn train(
         trainer.abandon();
     }
     outcome
+}
+
+/// The config a scene model trains and is scored with: `config` itself, or for `depth.source = "stage"` with
+/// `depth.rms_error_m` set to the validation RMS of the `depth.stage` checkpoint.
+///
+/// # Errors
+/// [`TrainError::DepthStage`] and checkpoint errors naming the stage's file.
+pub fn resolve_depth_stage(config: &MonoMrnConfig) -> Result<MonoMrnConfig, TrainError> {
+    if config.depth.source == DepthSource::Stage {
+        super::depth_stage::with_stage_rms(config)
+    } else {
+        Ok(config.clone())
+    }
+}
+
+/// What one step's objective computed: the loss to minimise and its parts for the report.
+struct StepLosses {
+    total: Tensor<1>,
+    mssc: Option<f64>,
+    mask: Option<f64>,
+    scal: Option<f64>,
+    frustum: Option<f64>,
+    depth: Option<f64>,
+    mask_report: crate::mask_report::MaskReport,
+}
+
+fn scalar(t: &Tensor<1>) -> f64 {
+    t.clone().into_scalar::<f32>() as f64
+}
+
+/// A depth run needs a depth stage to train.
+fn check_objective(objective: Objective, config: &MonoMrnConfig) -> Result<(), TrainError> {
+    if objective == Objective::Depth && config.depth.source != DepthSource::Stage {
+        return Err(TrainError::Config(crate::config::ConfigError::Conflict {
+            field: "depth.source",
+            other: "train-depth",
+            reason: "only a \"stage\" depth source has a depth network to train on its own",
+        }));
+    }
+    Ok(())
 }
