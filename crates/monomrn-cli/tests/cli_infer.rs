@@ -409,24 +409,31 @@ const DEMO_FILES: [&str; 7] = [
     "viewer.html",
 ];
 
-/// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room,
-/// writes every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the
-/// printed scores pin the shipped model: its final SC IoU was 66.47 % and mIoU 21.81 % when it was committed,
-/// and the MRN must stay above the coarse stage. Its m0 is a real mask: it covers 67.7 % of the grid, and the
-/// first MRN step runs on fewer voxels than the grid holds.
+/// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room
+/// from the image alone (the model predicts its own depth; the room's rendered depth only judges it), writes
+/// every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the printed
+/// scores pin the shipped model: its final SC IoU was 47.47 % and mIoU 18.12 % when it was committed, the MRN
+/// above the coarse stage's mIoU (14.26 %), and its predicted depth within abs_rel 0.0943 of the room's. Its m0
+/// is a real mask: it covers 66.6 % of the grid, and the first MRN step runs on fewer voxels than the grid holds.
 #[test]
 fn demo_runs_the_shipped_checkpoint() {
     let d = run_shipped_demo(&[], &DEMO_FILES);
     let [final_iou, final_miou] = d.fin;
     assert!(
-        (final_iou - 66.47).abs() < 0.5 && (final_miou - 21.81).abs() < 0.5,
+        (final_iou - 47.47).abs() < 0.5 && (final_miou - 18.12).abs() < 0.5,
         "{}",
         d.stdout
     );
     assert!(final_miou > d.coarse[1], "{}", d.stdout);
-    assert!((d.m0_coverage - 67.66).abs() < 0.5, "{}", d.stdout);
+    assert!((d.m0_coverage - 66.61).abs() < 0.5, "{}", d.stdout);
     assert!(
-        d.stdout.contains("step 1   on m0: 10961 active"),
+        d.stdout.contains("step 1   on m0: 10791 active"),
+        "{}",
+        d.stdout
+    );
+    assert!(
+        d.stdout
+            .contains("predicted depth vs the depth map: abs_rel 0.09"),
         "{}",
         d.stdout
     );
@@ -503,9 +510,10 @@ fn demo_names_a_missing_checkpoint() {
 
 /// A real photo, depth map and camera that no one here made (Middlebury 2014 "Motorcycle" from the
 /// scikit-image wheel, `fixtures/real/README.md`), through the whole pipeline with the full synth-tiny input
-/// size (640x480) and the shipped `assets/demo.ckpt`: the 741x500 image is centre-cropped to 667x500 (u0 = 37)
-/// and resized; `scene.json` records both cameras; with the seen free space carved (the default with a depth
-/// map) the prediction agrees with the sensor: at most 5 % free-space violations, at least 50 % surface hits.
+/// size (640x480) and the shipped `assets/demo.ckpt`, from the image and intrinsics alone: the 741x500 image is
+/// centre-cropped to 667x500 (u0 = 37) and resized; `scene.json` records both cameras; the sensor's depth is
+/// only a judge. The network's own output (nothing carved) fills at most 15 % of the free space the sensor
+/// sees, and carving that free space removes exactly the voxels it reports.
 #[test]
 fn infer_runs_on_the_real_middlebury_photo() {
     let real = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/real"));
@@ -547,6 +555,10 @@ fn infer_runs_on_the_real_middlebury_photo() {
     let out = dir.path().join("motorcycle");
     let (stdout, report) = run(&out, "carve");
     assert!(
+        stdout.contains("predicted depth vs the depth map: abs_rel"),
+        "{stdout}"
+    );
+    assert!(
         stdout.contains("741x500 -> crop 667x500 at (37, 0) -> model input 640x480"),
         "{stdout}"
     );
@@ -577,15 +589,18 @@ fn infer_runs_on_the_real_middlebury_photo() {
     assert_eq!(scene["model_camera"]["size"], serde_json::json!([640, 480]));
     assert_eq!(scene["camera_placement"], "preset");
     assert_eq!(scene, report["scene"]);
-    // The shipped model with the seen free space carved agrees with the sensor: at most 5 % of the seen free
-    // space filled, at least half of the surface pixels hit.
+    // From the image alone the network fills at most 15 % of the free space the sensor sees (5.11 % when the
+    // model was committed); carving it leaves none.
     let a = &report["depth_agreement"];
-    let carved = &a["carved"];
     assert!(
-        carved["free_space_violations"].as_f64().unwrap() <= 0.05,
+        a["final"]["free_space_violations"].as_f64().unwrap() <= 0.15,
         "{a}"
     );
-    assert!(carved["surface_hits"].as_f64().unwrap() >= 0.5, "{a}");
+    assert_eq!(
+        a["carved"]["free_space_violations"].as_f64(),
+        Some(0.0),
+        "{a}"
+    );
     assert!(a["carved_voxels"].as_u64().unwrap() > 0, "{a}");
     // --free-space keep writes the network's output: exactly the carved voxels more are occupied.
     let kept = dir.path().join("kept");

@@ -62,9 +62,12 @@ impl CoarseStage {
             depth_head: (config.depth.source == DepthSource::Head)
                 .then(|| DepthHeadConfig::new(f, config.depth.max_depth_m).init(device)),
             depth_stage: match (&config.depth.encoder, config.depth.source) {
-                (Some(e), DepthSource::Stage) => {
-                    Some(DepthStage::init(e, config.depth.max_depth_m, device))
-                }
+                (Some(e), DepthSource::Stage) => Some(DepthStage::init(
+                    e,
+                    config.depth.max_depth_m,
+                    config.dataset.kind,
+                    device,
+                )),
                 _ => None,
             },
             net: CoarseMsscConfig {
@@ -114,7 +117,7 @@ impl CoarseStage {
             }
             // Detached: the scene losses do not reach the stage, which `train-depth` trained alone.
             (None, Some(stage)) => (
-                stage.forward(batch.image.clone()).detach(),
+                stage.forward(batch.image.clone(), &batch.geometry).detach(),
                 DepthSource::Stage,
             ),
             (None, None) => (

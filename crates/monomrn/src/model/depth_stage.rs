@@ -14,13 +14,34 @@
 //! `[depth.encoder]` (on a 2-core CPU: ResNet-18-shaped, the image pooled 2x, so the FPN's stride-4 output
 //! has one depth cell per 8x8 pixels), and the [`super::depth::DepthHead`]'s bounded `max_depth * sigmoid`
 //! readout, upsampled bilinearly to the image.
+//!
+//! # Any camera: depth in a canonical camera
+//! An object of a given size looks twice as large through a lens of twice the focal length, so one image
+//! holds metric depth only up to the focal length (Metric3D's canonical camera transform, Yin et al., ICCV
+//! 2023). The network therefore predicts the depth the scene would have through a *canonical* camera, the
+//! dataset's own (NYU's fx = 518.86 px at 640x480, KITTI's 707.09 px), and the stage scales it by
+//! `f / f_canonical`, with `f` the mean of the batch image's `fx` and `fy` at the model input size. On the
+//! dataset's own camera the factor is exactly 1; a phone photo with a longer lens (the Middlebury view: 955 px
+//! at the model's 640x480 after the fit) gets proportionally deeper depth, and synthetic rooms shot with
+//! random focal lengths train one consistent target. The `max_depth * sigmoid` bound applies in the canonical
+//! camera.
 
 use burn::module::Module;
 use burn::prelude::*;
 
 use super::depth::{DepthHead, DepthHeadConfig};
 use super::encoder::ImageEncoder;
-use crate::config::EncoderSection;
+use super::geometry::{KITTI_INTRINSICS, NYU_INTRINSICS};
+use super::io::SceneGeometry;
+use crate::config::{DatasetKind, EncoderSection};
+
+/// The focal length, pixels, of the camera the stage's network predicts in (module docs): the dataset's own.
+pub fn canonical_focal_px(kind: DatasetKind) -> f32 {
+    match kind {
+        DatasetKind::Nyu => NYU_INTRINSICS.fx as f32,
+        DatasetKind::Kitti => KITTI_INTRINSICS.fx as f32,
+    }
+}
 
 /// The depth network: image -> metres.
 #[derive(Module, Debug)]
@@ -29,22 +50,44 @@ pub struct DepthStage {
     pub encoder: ImageEncoder,
     /// The bounded depth readout.
     pub head: DepthHead,
+    /// The canonical camera's focal length, pixels ([`canonical_focal_px`]).
+    pub canonical_focal_px: f32,
 }
 
 impl DepthStage {
-    /// A randomly initialised stage of this encoder shape predicting up to `max_depth_m` metres.
-    pub fn init(encoder: &EncoderSection, max_depth_m: f32, device: &Device) -> Self {
+    /// A randomly initialised stage of this encoder shape predicting up to `max_depth_m` metres in the
+    /// canonical camera of `kind`.
+    pub fn init(
+        encoder: &EncoderSection,
+        max_depth_m: f32,
+        kind: DatasetKind,
+        device: &Device,
+    ) -> Self {
         Self {
             encoder: encoder.init(device),
             head: DepthHeadConfig::new(encoder.feature_channels, max_depth_m).init(device),
+            canonical_focal_px: canonical_focal_px(kind),
         }
     }
 
+    /// Metric depth through each sample's own camera (module docs).
+    ///
     /// # Shapes
-    /// `image`: `[b, 3, H, W]` (normalised as the scene model's input) -> depth `[b, H, W]` in metres.
-    pub fn forward(&self, image: Tensor<4>) -> Tensor<3> {
-        let [_, _, h, w] = image.dims();
-        self.head.forward(self.encoder.forward(image), [h, w])
+    /// `image`: `[b, 3, H, W]` (normalised as the scene model's input), `geometry`: `b` samples whose
+    /// intrinsics refer to the `W x H` image -> depth `[b, H, W]` in metres.
+    pub fn forward(&self, image: Tensor<4>, geometry: &[SceneGeometry]) -> Tensor<3> {
+        let [b, _, h, w] = image.dims();
+        assert_eq!(geometry.len(), b, "one geometry per image");
+        let device = image.device();
+        let canonical = self.head.forward(self.encoder.forward(image), [h, w]);
+        let scale: Vec<f32> = geometry
+            .iter()
+            .map(|g| {
+                let k = g.intrinsics;
+                ((k.fx + k.fy) / 2.0) as f32 / self.canonical_focal_px
+            })
+            .collect();
+        canonical * Tensor::<1>::from_floats(scale.as_slice(), &device).reshape([b, 1, 1])
     }
 }
 
@@ -52,10 +95,29 @@ impl DepthStage {
 mod tests {
     use super::*;
     use crate::config::BlockKind;
+    use ssc_core::camera::{Arithmetic, IDENTITY_4X4, ImageSize, Intrinsics};
+    use ssc_core::grid::VoxelGrid;
 
-    /// Depth at the image's size, inside the head's range.
+    /// A 96x64 image's geometry whose camera has focal length `f` pixels.
+    fn geometry(f: f64) -> SceneGeometry {
+        let k = Intrinsics {
+            fx: f,
+            fy: f,
+            cx: 48.0,
+            cy: 32.0,
+        };
+        let grid = VoxelGrid::new([2, 2, 2], 0.05, [-0.05, -0.05, 2.0]);
+        let image = ImageSize {
+            width: 96,
+            height: 64,
+        };
+        SceneGeometry::new(&IDENTITY_4X4, &k, &grid, image, Arithmetic::F64).unwrap()
+    }
+
+    /// Depth at the image's size, inside the head's range on the canonical camera; through a lens of twice
+    /// the focal length the same image is twice as deep (module docs).
     #[test]
-    fn depth_at_image_size() {
+    fn depth_at_image_size_scaled_by_focal_length() {
         let d = Device::flex();
         let e = EncoderSection {
             block: BlockKind::Basic,
@@ -65,10 +127,16 @@ mod tests {
             input_downsample: 2,
             pretrained: None,
         };
-        let s = DepthStage::init(&e, 10.0, &d);
-        let y = s.forward(Tensor::<4>::ones([1, 3, 64, 96], &d));
-        assert_eq!(y.dims(), [1, 64, 96]);
+        let s = DepthStage::init(&e, 10.0, DatasetKind::Nyu, &d);
+        let f = f64::from(canonical_focal_px(DatasetKind::Nyu));
+        let image = Tensor::<4>::ones([2, 3, 64, 96], &d);
+        let y = s.forward(image, &[geometry(f), geometry(2.0 * f)]);
+        assert_eq!(y.dims(), [2, 64, 96]);
         let v = y.to_data().try_to_vec::<f32>().unwrap();
-        assert!(v.iter().all(|&x| x > 0.0 && x < 10.0));
+        let (own, long) = v.split_at(64 * 96);
+        assert!(own.iter().all(|&x| x > 0.0 && x < 10.0));
+        for (a, b) in own.iter().zip(long) {
+            assert!((b - 2.0 * a).abs() <= 1e-5 * b.abs(), "{a} {b}");
+        }
     }
 }

@@ -91,9 +91,12 @@ impl MonoMrn {
     /// and scores, without running the scene network.
     ///
     /// # Shapes
-    /// `image`: `[b, 3, H, W]` -> `[b, H, W]` metres.
-    pub fn predict_depth(&self, image: Tensor<4>) -> Option<Tensor<3>> {
-        self.coarse.depth_stage.as_ref().map(|s| s.forward(image))
+    /// `batch.image`: `[b, 3, H, W]` -> `[b, H, W]` metres, through each sample's camera.
+    pub fn predict_depth(&self, batch: &SceneBatch) -> Option<Tensor<3>> {
+        self.coarse
+            .depth_stage
+            .as_ref()
+            .map(|s| s.forward(batch.image.clone(), &batch.geometry))
     }
 
     /// Freezes the depth stage (no gradients, batch-norm statistics kept): how a scene model trains on it.

@@ -651,17 +651,22 @@ mod tests {
         v
     }
 
-    /// The shipped demo checkpoint is version 2: it reads through [`V2_MODEL_KEYS`], its coarse stage lands in
-    /// `coarse.*` and its correction head in `mrn.head.Corrected`, every parameter id survives, and the
-    /// version-3 model takes every tensor (Burn refuses missing and unused ones).
+    /// The oracle-depth demo model of an earlier release, kept as a fixture, is version 2: it reads through
+    /// [`V2_MODEL_KEYS`], its coarse stage lands in `coarse.*` and its correction head in `mrn.head.Corrected`,
+    /// every parameter id survives, and the version-3 model takes every tensor (Burn refuses missing and unused
+    /// ones).
     #[test]
     fn version_2_checkpoints_load_through_the_key_map() {
         let path = Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../../assets/demo.ckpt"
+            "/../../fixtures/checkpoint-v2.ckpt"
         ));
         let bytes = std::fs::read(path).unwrap();
-        assert_eq!(bytes[16..20], 2u32.to_le_bytes(), "the demo is version 2");
+        assert_eq!(
+            bytes[16..20],
+            2u32.to_le_bytes(),
+            "the fixture is version 2"
+        );
         let ckpt = Checkpoint::from_bytes(path, &bytes).unwrap();
         let new = names_and_ids(&ckpt.model);
         for prefix in [
@@ -747,7 +752,7 @@ mod tests {
         assert!(model.unwrap().mrn.is_some());
     }
 
-    /// Every shipped checkpoint (format versions 1 and 2, written when an omitted key had other defaults and
+    /// Every checkpoint of an earlier release and the street demo (format versions 1 and 2, written when an omitted key had other defaults and
     /// every key was stored) loads as the model it was trained as: its config upgraded to the same head,
     /// gradient routing, mask input and `L_scal` placement, without the keys that have no effect, and its
     /// weights fit that model exactly (Burn refuses a missing or an unused tensor, so a version-1 checkpoint
@@ -758,7 +763,7 @@ mod tests {
         let root = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../.."));
         for (file, head, gradient) in [
             (
-                "assets/demo.ckpt",
+                "fixtures/checkpoint-v2.ckpt",
                 MrnHead::Corrected,
                 CoarseGradient::MrnOnly,
             ),

@@ -182,7 +182,7 @@ pub fn evaluate_depth(
     for batch in Prefetcher::new(dataset, batches, None, config.grid.eval_dims()) {
         let batch = batch?;
         let input = batch.to_scene_batch(device);
-        let Some(pred) = model.predict_depth(input.image) else {
+        let Some(pred) = model.predict_depth(&input) else {
             return Ok(None);
         };
         add_depth(&mut depth, pred, &batch);

@@ -615,7 +615,7 @@ impl<'a> Trainer<'a> {
             })?;
         let pred = self
             .model()
-            .predict_depth(input.image.clone())
+            .predict_depth(input)
             .expect("checked: the config has a depth stage");
         let total = crate::loss::depth_loss(pred, gt);
         Ok(StepLosses {
