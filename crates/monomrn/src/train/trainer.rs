@@ -191,17 +191,27 @@ struct RunState {
     log: MetricsLog,
 }
 
-/// What a run reads before its model exists: the data and the shape of the schedule.
+/// What `start` and `resume` set up alike before the run directory is touched: the budget (its clock starts
+/// here), the data, the shape of the schedule and the training device.
 struct RunData {
+    budget: TimeBudget,
     train_set: Arc<SscDataset>,
     val_set: Option<Arc<SscDataset>>,
     batch_size: usize,
     batches_per_epoch: u64,
     total_steps: u64,
+    device: Device,
 }
 
 impl RunData {
-    fn open(config: &MonoMrnConfig, options: &TrainOptions) -> Result<Self, TrainError> {
+    /// Checks that `config` can train `objective`, then reads the data.
+    fn open(
+        objective: Objective,
+        config: &MonoMrnConfig,
+        options: &TrainOptions,
+    ) -> Result<Self, TrainError> {
+        check_objective(objective, config)?;
+        let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
         let mut train_set = SscDataset::open(&options.data_root, config, Split::Train)?;
         if let Some(n) = options.max_train_samples {
             train_set.truncate(n);
@@ -220,11 +230,13 @@ impl RunData {
         let batch_size = config.train.batch_size.max(1);
         let batches_per_epoch = train_set.len().div_ceil(batch_size) as u64;
         Ok(Self {
+            budget,
             train_set: Arc::new(train_set),
             val_set,
             batch_size,
             batches_per_epoch,
             total_steps: batches_per_epoch * config.train.epochs as u64,
+            device: options.device.clone().autodiff(),
         })
     }
 }
@@ -249,19 +261,17 @@ impl<'a> Trainer<'a> {
         config: &'a MonoMrnConfig,
         options: &'a TrainOptions,
     ) -> Result<Self, TrainError> {
-        check_objective(objective, config)?;
-        let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
-        let data = RunData::open(config, options)?;
+        let data = RunData::open(objective, config, options)?;
         let latest_path = options.run_dir.join(LATEST_CHECKPOINT);
         if latest_path.exists() {
             return Err(TrainError::RunExists { path: latest_path });
         }
-        let device = options.device.clone().autodiff();
+        let device = &data.device;
         // The weights are drawn on the CPU whatever the device, so that one seed gives one initial model on
         // every backend (a GPU's RNG draws other numbers); the device's own RNG, seeded too, drives dropout.
         let init_device = Device::flex().autodiff();
         init_device.seed(config.train.seed);
-        let mut model = MonoMrn::init(config, &init_device).fork(&device);
+        let mut model = MonoMrn::init(config, &init_device).fork(device);
         device.seed(config.train.seed);
         // A fresh run starts from the ImageNet encoder when the config names one (a resumed run has its
         // weights in the checkpoint).
@@ -269,7 +279,7 @@ impl<'a> Trainer<'a> {
             tracing::info!(?report, "loaded the pretrained encoder");
         }
         if objective == Objective::Scene && config.depth.source == DepthSource::Stage {
-            model.coarse.depth_stage = Some(super::depth_stage::load_stage(config, &device)?);
+            model.coarse.depth_stage = Some(super::depth_stage::load_stage(config, device)?);
         }
         let run_dir = &options.run_dir;
         let created_dir = !run_dir.exists();
@@ -301,9 +311,7 @@ impl<'a> Trainer<'a> {
             header,
             log: MetricsLog::open(run_dir.join(METRICS_LOG), None)?,
         };
-        Ok(Self::new(
-            objective, config, options, data, device, state, budget,
-        ))
+        Ok(Self::new(objective, config, options, data, state))
     }
 
     /// Continues the run in `options.run_dir` from its `latest.ckpt`, with the same config and dataset.
@@ -326,9 +334,7 @@ impl<'a> Trainer<'a> {
         config: &'a MonoMrnConfig,
         options: &'a TrainOptions,
     ) -> Result<Self, TrainError> {
-        check_objective(objective, config)?;
-        let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
-        let data = RunData::open(config, options)?;
+        let data = RunData::open(objective, config, options)?;
         let run_dir = &options.run_dir;
         let latest_path = run_dir.join(LATEST_CHECKPOINT);
         if !run_dir.is_dir() {
@@ -358,8 +364,7 @@ impl<'a> Trainer<'a> {
                 field: "dataset size",
             });
         }
-        let device = options.device.clone().autodiff();
-        let model = load_model(config, &ckpt, &latest_path, &device)?;
+        let model = load_model(config, &ckpt, &latest_path, &data.device)?;
         let optim = build_optimizer(config)
             .from_bytes(Bytes::from_bytes_vec(ckpt.optimizer.clone()))
             .map_err(|e| record_error(&latest_path, "optimizer", e))?;
@@ -371,9 +376,7 @@ impl<'a> Trainer<'a> {
             log: MetricsLog::open(run_dir.join(METRICS_LOG), Some(ckpt.header.step))?,
             header: ckpt.header,
         };
-        Ok(Self::new(
-            objective, config, options, data, device, state, budget,
-        ))
+        Ok(Self::new(objective, config, options, data, state))
     }
 
     fn new(
@@ -381,9 +384,7 @@ impl<'a> Trainer<'a> {
         config: &'a MonoMrnConfig,
         options: &'a TrainOptions,
         data: RunData,
-        device: Device,
         state: RunState,
-        budget: TimeBudget,
     ) -> Self {
         Self {
             _lock: state.lock,
@@ -396,7 +397,7 @@ impl<'a> Trainer<'a> {
             batches_per_epoch: data.batches_per_epoch,
             schedule: PolyLr::new(config.train.lr, config.train.poly_power, data.total_steps),
             loss_config: SequenceLossConfig::from_config(config),
-            device,
+            device: data.device,
             model: Some(match objective {
                 Objective::Scene => state.model.freeze_depth_stage(),
                 Objective::Depth => state.model,
@@ -404,7 +405,7 @@ impl<'a> Trainer<'a> {
             optim: state.optim,
             header: state.header,
             log: state.log,
-            budget,
+            budget: data.budget,
             last_val: None,
             fresh: state.fresh,
         }
