@@ -330,13 +330,6 @@ pub struct ProjectionSection {
     pub dap_front: Option<DapFront>,
 }
 
-impl ProjectionSection {
-    /// `dap_front`, or its default ([`defaults::DAP_FRONT`]).
-    pub fn dap_front(&self) -> DapFront {
-        self.dap_front.unwrap_or(defaults::DAP_FRONT)
-    }
-}
-
 /// How the distance attention projection weighs the line of sight in front of the observed surface (Eq. 6
 /// prints `0.5` for `δ < d < d'`, with `d` the voxel's distance from the camera).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -449,18 +442,6 @@ pub struct MrnSection {
     pub coarse_gradient: CoarseGradient,
 }
 
-impl MrnSection {
-    /// `conv`, or its default ([`defaults::CONV`]).
-    pub fn conv(&self) -> ConvKind {
-        self.conv.unwrap_or(defaults::CONV)
-    }
-
-    /// `grow`, or its default ([`defaults::GROW`]).
-    pub fn grow(&self) -> GrowRule {
-        self.grow.unwrap_or(defaults::GROW)
-    }
-}
-
 /// Whether the losses of `y_1..y_N` train the coarse stage (image encoder, depth head, 3D network) through
 /// `h0` and the MRN's projection of the image features. Sec. 3.1 writes the model as `F1(θ1)` and `F2(θ2)`
 /// trained by one objective (Eq. 10) and does not say; `stopped` trains `θ1` by `y0`'s losses alone, as a
@@ -554,23 +535,6 @@ pub struct MaskSection {
     pub detach_input: Option<bool>,
 }
 
-impl MaskSection {
-    /// `top_k`, or its default ([`defaults::TOP_K`]).
-    pub fn top_k(&self) -> TopK {
-        self.top_k.unwrap_or(defaults::TOP_K)
-    }
-
-    /// `init_probability`, or its default ([`defaults::INIT_PROBABILITY`]).
-    pub fn init_probability(&self) -> InitProbability {
-        self.init_probability.unwrap_or(defaults::INIT_PROBABILITY)
-    }
-
-    /// `detach_input`, or its default ([`defaults::DETACH_INPUT`]).
-    pub fn detach_input(&self) -> bool {
-        self.detach_input.unwrap_or(defaults::DETACH_INPUT)
-    }
-}
-
 /// The `P(y = 0)` of the mask initialisation (Eq. 7).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -662,33 +626,6 @@ pub struct TrainSection {
     /// `frustum_loss = true` ([`Self::frustum_size`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub frustum_size: Option<usize>,
-}
-
-impl TrainSection {
-    /// `momentum`, or its default ([`defaults::MOMENTUM`]).
-    pub fn momentum(&self) -> f64 {
-        self.momentum.unwrap_or(defaults::MOMENTUM)
-    }
-
-    /// `gamma_mask`, or its default ([`defaults::GAMMA_MASK`]).
-    pub fn gamma_mask(&self) -> f64 {
-        self.gamma_mask.unwrap_or(defaults::GAMMA_MASK)
-    }
-
-    /// `mask_loss_steps`, or its default ([`defaults::MASK_LOSS_STEPS`]).
-    pub fn mask_loss_steps(&self) -> MaskLossSteps {
-        self.mask_loss_steps.unwrap_or(defaults::MASK_LOSS_STEPS)
-    }
-
-    /// `scal_outputs`, or its default ([`defaults::SCAL_OUTPUTS`]).
-    pub fn scal_outputs(&self) -> ScalOutputs {
-        self.scal_outputs.unwrap_or(defaults::SCAL_OUTPUTS)
-    }
-
-    /// `frustum_size`, or its default ([`defaults::FRUSTUM_SIZE`]).
-    pub fn frustum_size(&self) -> usize {
-        self.frustum_size.unwrap_or(defaults::FRUSTUM_SIZE)
-    }
 }
 
 /// The predictions the scene-class affinity loss acts on.
@@ -966,18 +903,9 @@ mod tests {
 
     /// Every optional key filled with the value in effect, so that configs can be compared by what they build.
     fn resolved(mut c: MonoMrnConfig) -> MonoMrnConfig {
-        assert_eq!(OPTIONAL_KEYS.len(), 11, "resolve every optional key");
-        c.projection.dap_front = Some(c.projection.dap_front());
-        c.mrn.conv = Some(c.mrn.conv());
-        c.mrn.grow = Some(c.mrn.grow());
-        c.mask.top_k = Some(c.mask.top_k());
-        c.mask.init_probability = Some(c.mask.init_probability());
-        c.mask.detach_input = Some(c.mask.detach_input());
-        c.train.momentum = Some(c.train.momentum());
-        c.train.gamma_mask = Some(c.train.gamma_mask());
-        c.train.mask_loss_steps = Some(c.train.mask_loss_steps());
-        c.train.scal_outputs = Some(c.train.scal_outputs());
-        c.train.frustum_size = Some(c.train.frustum_size());
+        for key in OPTIONAL_KEYS {
+            key.resolve_in(&mut c);
+        }
         c
     }
 

@@ -2,8 +2,9 @@
 //! where nothing reads them.
 
 use super::{
-    CoarseGradient, ConfigError, ConvKind, DepthSource, EncoderSection, GruKind, MonoMrnConfig,
-    MrnHead, OptimizerKind, ProjectionKind, TopK,
+    CoarseGradient, ConfigError, ConvKind, DapFront, DepthSource, EncoderSection, GrowRule,
+    GruKind, InitProbability, MaskLossSteps, MaskSection, MonoMrnConfig, MrnHead, MrnSection,
+    OptimizerKind, ProjectionKind, ProjectionSection, ScalOutputs, TopK, TrainSection, defaults,
 };
 
 /// The dotted names of an encoder section's fields, for its errors.
@@ -147,6 +148,8 @@ pub struct OptionalKey {
     is_set: fn(&MonoMrnConfig) -> bool,
     /// Unsets it.
     clear: fn(&mut MonoMrnConfig),
+    /// Sets it to the value in effect.
+    resolve: fn(&mut MonoMrnConfig),
     /// Why it has no effect in this config, if it has none.
     moot: fn(&MonoMrnConfig) -> Option<&'static str>,
 }
@@ -161,6 +164,12 @@ impl OptionalKey {
     pub fn no_effect_in(&self, config: &MonoMrnConfig) -> Option<&'static str> {
         (self.moot)(config)
     }
+
+    /// Sets the key in `config` to the value in effect (its default when unset), so that configs can be
+    /// compared by what they build.
+    pub fn resolve_in(&self, config: &mut MonoMrnConfig) {
+        (self.resolve)(config)
+    }
 }
 
 const NO_MRN: &str = "with mrn.iterations = 0";
@@ -173,87 +182,74 @@ fn without_mask_loss(c: &MonoMrnConfig) -> Option<&'static str> {
     without_mrn(c).or((!c.mask.loss).then_some("with mask.loss = false"))
 }
 
-/// Every key that some configs do not read, with the settings under which it has no effect (found by
-/// reading where each is used: the optimiser, the GRU step, the projection, the mask and the losses).
-pub const OPTIONAL_KEYS: &[OptionalKey] = &[
-    OptionalKey {
-        field: "train.momentum",
-        is_set: |c| c.train.momentum.is_some(),
-        clear: |c| c.train.momentum = None,
+/// One row per optional key, `section.key in Section: Type = DEFAULT, moot: WHY;`, gives both the accessor
+/// `Section::key` (the value in effect: the key, or `defaults::DEFAULT` when unset) and the key's entry of
+/// [`OPTIONAL_KEYS`], so that the defaults, the refusal of keys without effect and the tests read one list.
+macro_rules! optional_keys {
+    ($(
+        $section:ident . $key:ident in $owner:ident : $value:ty = $default:ident, moot: $moot:expr;
+    )+) => {
+        $(
+            impl $owner {
+                #[doc = concat!(
+                    "`", stringify!($key), "`, or its default ([`defaults::",
+                    stringify!($default), "`])."
+                )]
+                pub fn $key(&self) -> $value {
+                    self.$key.unwrap_or(defaults::$default)
+                }
+            }
+        )+
+
+        /// Every key that some configs do not read, with the settings under which it has no effect (found by
+        /// reading where each is used: the optimiser, the GRU step, the projection, the mask and the losses).
+        pub const OPTIONAL_KEYS: &[OptionalKey] = &[$(
+            OptionalKey {
+                field: concat!(stringify!($section), ".", stringify!($key)),
+                is_set: |c| c.$section.$key.is_some(),
+                clear: |c| c.$section.$key = None,
+                resolve: |c| c.$section.$key = Some(c.$section.$key()),
+                moot: $moot,
+            },
+        )+];
+    };
+}
+
+optional_keys! {
+    train.momentum in TrainSection: f64 = MOMENTUM,
         moot: |c| {
             (c.train.optimizer != OptimizerKind::Sgd).then_some("unless train.optimizer = \"sgd\"")
-        },
-    },
-    OptionalKey {
-        field: "mrn.conv",
-        is_set: |c| c.mrn.conv.is_some(),
-        clear: |c| c.mrn.conv = None,
+        };
+    mrn.conv in MrnSection: ConvKind = CONV,
         moot: |c| {
             without_mrn(c).or((c.mrn.gru != GruKind::MaskedSparse)
                 .then_some("unless mrn.gru = \"masked-sparse\" (dense cells convolve every voxel)"))
-        },
-    },
-    OptionalKey {
-        field: "mrn.grow",
-        is_set: |c| c.mrn.grow.is_some(),
-        clear: |c| c.mrn.grow = None,
+        };
+    mrn.grow in MrnSection: GrowRule = GROW,
         moot: |c| {
-            without_mrn(c).or((c.mrn.gru != GruKind::MaskedSparse || c.mrn.conv() != ConvKind::Mixed)
-                .then_some("unless mrn.gru = \"masked-sparse\" and mrn.conv = \"mixed\" (nothing else grows the active set)"))
-        },
-    },
-    OptionalKey {
-        field: "projection.dap_front",
-        is_set: |c| c.projection.dap_front.is_some(),
-        clear: |c| c.projection.dap_front = None,
+            let grows = c.mrn.gru == GruKind::MaskedSparse && c.mrn.conv() == ConvKind::Mixed;
+            without_mrn(c).or((!grows).then_some(
+                "unless mrn.gru = \"masked-sparse\" and mrn.conv = \"mixed\" \
+                 (nothing else grows the active set)",
+            ))
+        };
+    projection.dap_front in ProjectionSection: DapFront = DAP_FRONT,
         moot: |c| {
             without_mrn(c).or((c.projection.mrn != ProjectionKind::DistanceAttention)
                 .then_some("unless projection.mrn = \"distance-attention\""))
-        },
-    },
-    OptionalKey {
-        field: "mask.init_probability",
-        is_set: |c| c.mask.init_probability.is_some(),
-        clear: |c| c.mask.init_probability = None,
-        moot: |c| without_mrn(c).or((!c.mask.init).then_some("with mask.init = false")),
-    },
-    OptionalKey {
-        field: "mask.top_k",
-        is_set: |c| c.mask.top_k.is_some(),
-        clear: |c| c.mask.top_k = None,
-        moot: |c| without_mrn(c).or((!c.mask.update).then_some("with mask.update = false")),
-    },
-    OptionalKey {
-        field: "mask.detach_input",
-        is_set: |c| c.mask.detach_input.is_some(),
-        clear: |c| c.mask.detach_input = None,
-        moot: without_mask_loss,
-    },
-    OptionalKey {
-        field: "train.gamma_mask",
-        is_set: |c| c.train.gamma_mask.is_some(),
-        clear: |c| c.train.gamma_mask = None,
-        moot: without_mask_loss,
-    },
-    OptionalKey {
-        field: "train.mask_loss_steps",
-        is_set: |c| c.train.mask_loss_steps.is_some(),
-        clear: |c| c.train.mask_loss_steps = None,
-        moot: without_mask_loss,
-    },
-    OptionalKey {
-        field: "train.scal_outputs",
-        is_set: |c| c.train.scal_outputs.is_some(),
-        clear: |c| c.train.scal_outputs = None,
-        moot: |c| (!c.train.scal_loss).then_some("with train.scal_loss = false"),
-    },
-    OptionalKey {
-        field: "train.frustum_size",
-        is_set: |c| c.train.frustum_size.is_some(),
-        clear: |c| c.train.frustum_size = None,
-        moot: |c| (!c.train.frustum_loss).then_some("with train.frustum_loss = false"),
-    },
-];
+        };
+    mask.init_probability in MaskSection: InitProbability = INIT_PROBABILITY,
+        moot: |c| without_mrn(c).or((!c.mask.init).then_some("with mask.init = false"));
+    mask.top_k in MaskSection: TopK = TOP_K,
+        moot: |c| without_mrn(c).or((!c.mask.update).then_some("with mask.update = false"));
+    mask.detach_input in MaskSection: bool = DETACH_INPUT, moot: without_mask_loss;
+    train.gamma_mask in TrainSection: f64 = GAMMA_MASK, moot: without_mask_loss;
+    train.mask_loss_steps in TrainSection: MaskLossSteps = MASK_LOSS_STEPS, moot: without_mask_loss;
+    train.scal_outputs in TrainSection: ScalOutputs = SCAL_OUTPUTS,
+        moot: |c| (!c.train.scal_loss).then_some("with train.scal_loss = false");
+    train.frustum_size in TrainSection: usize = FRUSTUM_SIZE,
+        moot: |c| (!c.train.frustum_loss).then_some("with train.frustum_loss = false");
+}
 
 impl MonoMrnConfig {
     /// Last, so that a single absurd field is named by its own check first.
