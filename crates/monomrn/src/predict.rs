@@ -180,6 +180,77 @@ pub fn predict(
     device: &Device,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<PredictSummary, PredictError> {
+    in_claimed_folder(out, || {
+        record_source(out, source)?;
+        let config = model.config();
+        let kind = config.dataset.kind;
+        let labels = kind.label_set();
+        let eval_dims = config.grid.eval_dims();
+        let mut summary = PredictSummary::default();
+        let todo: Vec<usize> = (0..dataset.len())
+            .filter(|&i| {
+                let done = PredictionFiles::of(out, kind, &dataset.sample_name(i))
+                    .done(source, kind, eval_dims);
+                summary.skipped += usize::from(done);
+                !done
+            })
+            .collect();
+        let total = dataset.len();
+        progress(summary.skipped, total);
+        for chunk in todo.chunks(batch_size.max(1)) {
+            let mut samples: Vec<Sample> = Vec::with_capacity(chunk.len());
+            for &i in chunk {
+                match dataset.load(i, None) {
+                    Ok(s) => samples.push(s),
+                    Err(e) => summary.failed.push(FailedFrame {
+                        name: dataset.sample_name(i),
+                        error: one_line(&e),
+                    }),
+                }
+            }
+            if !samples.is_empty() {
+                let cameras: Vec<(String, crate::data::SampleCamera)> =
+                    samples.iter().map(|s| (s.name.clone(), s.camera)).collect();
+                let batch = HostBatch::collate(samples, eval_dims);
+                let input = batch.to_scene_batch(device);
+                model
+                    .check_batch(&input)
+                    .map_err(|source| PredictError::Batch {
+                        first_sample: batch.names[0].clone(),
+                        source,
+                    })?;
+                let output = model.forward(&input, ForwardOptions::model_grid());
+                let predicted =
+                    argmax_labels(output.final_logits().clone(), config.grid.eval_upsample);
+                let per_frame = predicted.len() / cameras.len();
+                for ((name, camera), frame_labels) in
+                    cameras.iter().zip(predicted.chunks(per_frame))
+                {
+                    let files = PredictionFiles::of(out, kind, name);
+                    match write_frame(&files, kind, camera, frame_labels, &labels, config, source) {
+                        Ok(()) => summary.written += 1,
+                        Err(e) => summary.failed.push(FailedFrame {
+                            name: name.clone(),
+                            error: e,
+                        }),
+                    }
+                }
+            }
+            progress(
+                summary.skipped + summary.written + summary.failed.len(),
+                total,
+            );
+        }
+        Ok(summary)
+    })
+}
+
+/// Runs `work` with the folder `out` claimed for it (created if missing; one process at a time). A folder
+/// this run made and `work` wrote no frame into holds nothing of value (at most the record): it is removed.
+fn in_claimed_folder(
+    out: &Path,
+    work: impl FnOnce() -> Result<PredictSummary, PredictError>,
+) -> Result<PredictSummary, PredictError> {
     if out.exists() && !out.is_dir() {
         return Err(PredictError::NotAFolder {
             path: out.to_path_buf(),
@@ -193,11 +264,10 @@ pub fn predict(
     std::fs::create_dir_all(out).map_err(io)?;
     let claim = RunLock::acquire(out);
     let outcome = claim.map_err(PredictError::from).and_then(|claim| {
-        let summary = predict_into(model, dataset, source, out, batch_size, device, progress);
+        let summary = work();
         drop(claim);
         summary
     });
-    // A folder this run made and wrote no frame into holds nothing of value (at most the record).
     let wrote = outcome.as_ref().is_ok_and(|s| s.written > 0);
     if created && !wrote {
         let _ = std::fs::remove_dir_all(out);
@@ -205,18 +275,9 @@ pub fn predict(
     outcome
 }
 
-/// [`predict`] into the claimed folder `out`.
-fn predict_into(
-    model: &MonoMrn,
-    dataset: &SscDataset,
-    source: &PredictionSource,
-    out: &Path,
-    batch_size: usize,
-    device: &Device,
-    progress: &mut dyn FnMut(usize, usize),
-) -> Result<PredictSummary, PredictError> {
-    let config = model.config();
-    let kind = config.dataset.kind;
+/// Checks that the claimed folder `out` holds the predictions of `source` by its record ([`PREDICT_MANIFEST`]),
+/// or writes the record when it has none yet.
+fn record_source(out: &Path, source: &PredictionSource) -> Result<(), PredictError> {
     let manifest = out.join(PREDICT_MANIFEST);
     let io = |e| TrainError::Io {
         path: manifest.clone(),
@@ -239,61 +300,7 @@ fn predict_into(
         json.push('\n');
         ssc_core::atomic::write_atomic(&manifest, json.as_bytes()).map_err(io)?;
     }
-    let labels = kind.label_set();
-    let eval_dims = config.grid.eval_dims();
-    let mut summary = PredictSummary::default();
-    let todo: Vec<usize> = (0..dataset.len())
-        .filter(|&i| {
-            let done = PredictionFiles::of(out, kind, &dataset.sample_name(i))
-                .done(source, kind, eval_dims);
-            summary.skipped += usize::from(done);
-            !done
-        })
-        .collect();
-    let total = dataset.len();
-    progress(summary.skipped, total);
-    for chunk in todo.chunks(batch_size.max(1)) {
-        let mut samples: Vec<Sample> = Vec::with_capacity(chunk.len());
-        for &i in chunk {
-            match dataset.load(i, None) {
-                Ok(s) => samples.push(s),
-                Err(e) => summary.failed.push(FailedFrame {
-                    name: dataset.sample_name(i),
-                    error: one_line(&e),
-                }),
-            }
-        }
-        if !samples.is_empty() {
-            let cameras: Vec<(String, crate::data::SampleCamera)> =
-                samples.iter().map(|s| (s.name.clone(), s.camera)).collect();
-            let batch = HostBatch::collate(samples, eval_dims);
-            let input = batch.to_scene_batch(device);
-            model
-                .check_batch(&input)
-                .map_err(|source| PredictError::Batch {
-                    first_sample: batch.names[0].clone(),
-                    source,
-                })?;
-            let output = model.forward(&input, ForwardOptions::model_grid());
-            let predicted = argmax_labels(output.final_logits().clone(), config.grid.eval_upsample);
-            let per_frame = predicted.len() / cameras.len();
-            for ((name, camera), frame_labels) in cameras.iter().zip(predicted.chunks(per_frame)) {
-                let files = PredictionFiles::of(out, kind, name);
-                match write_frame(&files, kind, camera, frame_labels, &labels, config, source) {
-                    Ok(()) => summary.written += 1,
-                    Err(e) => summary.failed.push(FailedFrame {
-                        name: name.clone(),
-                        error: e,
-                    }),
-                }
-            }
-        }
-        progress(
-            summary.skipped + summary.written + summary.failed.len(),
-            total,
-        );
-    }
-    Ok(summary)
+    Ok(())
 }
 
 /// An error and its causes on one line (`a: b: c`), as the command line prints them.
