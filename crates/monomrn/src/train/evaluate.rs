@@ -81,13 +81,7 @@ pub fn evaluate_with(
 ) -> Result<EvalScores, TrainError> {
     let config = model.config().clone();
     let classes = config.dataset.num_classes;
-    let eval_dims = config.grid.eval_dims();
     let n = dataset.len();
-    let order: Vec<usize> = (0..n).collect();
-    let batches: Vec<Vec<usize>> = order
-        .chunks(batch_size.max(1))
-        .map(|c| c.to_vec())
-        .collect();
     let mut coarse = SscMetrics::new(classes);
     let mut final_ = SscMetrics::new(classes);
     let mut masks = MaskTally::new();
@@ -95,7 +89,7 @@ pub fn evaluate_with(
     events.on_validation_start(n);
     let start = Instant::now();
     let mut done = 0;
-    for batch in Prefetcher::new(dataset, batches, None, eval_dims) {
+    for batch in in_order(dataset, batch_size, config.grid.eval_dims()) {
         let batch = batch?;
         let input = batch.to_scene_batch(device);
         let truth =
@@ -127,6 +121,17 @@ pub fn evaluate_with(
         mask: masks.report(),
         depth: depth.metrics(),
     })
+}
+
+/// Every sample of `dataset` in order and unaugmented, `batch_size` at a time, the next batch loading while
+/// the current one runs: how a split is scored.
+fn in_order(dataset: Arc<SscDataset>, batch_size: usize, eval_dims: [usize; 3]) -> Prefetcher {
+    let order: Vec<usize> = (0..dataset.len()).collect();
+    let batches = order
+        .chunks(batch_size.max(1))
+        .map(<[usize]>::to_vec)
+        .collect();
+    Prefetcher::new(dataset, batches, None, eval_dims)
 }
 
 /// The pixels a dataset's depth is scored on: NYU inside Eigen's crop up to 10 m, KITTI everywhere up to 80 m
@@ -171,15 +176,10 @@ pub fn evaluate_depth(
 ) -> Result<Option<DepthMetrics>, TrainError> {
     let config = model.config().clone();
     let n = dataset.len();
-    let order: Vec<usize> = (0..n).collect();
-    let batches: Vec<Vec<usize>> = order
-        .chunks(batch_size.max(1))
-        .map(|c| c.to_vec())
-        .collect();
     let mut depth = DepthEval::new(depth_region(&config));
     events.on_validation_start(n);
     let mut done = 0;
-    for batch in Prefetcher::new(dataset, batches, None, config.grid.eval_dims()) {
+    for batch in in_order(dataset, batch_size, config.grid.eval_dims()) {
         let batch = batch?;
         let input = batch.to_scene_batch(device);
         let Some(pred) = model.predict_depth(&input) else {
