@@ -2,22 +2,15 @@
 //! validation metrics; a scene run starts from it, takes its RMS as δ, keeps it frozen and carries it, so that
 //! the scene checkpoint predicts from the image alone.
 
+mod common;
+
 use std::path::Path;
 
 use burn::prelude::*;
 
+use common::{log_lines, options, short_run, write_dataset};
 use monomrn::config::{DepthSource, MonoMrnConfig};
 use monomrn::train::*;
-
-/// Scenes rendered at 1/8 of NYU's 640x480 (80x60); indices 4 and 9 go to `NYUtest`.
-const SCENES: u64 = 10;
-
-fn write_dataset(root: &Path) {
-    for i in 0..SCENES {
-        let sample = ssc_synth::dataset::nyu_sample(7, i, 0.125);
-        ssc_synth::dataset::write_nyu(root, i, &sample).unwrap();
-    }
-}
 
 /// `configs/synth-tiny-rgb.toml` shrunk for tests (the depth stage on the 80x60 image without pooling).
 fn rgb_config(epochs: usize) -> MonoMrnConfig {
@@ -32,48 +25,7 @@ fn rgb_config(epochs: usize) -> MonoMrnConfig {
     e.input_downsample = 1;
     e.base_width = 8;
     e.feature_channels = 8;
-    c.train.epochs = epochs;
-    c.train.batch_size = 2;
-    c.train.lr = 5e-3;
-    c.validate().unwrap();
-    c
-}
-
-fn options(root: &Path, run_dir: &Path) -> TrainOptions {
-    TrainOptions {
-        data_root: root.to_path_buf(),
-        run_dir: run_dir.to_path_buf(),
-        resume: false,
-        max_minutes: None,
-        checkpoint_every_steps: 0,
-        max_train_samples: None,
-        max_val_samples: None,
-        stop_after_steps: None,
-        device: Device::flex(),
-        run_info: RunInfo::default(),
-    }
-}
-
-fn epoch_lines(run: &Path) -> Vec<serde_json::Value> {
-    std::fs::read_to_string(run.join(METRICS_LOG))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|v| v["type"] == "epoch")
-        .collect()
-}
-
-fn stage_values(model: &monomrn::model::MonoMrn) -> Vec<f32> {
-    struct Collect(Vec<f32>);
-    impl burn::module::ModuleVisitor for Collect {
-        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-            let data = param.val().into_data().convert::<f32>();
-            self.0.extend(data.iter::<f32>());
-        }
-    }
-    let mut c = Collect(Vec::new());
-    model.coarse.depth_stage.as_ref().unwrap().visit(&mut c);
-    c.0
+    short_run(c, epochs)
 }
 
 #[test]
@@ -92,18 +44,12 @@ fn depth_stage_trains_then_feeds_the_scene_model() {
     )
     .unwrap();
     assert_eq!(summary.stop, StopReason::Finished);
-    let epochs = epoch_lines(depth_run.path());
+    let epochs = log_lines(depth_run.path(), "epoch");
     let rms = |v: &serde_json::Value| v["depth_val"]["rmse"].as_f64().unwrap();
     let (first, last) = (rms(&epochs[0]), rms(epochs.last().unwrap()));
     assert!(last < 0.8 * first, "validation RMS {first} -> {last}");
-    let steps: Vec<serde_json::Value> = std::fs::read_to_string(depth_run.path().join(METRICS_LOG))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|v| v["type"] == "step")
-        .collect();
     assert!(
-        steps
+        log_lines(depth_run.path(), "step")
             .iter()
             .all(|s| s["loss_mssc"].is_null() && s["loss_depth"].is_f64())
     );
@@ -135,10 +81,13 @@ fn depth_stage_trains_then_feeds_the_scene_model() {
     assert_eq!(trained_config.depth.source, DepthSource::Stage);
     assert_eq!(trained_config.depth.rms_error_m, last as f32);
     let (stage_model, _, _) = load_checkpoint(&latest, &Device::flex()).unwrap();
-    assert_eq!(stage_values(&trained), stage_values(&stage_model));
+    let stage = |model: &monomrn::model::MonoMrn| {
+        parameter_values(model.coarse.depth_stage.as_ref().unwrap())
+    };
+    assert_eq!(stage(&trained), stage(&stage_model));
 
     // 4. Its validation reports the predicted depth against the maps, as the depth run measured it.
-    let val = epoch_lines(scene_run.path())
+    let val = log_lines(scene_run.path(), "epoch")
         .last()
         .unwrap()
         .get("val")

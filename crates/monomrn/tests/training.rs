@@ -4,16 +4,15 @@
 //! These live in their own test binary (a process of their own) because Burn's device RNG is global to the
 //! process: the model's unit tests initialise models concurrently and would draw from the same stream.
 
+mod common;
+
 use std::path::Path;
 
 use burn::prelude::*;
 
+use common::{log_lines, short_run, write_dataset};
 use monomrn::config::MonoMrnConfig;
 use monomrn::train::*;
-
-/// Synthetic scenes rendered at 1/8 of NYU's 640x480 (80x60); indices 4 and 9 go to `NYUtest`.
-const SCENES: u64 = 10;
-const IMAGE_SCALE: f32 = 0.125;
 
 /// Burn's device RNG (seeded per step by the loop, used by init and dropout) is global to the process, so the
 /// training tests of this file take turns: a concurrent run would draw from the same stream and break the
@@ -27,35 +26,16 @@ fn exclusive() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(|poisoned| poisoned.into_inner())
 }
 
-fn write_dataset(root: &Path) {
-    for i in 0..SCENES {
-        let sample = ssc_synth::dataset::nyu_sample(7, i, IMAGE_SCALE);
-        ssc_synth::dataset::write_nyu(root, i, &sample).unwrap();
-    }
-}
-
 /// `configs/synth-tiny.toml` shrunk for tests ([`MonoMrnConfig::shrunk_for_tests`]), with `epochs` epochs.
 fn tiny_config(epochs: usize) -> MonoMrnConfig {
-    let mut c = MonoMrnConfig::synth_tiny().shrunk_for_tests();
-    c.train.epochs = epochs;
-    c.train.batch_size = 2;
-    c.train.lr = 5e-3;
-    c.validate().unwrap();
-    c
+    short_run(MonoMrnConfig::synth_tiny().shrunk_for_tests(), epochs)
 }
 
+/// [`common::options`] with a checkpoint every 3 steps as well, so that a stop can fall between two.
 fn options(root: &Path, run_dir: &Path) -> TrainOptions {
     TrainOptions {
-        data_root: root.to_path_buf(),
-        run_dir: run_dir.to_path_buf(),
-        resume: false,
-        max_minutes: None,
         checkpoint_every_steps: 3,
-        max_train_samples: None,
-        max_val_samples: None,
-        stop_after_steps: None,
-        device: Device::flex(),
-        run_info: RunInfo::default(),
+        ..common::options(root, run_dir)
     }
 }
 
@@ -73,12 +53,7 @@ fn learns_on_synthetic_scenes() {
     assert_eq!(summary.stop, StopReason::Finished);
     assert_eq!(summary.step, summary.total_steps);
 
-    let log = std::fs::read_to_string(run.path().join(METRICS_LOG)).unwrap();
-    let epochs: Vec<serde_json::Value> = log
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|v| v["type"] == "epoch")
-        .collect();
+    let epochs = log_lines(run.path(), "epoch");
     assert_eq!(epochs.len(), 8);
     let loss = |i: usize| epochs[i]["train_loss"].as_f64().unwrap();
     let score = |i: usize, key: &str| match key {
@@ -132,11 +107,8 @@ fn learns_on_synthetic_scenes() {
 
 /// The loss of every step line of a run's `metrics.jsonl`, in order.
 fn step_losses(dir: &Path) -> Vec<f64> {
-    std::fs::read_to_string(dir.join(METRICS_LOG))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
-        .filter(|v| v["type"] == "step")
+    log_lines(dir, "step")
+        .iter()
         .map(|v| v["loss"].as_f64().unwrap())
         .collect()
 }

@@ -86,9 +86,10 @@ pub struct TrainSummary {
     pub elapsed_s: f64,
 }
 
-/// Every float parameter of `model`, flattened in module order: what two runs are compared by (the record
-/// bytes also hold parameter ids, which differ between processes).
-pub fn parameter_values(model: &MonoMrn) -> Vec<f32> {
+/// Every float parameter of `module` (a model, or a part of one such as its depth stage), flattened in module
+/// order: what two runs are compared by (the record bytes also hold parameter ids, which differ between
+/// processes).
+pub fn parameter_values(module: &impl Module) -> Vec<f32> {
     struct Collect(Vec<f32>);
     impl burn::module::ModuleVisitor for Collect {
         fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
@@ -97,7 +98,7 @@ pub fn parameter_values(model: &MonoMrn) -> Vec<f32> {
         }
     }
     let mut c = Collect(Vec::new());
-    model.visit(&mut c);
+    module.visit(&mut c);
     c.0
 }
 
