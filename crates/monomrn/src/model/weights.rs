@@ -10,7 +10,7 @@
 use std::path::{Path, PathBuf};
 
 use burn::store::{
-    ApplyResult, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore, SafetensorsStore,
+    ApplyResult, KeyRemapper, ModuleSnapshot, PyTorchToBurnAdapter, PytorchStore, SafetensorsStore,
 };
 
 use super::encoder::ResNet;
@@ -116,6 +116,11 @@ fn check(path: &Path, result: ApplyResult) -> Result<LoadReport, WeightsError> {
     })
 }
 
+/// [`KEY_REMAPS`] for either store.
+fn torchvision_keys() -> KeyRemapper {
+    KeyRemapper::from_patterns(KEY_REMAPS.to_vec()).expect("KEY_REMAPS are valid regexes")
+}
+
 /// Loads torchvision ResNet weights into `resnet` (in place). burn-store's own validation is off so that every
 /// missing key, unexpected key and shape mismatch is collected and reported together.
 ///
@@ -129,11 +134,9 @@ pub fn load_torchvision_resnet(
     let result = match ext {
         "pth" | "pt" => {
             let mut store = PytorchStore::from_file(path)
+                .remap(torchvision_keys())
                 .allow_partial(true)
                 .validate(false);
-            for (from, to) in KEY_REMAPS {
-                store = store.with_key_remapping(from, to);
-            }
             resnet
                 .load_from(&mut store)
                 .map_err(|e| WeightsError::Pytorch {
@@ -144,11 +147,9 @@ pub fn load_torchvision_resnet(
         "safetensors" => {
             let mut store = SafetensorsStore::from_file(path)
                 .with_from_adapter(PyTorchToBurnAdapter)
+                .remap(torchvision_keys())
                 .allow_partial(true)
                 .validate(false);
-            for (from, to) in KEY_REMAPS {
-                store = store.with_key_remapping(from, to);
-            }
             resnet
                 .load_from(&mut store)
                 .map_err(|e| WeightsError::Safetensors {
