@@ -53,11 +53,7 @@ fn robustness_reports_match_eval_and_draw_a_chart() {
         .arg(&plot)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let table = String::from_utf8_lossy(&out.stdout);
     for row in [
         "clean",

@@ -138,11 +138,7 @@ fn train_then_eval_writes_reports() {
         .arg(&report)
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert_success(&out);
     let table = String::from_utf8_lossy(&out.stdout);
     assert!(
         table.contains("coarse") && table.contains("mIoU") && table.contains("chair"),
