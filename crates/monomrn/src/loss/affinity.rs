@@ -103,7 +103,7 @@ pub fn geo_scal_from_sums(stats: &ClassSums, target: &SscTarget) -> Tensor<1> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::loss::testutil::{Reference, assert_rel};
+    use crate::loss::testutil::{LOSS_REFERENCES, Reference, assert_rel};
 
     /// Logits whose softmax rows are (0.8, 0.2) and (0.4, 0.6): ln of the probabilities.
     fn two_voxels(device: &Device) -> (Tensor<5>, SscTarget) {
@@ -150,12 +150,7 @@ mod tests {
 
     #[test]
     fn matches_monoscene_reference_vectors() {
-        for name in [
-            "loss_nyu12_seed0",
-            "loss_nyu12_seed1",
-            "loss_kitti20_seed0",
-            "loss_kitti20_seed1",
-        ] {
+        for name in LOSS_REFERENCES {
             let r = Reference::load(name);
             let device = Device::flex();
             let (logits, target) = r.logits_and_target(&device);

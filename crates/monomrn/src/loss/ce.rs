@@ -60,7 +60,7 @@ pub fn ce_from_sums(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::loss::testutil::{Reference, assert_rel};
+    use crate::loss::testutil::{LOSS_REFERENCES, Reference, assert_rel};
 
     /// The hand check of the doc comment: two voxels with logits (0, 0), labels [1, 0], weights (0.05, 1),
     /// plus an ignored voxel with extreme logits that must not count: loss = ln 2.
@@ -80,12 +80,7 @@ mod tests {
 
     #[test]
     fn matches_monoscene_reference_vectors() {
-        for name in [
-            "loss_nyu12_seed0",
-            "loss_nyu12_seed1",
-            "loss_kitti20_seed0",
-            "loss_kitti20_seed1",
-        ] {
+        for name in LOSS_REFERENCES {
             let r = Reference::load(name);
             let device = Device::flex();
             let (logits, target) = r.logits_and_target(&device);

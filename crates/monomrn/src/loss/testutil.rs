@@ -8,6 +8,15 @@ use serde_json::Value;
 
 use super::SscTarget;
 
+/// The reference files of MonoScene's losses (`CE_ssc_loss`, `sem_scal_loss`, `geo_scal_loss` on one batch):
+/// NYU (12 classes) and KITTI (20 classes), two seeds each.
+pub const LOSS_REFERENCES: [&str; 4] = [
+    "loss_nyu12_seed0",
+    "loss_nyu12_seed1",
+    "loss_kitti20_seed0",
+    "loss_kitti20_seed1",
+];
+
 /// One JSON node of a reference file (the file root, or one case of a multi-case file).
 pub struct Reference {
     /// The node.
