@@ -66,6 +66,7 @@ impl CoarseStage {
                     e,
                     config.depth.max_depth_m,
                     config.dataset.kind,
+                    config.dataset.image_size[0],
                     device,
                 )),
                 _ => None,

@@ -19,7 +19,8 @@
 //! An object of a given size looks twice as large through a lens of twice the focal length, so one image
 //! holds metric depth only up to the focal length (Metric3D's canonical camera transform, Yin et al., ICCV
 //! 2023). The network therefore predicts the depth the scene would have through a *canonical* camera, the
-//! dataset's own (NYU's fx = 518.86 px at 640x480, KITTI's 707.09 px), and the stage scales it by
+//! dataset's own (NYU's fx = 518.86 px at 640x480, KITTI's 707.09 px at 1220x370, in proportion at other
+//! input widths), and the stage scales it by
 //! `f / f_canonical`, with `f` the mean of the batch image's `fx` and `fy` at the model input size. On the
 //! dataset's own camera the factor is exactly 1; a phone photo with a longer lens (the Middlebury view: 955 px
 //! at the model's 640x480 after the fit) gets proportionally deeper depth, and synthetic rooms shot with
@@ -31,16 +32,20 @@ use burn::prelude::*;
 
 use super::depth::{DepthHead, DepthHeadConfig};
 use super::encoder::ImageEncoder;
-use super::geometry::{KITTI_INTRINSICS, NYU_INTRINSICS};
+use super::geometry::{KITTI_INTRINSICS, NYU_IMAGE, NYU_INTRINSICS};
 use super::io::SceneGeometry;
 use crate::config::{DatasetKind, EncoderSection};
+use ssc_core::kitti::KITTI_CROP;
 
-/// The focal length, pixels, of the camera the stage's network predicts in (module docs): the dataset's own.
-pub fn canonical_focal_px(kind: DatasetKind) -> f32 {
-    match kind {
-        DatasetKind::Nyu => NYU_INTRINSICS.fx as f32,
-        DatasetKind::Kitti => KITTI_INTRINSICS.fx as f32,
-    }
+/// The focal length, pixels, of the camera the stage's network predicts in (module docs): the dataset's own,
+/// at the model's input width `image_width` (NYU's 518.86 px belong to 640 px, KITTI's 707.09 px to the 1220 px
+/// crop), so that a model run at another resolution on the dataset's camera also has a factor of exactly 1.
+pub fn canonical_focal_px(kind: DatasetKind, image_width: usize) -> f32 {
+    let (fx, width) = match kind {
+        DatasetKind::Nyu => (NYU_INTRINSICS.fx, NYU_IMAGE.width),
+        DatasetKind::Kitti => (KITTI_INTRINSICS.fx, KITTI_CROP.0),
+    };
+    (fx * image_width as f64 / width as f64) as f32
 }
 
 /// The depth network: image -> metres.
@@ -56,17 +61,18 @@ pub struct DepthStage {
 
 impl DepthStage {
     /// A randomly initialised stage of this encoder shape predicting up to `max_depth_m` metres in the
-    /// canonical camera of `kind`.
+    /// canonical camera of `kind` at the model's input width `image_width`.
     pub fn init(
         encoder: &EncoderSection,
         max_depth_m: f32,
         kind: DatasetKind,
+        image_width: usize,
         device: &Device,
     ) -> Self {
         Self {
             encoder: encoder.init(device),
             head: DepthHeadConfig::new(encoder.feature_channels, max_depth_m).init(device),
-            canonical_focal_px: canonical_focal_px(kind),
+            canonical_focal_px: canonical_focal_px(kind, image_width),
         }
     }
 
@@ -127,8 +133,9 @@ mod tests {
             input_downsample: 2,
             pretrained: None,
         };
-        let s = DepthStage::init(&e, 10.0, DatasetKind::Nyu, &d);
-        let f = f64::from(canonical_focal_px(DatasetKind::Nyu));
+        let s = DepthStage::init(&e, 10.0, DatasetKind::Nyu, 96, &d);
+        let f = f64::from(canonical_focal_px(DatasetKind::Nyu, 96));
+        assert!((f - 518.8579 * 96.0 / 640.0).abs() < 1e-3, "{f}");
         let image = Tensor::<4>::ones([2, 3, 64, 96], &d);
         let y = s.forward(image, &[geometry(f), geometry(2.0 * f)]);
         assert_eq!(y.dims(), [2, 64, 96]);
