@@ -2,7 +2,8 @@
 //! truth, the predicted depth against the depth map (a model that predicts its depth), the agreement with the
 //! depth map, the masks' statistics, the latency of every stage and where the
 //! files are. [`Outcome::print`] prints them all in one order for both commands; `eval` shares
-//! [`mask_report_text`] and [`depth_metrics_text`].
+//! [`mask_report_text`] and [`depth_metrics_text`]. Every command that reads a dataset split reports the
+//! scenes it left out with [`report_skipped`].
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -284,4 +285,18 @@ pub fn mask_report_text(report: &MaskReport) -> String {
         ));
     }
     out
+}
+
+/// At most this many skipped scenes are named on stderr; the rest are counted.
+const NAMED_SKIPPED: usize = 10;
+
+/// Reports the scenes a dataset left out (`--skip-bad`) on stderr: one line each, the first
+/// [`NAMED_SKIPPED`], then how many more.
+pub fn report_skipped(scenes: &[monomrn::data::BadScene]) {
+    for s in scenes.iter().take(NAMED_SKIPPED) {
+        eprintln!("skipped scene {}: {s}", s.scene);
+    }
+    if scenes.len() > NAMED_SKIPPED {
+        eprintln!("skipped {} more scenes", scenes.len() - NAMED_SKIPPED);
+    }
 }

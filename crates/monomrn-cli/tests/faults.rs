@@ -85,6 +85,11 @@ impl Campaign {
     /// A copy of the dataset named `name` with `break_it` applied to its test scene `NYU0005_0000`
     /// (the stem's path without extension is passed).
     fn dataset_with(&self, name: &str, break_it: impl FnOnce(&Path)) -> String {
+        self.dataset_breaking(name, "NYUtest/NYU0005_0000", break_it)
+    }
+
+    /// [`Self::dataset_with`] for the scene `scene` (`NYUtrain/NYU0002_0000`).
+    fn dataset_breaking(&self, name: &str, scene: &str, break_it: impl FnOnce(&Path)) -> String {
         let copy = self.path(name);
         for split in ["NYUtrain", "NYUtest"] {
             std::fs::create_dir_all(copy.join(split)).unwrap();
@@ -93,7 +98,7 @@ impl Campaign {
                 std::fs::copy(e.path(), copy.join(split).join(e.file_name())).unwrap();
             }
         }
-        break_it(&copy.join("NYUtest/NYU0005_0000"));
+        break_it(&copy.join(scene));
         copy.display().to_string()
     }
 
@@ -1184,12 +1189,146 @@ fn nothing_is_left_behind_and_cameras_are_real() {
     common::assert_success(&infer("64.857,64.857,40,30"));
     assert!(!dead.exists(), "a dead run's staging folder is left");
     assert!(live.exists(), "a live run's staging folder was removed");
-    let o = infer("1e-30,1e-30,40,30");
-    assert_eq!(
-        o.status.code(),
-        Some(2),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
+    for intrinsics in ["1e-30,1e-30,40,30", "1e-30,1e-30,320,240"] {
+        let o = infer(intrinsics);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{intrinsics}: {stderr}");
+        assert!(
+            stderr.contains("at least 1 pixel"),
+            "{intrinsics}: {stderr}"
+        );
+    }
+}
+
+/// A training scene whose `.bin` is missing, a FIFO, a link to `/dev/zero` or a folder is refused by `eval`
+/// and `train` (and `predict`, `robustness`, `ablate`) before any work: exit 1, one line naming the file and
+/// the problem, no output, the dataset byte-identical. With `--skip-bad`, `eval` and `train` run on the other
+/// scenes, name the one left out on stderr and record it in their JSON (`eval --json`, `run.json`, `train
+/// --json`).
+#[cfg(unix)]
+#[test]
+fn a_bad_scene_is_refused_by_name_unless_skipped() {
+    let c = Campaign::new();
+    let s = |p: &Path| p.display().to_string();
+    let (json, run, preds, study) = (
+        c.path("out.json"),
+        c.path("run"),
+        c.path("preds"),
+        c.path("study"),
     );
-    assert!(String::from_utf8_lossy(&o.stderr).contains("at least 1 pixel"));
+    let (ckpt, config) = (s(&c.checkpoint), s(&c.config));
+    let fifo = |bin: &Path| {
+        std::fs::remove_file(bin).unwrap();
+        let made = std::process::Command::new("mkfifo").arg(bin).status();
+        assert!(made.unwrap().success());
+    };
+    type Break = fn(&Path, &dyn Fn(&Path));
+    let breaks: [(&str, &str, Break); 4] = [
+        (
+            "missing",
+            "missing (NYU0002_0000_color.jpg is there)",
+            |bin, _| std::fs::remove_file(bin).unwrap(),
+        ),
+        ("fifo", "a FIFO, not a regular file", |bin, fifo| fifo(bin)),
+        (
+            "zero",
+            "a link to /dev/zero, a device, not a regular file",
+            |bin, _| {
+                std::fs::remove_file(bin).unwrap();
+                std::os::unix::fs::symlink("/dev/zero", bin).unwrap();
+            },
+        ),
+        ("folder", "a folder, not a regular file", |bin, _| {
+            std::fs::remove_file(bin).unwrap();
+            std::fs::create_dir(bin).unwrap();
+        }),
+    ];
+    for (i, (name, problem, break_it)) in breaks.into_iter().enumerate() {
+        let data = c.dataset_breaking(name, "NYUtrain/NYU0002_0000", |stem| {
+            break_it(&stem.with_extension("bin"), &fifo)
+        });
+        let says = format!("{data}/NYUtrain/NYU0002_0000.bin: {problem} (--skip-bad");
+        let before = snapshot(Path::new(&data));
+        let on_data = |command: &str, rest: &[&str]| {
+            let mut a = strings(&[command, "--data", &data]);
+            a.extend(strings(rest));
+            a
+        };
+        let eval = |extra: &[&str]| {
+            let mut a = on_data("eval", &["--checkpoint", &ckpt, "--split", "train"]);
+            a.extend(strings(&["--json", &s(&json)]));
+            a.extend(strings(extra));
+            a
+        };
+        let train = |extra: &[&str]| {
+            let mut a = on_data("train", &["--config", &config, "--out", &s(&run)]);
+            a.extend(strings(&[
+                "--max-val-samples",
+                "0",
+                "--max-train-samples",
+                "2",
+            ]));
+            a.extend(strings(extra));
+            a
+        };
+        let mut refusals = vec![eval(&[]), train(&["--quiet"])];
+        if i == 0 {
+            let on_split = ["--checkpoint", ckpt.as_str(), "--split", "train"];
+            let mut predict = on_data("predict", &on_split);
+            predict.extend(["--out".to_string(), s(&preds)]);
+            let mut robustness = on_data("robustness", &on_split);
+            robustness.extend(["--json".to_string(), s(&json)]);
+            let mut ablate = on_data("ablate", &["--config", &config, "--max-train-samples", "2"]);
+            ablate.extend(["--out".to_string(), s(&study)]);
+            refusals.extend([predict, robustness, ablate]);
+        }
+        for args in &refusals {
+            refused_with(args, 1, &says);
+            for output in [&json, &run, &preds, &study] {
+                assert!(!output.exists(), "{args:?} wrote {}", output.display());
+            }
+            assert_eq!(snapshot(Path::new(&data)), before, "{args:?}");
+        }
+
+        let o = monomrn().args(eval(&["--skip-bad"])).output().unwrap();
+        common::assert_success(&o);
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            stderr.contains("skipped scene NYU0002_0000: ") && stderr.contains(problem),
+            "{name}: {stderr}"
+        );
+        let report: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        assert_eq!(report["samples"], 3, "{name}");
+        assert_eq!(report["skipped_scenes"][0]["scene"], "NYU0002_0000");
+        assert_eq!(report["skipped_scenes"][0]["problem"], problem);
+        std::fs::remove_file(&json).unwrap();
+        assert_eq!(snapshot(Path::new(&data)), before, "{name}");
+
+        if i == 1 {
+            let o = monomrn()
+                .args(train(&["--skip-bad", "--json", &s(&json)]))
+                .output()
+                .unwrap();
+            common::assert_success(&o);
+            assert!(
+                String::from_utf8_lossy(&o.stderr).contains("skipped scene NYU0002_0000: "),
+                "{}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            for record in [json.clone(), run.join("run.json")] {
+                let v: serde_json::Value =
+                    serde_json::from_slice(&std::fs::read(&record).unwrap()).unwrap();
+                assert_eq!(
+                    v["skipped_scenes"][0]["scene"],
+                    "NYU0002_0000",
+                    "{}",
+                    record.display()
+                );
+            }
+            assert_eq!(snapshot(Path::new(&data)), before, "{name}");
+            std::fs::remove_file(&json).unwrap();
+            std::fs::remove_dir_all(&run).unwrap();
+        }
+    }
 }

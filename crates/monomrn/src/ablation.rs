@@ -25,7 +25,7 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::MonoMrnConfig;
-use crate::data::{Split, SscDataset};
+use crate::data::{BadScene, BadScenes, DataError, Split, SscDataset};
 use crate::mask_report::MaskReport;
 use crate::model::cost::{model_cost, trainable_params};
 use crate::train::{
@@ -348,6 +348,9 @@ pub enum AblationError {
         #[source]
         source: ssc_sparse::SparseError,
     },
+    /// The dataset cannot be opened for the study (a bad scene, no training split).
+    #[error(transparent)]
+    Data(#[from] DataError),
     /// The held-out split is empty: every training scene is trained on.
     #[error(
         "the holdout split is empty: the runs train on the first {trained_on} training scenes and none is left \
@@ -442,6 +445,8 @@ pub struct AblationOptions {
     pub device: Device,
     /// Caller-side facts for each run's `run.json`.
     pub run_info: RunInfo,
+    /// What to do with a scene whose files are incomplete or unreadable (left out: recorded with every result).
+    pub bad_scenes: BadScenes,
 }
 
 /// Headline scores of one output.
@@ -531,6 +536,9 @@ pub struct VariantResult {
     /// The predicted depth against the split's depth maps, for a model that predicts its depth.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth: Option<ssc_core::depth_metrics::DepthMetrics>,
+    /// Scenes left out of training or scoring ([`BadScenes::Skip`]): what the scores were not computed on.
+    #[serde(default)]
+    pub skipped_scenes: Vec<BadScene>,
 }
 
 /// The result file in each variant's run directory.
@@ -598,6 +606,7 @@ pub fn run_variant(
         stop_after_steps: None,
         device: options.device.clone(),
         run_info: options.run_info.clone(),
+        bad_scenes: options.bad_scenes,
     };
     let summary = train(&config, &train_options, events).map_err(train_error)?;
 
@@ -614,6 +623,8 @@ pub fn run_variant(
     if let Some(n) = options.max_eval_samples {
         dataset.truncate(n.max(1));
     }
+    let mut skipped_scenes = summary.skipped_scenes.clone();
+    add_new(&mut skipped_scenes, dataset.skipped());
     let dataset = Arc::new(dataset);
     let scores = evaluate(
         &model,
@@ -663,9 +674,55 @@ pub fn run_variant(
         oracle: oracle.as_ref().map(headline),
         fps: scores.fps,
         depth: scores.depth,
+        skipped_scenes,
     };
     write_json_atomically(&run_dir.join(RESULT_FILE), &result)?;
     Ok((result, false))
+}
+
+/// Adds to `scenes` those of `more` it does not hold yet.
+fn add_new(scenes: &mut Vec<BadScene>, more: &[BadScene]) {
+    for scene in more {
+        if !scenes.contains(scene) {
+            scenes.push(scene.clone());
+        }
+    }
+}
+
+/// The split a study scores on.
+fn scored_split(options: &AblationOptions) -> Split {
+    match options.scored_on {
+        StudySplit::Holdout => Split::Train,
+        StudySplit::Val => Split::Val,
+        StudySplit::Test => Split::Test,
+    }
+}
+
+/// The scenes a study of `config` on `options` leaves out, found by opening every split its variants will
+/// open (training, validation unless `max_val_samples` is 0, and the scored split) as they will open them:
+/// a bad scene is refused ([`BadScenes::Refuse`]) before any variant trains or any result is reused.
+///
+/// # Errors
+/// [`AblationError::Data`]: a bad scene, or a training split that cannot be opened.
+pub fn skipped_scenes(
+    config: &MonoMrnConfig,
+    options: &AblationOptions,
+) -> Result<Vec<BadScene>, AblationError> {
+    let open = |split| SscDataset::open_with(&options.data_root, config, split, options.bad_scenes);
+    let mut skipped = open(Split::Train)?.skipped().to_vec();
+    let mut others = vec![scored_split(options)];
+    if options.max_val_samples != Some(0) {
+        others.push(Split::Val);
+    }
+    for split in others {
+        match open(split) {
+            Ok(dataset) => add_new(&mut skipped, dataset.skipped()),
+            // An empty or absent split is the variant's to report, as it always was.
+            Err(DataError::Empty { .. } | DataError::Layout { .. }) => {}
+            Err(e) => return Err(e.into()),
+        }
+    }
+    Ok(skipped)
 }
 
 /// The scenes a study scores: the split, or for [`StudySplit::Holdout`] the training scenes it does not train on.
@@ -673,12 +730,8 @@ fn scoring_dataset(
     config: &MonoMrnConfig,
     options: &AblationOptions,
 ) -> Result<SscDataset, TrainError> {
-    let split = match options.scored_on {
-        StudySplit::Holdout => Split::Train,
-        StudySplit::Val => Split::Val,
-        StudySplit::Test => Split::Test,
-    };
-    let mut dataset = SscDataset::open(&options.data_root, config, split)?;
+    let split = scored_split(options);
+    let mut dataset = SscDataset::open_with(&options.data_root, config, split, options.bad_scenes)?;
     if options.scored_on == StudySplit::Holdout {
         dataset.skip(options.max_train_samples.unwrap_or(dataset.len()));
     }
@@ -1019,6 +1072,7 @@ mod tests {
             oracle: None,
             fps: 1.0,
             depth: None,
+            skipped_scenes: Vec::new(),
         }
     }
 

@@ -17,7 +17,7 @@ pub use augment::{
     normalize_chw,
 };
 pub use dataset::{
-    DataError, ImageTransform, ImageTransformFn, Sample, SampleCamera, Split, SscDataset,
-    dataset_digest,
+    BadScene, BadScenes, DataError, ImageTransform, ImageTransformFn, Sample, SampleCamera, Split,
+    SscDataset, dataset_digest,
 };
 pub use loader::{HostBatch, Prefetcher, epoch_order, sample_rng};

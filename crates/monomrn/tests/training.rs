@@ -56,6 +56,7 @@ fn options(root: &Path, run_dir: &Path) -> TrainOptions {
         stop_after_steps: None,
         device: Device::flex(),
         run_info: RunInfo::default(),
+        bad_scenes: monomrn::data::BadScenes::Refuse,
     }
 }
 

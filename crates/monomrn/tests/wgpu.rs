@@ -230,6 +230,7 @@ fn training_steps_track_flex() {
             stop_after_steps: Some(3),
             device,
             run_info: RunInfo::default(),
+            bad_scenes: monomrn::data::BadScenes::Refuse,
         };
         train(&c, &options, &mut NoEvents).unwrap();
         let log = std::fs::read_to_string(run.path().join(METRICS_LOG)).unwrap();

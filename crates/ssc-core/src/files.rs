@@ -22,10 +22,8 @@ pub const MAX_ARRAY_BYTES: u64 = 8 << 30;
 pub fn read_capped(path: &Path, max_bytes: u64) -> io::Result<Vec<u8>> {
     let meta = std::fs::metadata(path)?;
     if !meta.is_file() {
-        return Err(io::Error::new(
-            io::ErrorKind::InvalidInput,
-            "not a regular file",
-        ));
+        let what = not_regular(path, &meta);
+        return Err(io::Error::new(io::ErrorKind::InvalidInput, what));
     }
     let too_big = || {
         io::Error::new(
@@ -45,6 +43,78 @@ pub fn read_capped(path: &Path, max_bytes: u64) -> io::Result<Vec<u8>> {
         return Err(too_big());
     }
     Ok(bytes)
+}
+
+/// Why a file that is to be read cannot be: missing, not a regular file, or not readable. One test for every
+/// reader and for the dataset listing, which names each problem before any sample is loaded.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum FileProblem {
+    /// Nothing by that name, or a link to nothing.
+    Missing,
+    /// Something other than a regular file (or a link to one): a FIFO, a device, a socket, a folder; the text
+    /// says which (`a link to /dev/zero, a device, not a regular file`).
+    NotRegular(String),
+    /// A regular file that cannot be opened (the I/O error's text).
+    Unreadable(String),
+}
+
+impl std::fmt::Display for FileProblem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            FileProblem::Missing => f.write_str("missing"),
+            FileProblem::NotRegular(what) => f.write_str(what),
+            FileProblem::Unreadable(why) => write!(f, "unreadable ({why})"),
+        }
+    }
+}
+
+/// What keeps `path` from being read as a regular file, if anything. Only a regular file is opened (opening a
+/// FIFO would block until a writer comes); nothing is read from it.
+pub fn file_problem(path: &Path) -> Option<FileProblem> {
+    let meta = match std::fs::metadata(path) {
+        Ok(meta) => meta,
+        Err(e) if e.kind() == io::ErrorKind::NotFound => return Some(FileProblem::Missing),
+        Err(e) => return Some(FileProblem::Unreadable(e.to_string())),
+    };
+    if !meta.is_file() {
+        return Some(FileProblem::NotRegular(not_regular(path, &meta)));
+    }
+    std::fs::File::open(path)
+        .err()
+        .map(|e| FileProblem::Unreadable(e.to_string()))
+}
+
+/// `a FIFO, not a regular file`, or for a link, `a link to /dev/zero, a device, not a regular file`: what
+/// `path` (whose followed metadata is `meta`) is instead of a regular file.
+fn not_regular(path: &Path, meta: &std::fs::Metadata) -> String {
+    let kind = if meta.is_dir() {
+        "a folder"
+    } else {
+        special_kind(&meta.file_type())
+    };
+    match std::fs::read_link(path) {
+        Ok(target) => format!("a link to {}, {kind}, not a regular file", target.display()),
+        Err(_) => format!("{kind}, not a regular file"),
+    }
+}
+
+#[cfg(unix)]
+fn special_kind(t: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_char_device() || t.is_block_device() {
+        "a device"
+    } else if t.is_socket() {
+        "a socket"
+    } else {
+        "a special file"
+    }
+}
+
+#[cfg(not(unix))]
+fn special_kind(_: &std::fs::FileType) -> &'static str {
+    "a special file"
 }
 
 /// [`read_capped`] as UTF-8 text of at most [`MAX_TEXT_BYTES`].
@@ -219,6 +289,42 @@ pub fn jpeg_is_complete(bytes: &[u8]) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Each way a file cannot be read is named: missing, a link to nothing, a FIFO (never opened), a link to a
+    /// device, a folder; a regular file has no problem, and the bounded reader says the same.
+    #[cfg(unix)]
+    #[test]
+    fn file_problems_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = |name: &str| dir.path().join(name);
+        std::fs::write(p("ok.bin"), b"x").unwrap();
+        std::os::unix::fs::symlink(p("nothing"), p("dangling.bin")).unwrap();
+        std::os::unix::fs::symlink("/dev/zero", p("zero.bin")).unwrap();
+        std::fs::create_dir(p("folder.bin")).unwrap();
+        let fifo = std::process::Command::new("mkfifo")
+            .arg(p("fifo.bin"))
+            .status()
+            .unwrap();
+        assert!(fifo.success());
+        let problem = |name: &str| file_problem(&p(name)).map(|e| e.to_string());
+        assert_eq!(problem("ok.bin"), None);
+        assert_eq!(problem("absent.bin").as_deref(), Some("missing"));
+        assert_eq!(problem("dangling.bin").as_deref(), Some("missing"));
+        assert_eq!(
+            problem("fifo.bin").as_deref(),
+            Some("a FIFO, not a regular file")
+        );
+        assert_eq!(
+            problem("zero.bin").as_deref(),
+            Some("a link to /dev/zero, a device, not a regular file")
+        );
+        assert_eq!(
+            problem("folder.bin").as_deref(),
+            Some("a folder, not a regular file")
+        );
+        let e = read_capped(&p("zero.bin"), 8).unwrap_err();
+        assert_eq!(e.to_string(), problem("zero.bin").unwrap());
+    }
 
     /// Half a JPEG decodes without an error in the `image` crate; here it is refused, while the whole file,
     /// and one with bytes after its end marker, decode. A truncated PNG fails in its decoder.

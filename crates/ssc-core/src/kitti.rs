@@ -30,7 +30,7 @@ use std::path::{Path, PathBuf};
 use crate::atomic::write_atomic;
 use crate::camera::{Intrinsics, matmul_4x4};
 use crate::labels::{kitti_learning_map_inv, kitti_remap_id, kitti_remap_lut};
-use crate::npy::files_with_extensions;
+use crate::npy::names_with_suffixes;
 
 /// MonoScene's image crop `[:370, :1220]`, as (width, height).
 pub const KITTI_CROP: (usize, usize) = (1220, 370);
@@ -226,12 +226,17 @@ pub fn read_target(label_path: &Path) -> Result<Vec<u8>, KittiError> {
     Ok(target)
 }
 
-/// The frame ids (`NNNNNN`) of `sequence_dir/voxels/*.bin`, sorted (MonoScene globs them unsorted).
+/// The frame ids (`NNNNNN`) of `sequence_dir/voxels/`, sorted (MonoScene globs the `.bin` files unsorted):
+/// every frame with a `.bin`, `.label` or `.invalid` there, whole or not, so that a frame missing one of
+/// them is found and named by the dataset's checks rather than left out unseen.
 ///
 /// # Errors
 /// [`KittiError::Io`] naming the `voxels` folder.
 pub fn frames(sequence_dir: &Path) -> Result<Vec<String>, KittiError> {
-    stems(&sequence_dir.join("voxels"), "bin")
+    names(
+        &sequence_dir.join("voxels"),
+        &[".bin", ".label", ".invalid"],
+    )
 }
 
 /// The frame ids of `sequence_dir/image_2/*.png`, sorted: every frame of a sequence, the test sequences
@@ -240,16 +245,15 @@ pub fn frames(sequence_dir: &Path) -> Result<Vec<String>, KittiError> {
 /// # Errors
 /// [`KittiError::Io`] naming the `image_2` folder.
 pub fn image_frames(sequence_dir: &Path) -> Result<Vec<String>, KittiError> {
-    stems(&sequence_dir.join("image_2"), "png")
+    names(&sequence_dir.join("image_2"), &[".png"])
 }
 
-/// The stems of the `.extension` files in `dir`, sorted.
-fn stems(dir: &Path, extension: &str) -> Result<Vec<String>, KittiError> {
-    let files = files_with_extensions(dir, &[extension]).map_err(|source| KittiError::Io {
+/// The names of the entries of `dir` ending with one of `suffixes`, sorted ([`names_with_suffixes`]).
+fn names(dir: &Path, suffixes: &[&str]) -> Result<Vec<String>, KittiError> {
+    names_with_suffixes(dir, suffixes).map_err(|source| KittiError::Io {
         path: dir.to_path_buf(),
         source,
-    })?;
-    Ok(files.into_iter().map(|(stem, _)| stem).collect())
+    })
 }
 
 /// The two matrices of `calib.txt` that MonoScene uses.

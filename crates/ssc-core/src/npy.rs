@@ -189,6 +189,29 @@ pub fn files_with_extensions(
     Ok(out)
 }
 
+/// The names of the entries of `dir` whose name ends with one of `suffixes`, that suffix taken off, sorted and
+/// without repeats. Entries of every kind count (files, links, FIFOs, folders): a dataset's scenes are listed
+/// by any file they have, so that one with a file missing, or one that is no regular file, is found and named
+/// by the reader's checks ([`crate::files::file_problem`]) rather than left out unseen.
+///
+/// # Errors
+/// The I/O error of reading `dir`.
+pub fn names_with_suffixes(dir: &Path, suffixes: &[&str]) -> io::Result<Vec<String>> {
+    let mut out = std::collections::BTreeSet::new();
+    for entry in std::fs::read_dir(dir)? {
+        let file_name = entry?.file_name();
+        let file_name = file_name.to_string_lossy();
+        for suffix in suffixes {
+            if let Some(name) = file_name.strip_suffix(suffix)
+                && !name.is_empty()
+            {
+                out.insert(name.to_string());
+            }
+        }
+    }
+    Ok(out.into_iter().collect())
+}
+
 /// Encodes `values` (C order) with `shape` as `.npy` bytes.
 ///
 /// # Errors

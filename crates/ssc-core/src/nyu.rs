@@ -42,7 +42,7 @@ use crate::camera::{Intrinsics, inverse_4x4};
 use crate::downsample::{DownsampleError, downsample_label};
 use crate::grid::{NYU_CRP_DOWNSCALE, NYU_FULL_DIMS, NYU_TARGET_DOWNSCALE, VoxelGrid};
 use crate::labels::{IGNORE_LABEL, map_nyu_37_to_12};
-use crate::npy::files_with_extensions;
+use crate::npy::names_with_suffixes;
 
 /// MonoScene's NYU camera: fx = fy = 518.8579, cx = 320, cy = 240 (`NYUDataset.cam_k`).
 pub const NYU_INTRINSICS: Intrinsics = Intrinsics {
@@ -487,7 +487,8 @@ impl NyuSplit {
     }
 }
 
-/// One scene's files. Only `bin_path` is known to exist; the others are where the layout puts them.
+/// One scene's files, where the layout puts them. None is known to exist or be whole: [`NyuScene::files`]
+/// says which a scene must have.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct NyuScene {
     /// Scene name, e.g. `NYU0001_0000`.
@@ -502,25 +503,48 @@ pub struct NyuScene {
     pub camera_path: PathBuf,
 }
 
-/// Lists the scenes of `root/NYUtrain` or `root/NYUtest` (every `*.bin`), sorted by name.
+/// The endings of a scene's files after its name: `.bin`, `.png`, `_color.jpg`, `_camera.txt`.
+const SCENE_SUFFIXES: [&str; 4] = [".bin", ".png", "_color.jpg", "_camera.txt"];
+
+impl NyuScene {
+    /// The scene `name` of the split folder `dir`.
+    pub fn in_dir(dir: &Path, name: &str) -> Self {
+        let [bin, depth, color, camera] = SCENE_SUFFIXES.map(|s| dir.join(format!("{name}{s}")));
+        Self {
+            name: name.to_string(),
+            bin_path: bin,
+            depth_path: depth,
+            color_path: color,
+            camera_path: camera,
+        }
+    }
+
+    /// Every file of the scene, each with whether the scene must have it: the `.bin` and the colour image
+    /// always, the depth map and the camera file when they are there.
+    pub fn files(&self) -> [(&Path, bool); 4] {
+        [
+            (self.bin_path.as_path(), true),
+            (self.color_path.as_path(), true),
+            (self.depth_path.as_path(), false),
+            (self.camera_path.as_path(), false),
+        ]
+    }
+}
+
+/// Lists the scenes of `root/NYUtrain` or `root/NYUtest`, sorted by name: every scene with one of its files
+/// there, whole or not ([`names_with_suffixes`]), so that a scene missing its `.bin` is not left out unseen.
 ///
 /// # Errors
 /// [`NyuError::Io`] naming the split folder if it cannot be read.
 pub fn list_scenes(root: &Path, split: NyuSplit) -> Result<Vec<NyuScene>, NyuError> {
     let dir = root.join(split.dir_name());
-    let bins = files_with_extensions(&dir, &["bin"]).map_err(|source| NyuError::Io {
+    let names = names_with_suffixes(&dir, &SCENE_SUFFIXES).map_err(|source| NyuError::Io {
         path: dir.clone(),
         source,
     })?;
-    Ok(bins
-        .into_iter()
-        .map(|(name, bin_path)| NyuScene {
-            depth_path: dir.join(format!("{name}.png")),
-            color_path: dir.join(format!("{name}_color.jpg")),
-            camera_path: dir.join(format!("{name}_camera.txt")),
-            name,
-            bin_path,
-        })
+    Ok(names
+        .iter()
+        .map(|name| NyuScene::in_dir(&dir, name))
         .collect())
 }
 

@@ -7,14 +7,16 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use monomrn::ablation::{
     AblationOptions, StudySplit, TABLES, VARIANTS, Variant, VariantResult, finished_result,
-    markdown_tables, run_variant, selection_flatters, variant_config,
+    markdown_tables, run_variant, selection_flatters, skipped_scenes, variant_config,
 };
 use monomrn::config::MonoMrnConfig;
+use monomrn::data::BadScene;
 use monomrn::train::RunInfo;
 
 use super::train::{Progress, git_revision};
 use crate::guard::Guard;
 use crate::output::{write_atomic, write_json};
+use crate::report::report_skipped;
 
 /// The study's tables, rewritten after every variant.
 const ABLATION_MD: &str = "ablation.md";
@@ -94,6 +96,8 @@ pub struct Args {
     /// No progress bar and no per-variant lines.
     #[arg(long, short)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub skip_bad: super::SkipBadArg,
 }
 
 /// A split of the study ([`StudySplit`]).
@@ -159,9 +163,26 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     for v in &chosen {
         variant_config(&base, v)?;
     }
+    let options = AblationOptions {
+        data_root: data.clone(),
+        out_dir: out.clone(),
+        max_train_samples: args.max_train_samples,
+        max_val_samples: Some(args.max_val_samples),
+        scored_on,
+        selected_on,
+        max_eval_samples: args.max_eval_samples,
+        device: args.device.device()?,
+        run_info: RunInfo {
+            git_revision: git_revision(),
+        },
+        bad_scenes: args.skip_bad.policy(),
+    };
+    // Every split the variants read is checked before the study folder exists.
+    let skipped = skipped_scenes(&base, &options)?;
+    report_skipped(&skipped);
     let created = !out.exists();
     std::fs::create_dir_all(out).with_context(|| format!("creating {}", out.display()))?;
-    let outcome = run_study(&args, &base, &chosen, (selected_on, scored_on));
+    let outcome = run_study(&args, &base, &chosen, &options, &skipped);
     if outcome.is_err() && created {
         remove_empty_folders(out);
     }
@@ -181,14 +202,29 @@ fn remove_empty_folders(dir: &Path) {
     let _ = std::fs::remove_dir(dir);
 }
 
+/// The sentence of the tables' header that names the scenes `--skip-bad` left out (none: empty).
+fn left_out(skipped: &[BadScene]) -> String {
+    if skipped.is_empty() {
+        return String::new();
+    }
+    let names: Vec<&str> = skipped.iter().map(|s| s.scene.as_str()).collect();
+    format!(
+        "Left out, their files missing or unreadable (--skip-bad): {}.\n\n",
+        names.join(", ")
+    )
+}
+
 /// Trains and scores the `chosen` variants of `base` into the study folder, rewriting the tables after each;
-/// the variants are chosen on the split `selected_on` and scored on `scored_on`.
+/// the variants are chosen on the split `options.selected_on` and scored on `options.scored_on`; `skipped`
+/// are the scenes the datasets leave out.
 fn run_study(
     args: &Args,
     base: &MonoMrnConfig,
     chosen: &[&'static Variant],
-    (selected_on, scored_on): (StudySplit, StudySplit),
+    options: &AblationOptions,
+    skipped: &[BadScene],
 ) -> anyhow::Result<()> {
+    let (selected_on, scored_on) = (options.selected_on, options.scored_on);
     let (Some(config_path), Some(data), Some(out)) = (&args.config, &args.data, &args.out) else {
         unreachable!("clap requires --config, --data and --out unless --list");
     };
@@ -205,19 +241,6 @@ fn run_study(
                 (c, out.join(format!("seed-{seed}")))
             })
             .collect()
-    };
-    let options = AblationOptions {
-        data_root: data.clone(),
-        out_dir: out.clone(),
-        max_train_samples: args.max_train_samples,
-        max_val_samples: Some(args.max_val_samples),
-        scored_on,
-        selected_on,
-        max_eval_samples: args.max_eval_samples,
-        device: args.device.device()?,
-        run_info: RunInfo {
-            git_revision: git_revision(),
-        },
     };
     let seeds: Vec<String> = studies
         .iter()
@@ -252,7 +275,7 @@ fn run_study(
         scored_on.name(),
         args.max_eval_samples
             .map_or(String::new(), |n| format!(" (first {n} scenes)")),
-    );
+    ) + &left_out(skipped);
     // Every finished result in OUT joins the tables, those of another process's `--only` too, read afresh at
     // each write so that the last process to finish writes the whole study.
     let study_options = |dir: &PathBuf| AblationOptions {
@@ -284,6 +307,7 @@ fn run_study(
             );
         }
         let mut progress = Progress::new(args.quiet);
+        progress.report_skipped = false;
         let (result, reused) = run_variant(config, v, &study_options(dir), &mut progress)?;
         progress.bar.finish_and_clear();
         if !args.quiet {

@@ -11,7 +11,7 @@ use monomrn::train::{InitialMask, NoEvents, evaluate_with, load_checkpoint};
 
 use crate::guard::Guard;
 use crate::output::write_json;
-use crate::report::{depth_metrics_text, mask_report_text};
+use crate::report::{depth_metrics_text, mask_report_text, report_skipped};
 
 /// Dataset split to evaluate.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
@@ -46,7 +46,8 @@ impl SplitArg {
 A run directory means its best.ckpt (best validation mIoU), or latest.ckpt when there is no best.ckpt.
 JSON: {\"coarse\": <metric JSON>, \"final\": <metric JSON>, \"mask\": {\"m0\": {\"coverage\", \"precision\",
 \"recall\", \"iou\"}, \"steps\": [{... of the mask step t ran on, \"active\", \"candidate_outputs\", \"macs\",
-\"dense_macs\"}], \"final\": {...}}, \"initial_mask\", \"fps\", \"samples\", \"checkpoint\", \"split\"}.
+\"dense_macs\"}], \"final\": {...}}, \"initial_mask\", \"fps\", \"samples\", \"checkpoint\", \"split\",
+\"skipped_scenes\": [{\"scene\", \"file\", \"problem\"}] (those --skip-bad left out)}.
 Mask counts pool over the split; step costs are means per sample.")]
 pub struct Args {
     #[command(flatten)]
@@ -79,6 +80,8 @@ pub struct EvalInput {
     /// Use only the first N scenes of the split.
     #[arg(long, value_parser = super::parse::at_least_one)]
     pub max_samples: Option<usize>,
+    #[command(flatten)]
+    pub skip_bad: super::SkipBadArg,
 }
 
 /// An opened [`EvalInput`]: the model, its config and the split's samples.
@@ -107,11 +110,14 @@ impl EvalInput {
     }
 
     /// Loads the checkpoint and opens the split, so that `eval`, `robustness` and `predict` read them the same
-    /// way.
+    /// way; the scenes `--skip-bad` leaves out are reported.
     pub fn open(&self) -> anyhow::Result<OpenedEval> {
         let device = self.device.device()?;
         let (model, config, path) = load_checkpoint(&self.checkpoint, &device)?;
-        let mut dataset = SscDataset::open(&self.data, &config, split_of(self.split))?;
+        let split = split_of(self.split);
+        let mut dataset =
+            SscDataset::open_with(&self.data, &config, split, self.skip_bad.policy())?;
+        report_skipped(dataset.skipped());
         if let Some(n) = self.max_samples {
             dataset.truncate(n);
         }
@@ -153,6 +159,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             .check()?;
         args.input.open()?
     };
+    let skipped = dataset.skipped().to_vec();
     let initial_mask = if args.oracle_mask {
         InitialMask::Oracle
     } else {
@@ -212,6 +219,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "initial_mask": if args.oracle_mask { "oracle" } else { "predicted" },
             "checkpoint": path.display().to_string(),
             "split": format!("{:?}", args.input.split).to_lowercase(),
+            "skipped_scenes": skipped,
         });
         if let Some(d) = &scores.depth {
             report["depth"] = serde_json::json!(d);

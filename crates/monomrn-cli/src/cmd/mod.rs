@@ -93,6 +93,26 @@ pub mod parse {
     }
 }
 
+/// `--skip-bad`, for every command that reads a dataset split.
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct SkipBadArg {
+    /// Leave out the scenes whose files are missing or unreadable (a FIFO, a device, a folder or a link to
+    /// one), reporting each, instead of refusing the dataset; the JSON outputs list them.
+    #[arg(long)]
+    pub skip_bad: bool,
+}
+
+impl SkipBadArg {
+    /// What the dataset does with such a scene.
+    pub fn policy(self) -> monomrn::data::BadScenes {
+        if self.skip_bad {
+            monomrn::data::BadScenes::Skip
+        } else {
+            monomrn::data::BadScenes::Refuse
+        }
+    }
+}
+
 /// A backend named on the command line (`--device`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum DeviceChoice {

@@ -30,7 +30,8 @@ pub struct Args {
     /// Output folder (created; one process at a time).
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,
-    /// Write the summary (frames written, skipped, failed with their errors) as JSON to FILE.
+    /// Write the summary (frames written, already there, failed with their errors, and the scenes --skip-bad
+    /// left out) as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
     /// No progress bar.
@@ -74,7 +75,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     )?;
     bar.finish_and_clear();
     if let Some(json) = &args.json {
-        write_json(json, &summary)?;
+        let mut record = serde_json::to_value(&summary).context("serialising the summary")?;
+        record["skipped_scenes"] = serde_json::json!(dataset.skipped());
+        write_json(json, &record)?;
     }
     for f in &summary.failed {
         eprintln!("error: {}: {}", f.name, f.error);

@@ -185,6 +185,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             "samples": samples,
             "seed": args.seed,
             "levels": {"weak": levels.weak.level(), "strong": levels.strong.level()},
+            "skipped_scenes": dataset.skipped(),
         });
         write_json(json_path, &report)?;
     }

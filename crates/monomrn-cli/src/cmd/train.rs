@@ -8,6 +8,7 @@ use std::time::Instant;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use monomrn::config::MonoMrnConfig;
+use monomrn::data::BadScene;
 use monomrn::train::{
     EpochReport, EvalScores, Objective, RunInfo, StepReport, StopReason, TrainEvents, TrainOptions,
     train_for,
@@ -15,6 +16,7 @@ use monomrn::train::{
 
 use crate::guard::Guard;
 use crate::output::write_json;
+use crate::report::report_skipped;
 
 /// Flags of `monomrn train`.
 #[derive(clap::Args)]
@@ -24,7 +26,8 @@ use crate::output::write_json;
   monomrn train --config configs/synth-tiny.toml --data data/synth-nyu --out runs/frustum --set train.frustum_loss=true
   monomrn train --config runs/tiny/config.toml --data data/synth-nyu --out runs/tiny --resume
 
-The run directory receives config.toml (the resolved config), run.json (seed, git revision, Burn version),
+The run directory receives config.toml (the resolved config), run.json (seed, git revision, Burn version,
+the dataset's digest, the scenes --skip-bad left out),
 metrics.jsonl (one JSON object per step and per epoch), plot.png, latest.ckpt and best.ckpt (best final mIoU).
 Killing the process loses at most the steps since the last checkpoint; --resume continues exactly there.")]
 pub struct Args {
@@ -69,6 +72,8 @@ pub struct Args {
     /// No progress bar and no epoch lines.
     #[arg(long, short)]
     pub quiet: bool,
+    #[command(flatten)]
+    pub skip_bad: super::SkipBadArg,
 }
 
 /// Flags of `monomrn train-depth`: those of `train`.
@@ -134,6 +139,7 @@ fn run_for(objective: Objective, args: Args) -> anyhow::Result<()> {
         run_info: RunInfo {
             git_revision: git_revision(),
         },
+        bad_scenes: args.skip_bad.policy(),
     };
     let mut progress = Progress::new(args.quiet);
     let summary = train_for(objective, &config, &options, &mut progress)
@@ -174,6 +180,8 @@ pub(crate) struct Progress {
     pub(crate) bar: ProgressBar,
     quiet: bool,
     started: Instant,
+    /// Whether the scenes the datasets left out are reported (`ablate` reports them once, for the study).
+    pub(crate) report_skipped: bool,
 }
 
 impl Progress {
@@ -193,6 +201,7 @@ impl Progress {
             bar,
             quiet,
             started: Instant::now(),
+            report_skipped: true,
         }
     }
 
@@ -211,6 +220,12 @@ fn scores_text(v: &EvalScores) -> String {
 }
 
 impl TrainEvents for Progress {
+    fn on_skipped(&mut self, scenes: &[BadScene]) {
+        if self.report_skipped {
+            self.bar.suspend(|| report_skipped(scenes));
+        }
+    }
+
     fn on_start(&mut self, step: u64, total_steps: u64, _batches_per_epoch: u64) {
         self.bar.set_length(total_steps);
         self.bar.set_position(step);

@@ -113,6 +113,14 @@ pub enum DataError {
         #[source]
         source: downsample::DownsampleError,
     },
+    /// A scene of the split has a file missing, or one that is no readable regular file ([`BadScenes::Refuse`]).
+    #[error("{first} ({})", skip_hint(*others))]
+    BadScene {
+        /// The first such scene of the split, in name order.
+        first: BadScene,
+        /// How many more there are.
+        others: usize,
+    },
     /// The split holds no sample.
     #[error("no {split:?} samples under {root}")]
     Empty {
@@ -184,6 +192,73 @@ pub enum Split {
     Benchmark,
 }
 
+/// What opening a split does with a scene whose files are incomplete or unreadable ([`BadScene`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BadScenes {
+    /// The split is refused, naming the first such scene ([`DataError::BadScene`]): figures computed on part
+    /// of a split are never reported as if on all of it.
+    #[default]
+    Refuse,
+    /// Such scenes are left out, and listed by [`SscDataset::skipped`] so that what is computed on the rest
+    /// can say so (`--skip-bad`).
+    Skip,
+}
+
+/// A scene of a split that cannot be loaded whole: a file it must have is missing, or one of its files is
+/// there but is no readable regular file (a FIFO, a device, a folder, a link to one, or unreadable).
+#[derive(Debug, Clone, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct BadScene {
+    /// The scene (`NYU0005_0000`, `08/000010`).
+    pub scene: String,
+    /// Its first file with a problem, as displayed (a path that is not UTF-8 has no JSON string).
+    pub file: String,
+    /// What is wrong with the file (`missing (NYU0005_0000_color.jpg is there)`, `a FIFO, not a regular file`).
+    pub problem: String,
+}
+
+impl std::fmt::Display for BadScene {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}: {}", self.file, self.problem)
+    }
+}
+
+fn skip_hint(others: usize) -> String {
+    match others {
+        0 => "--skip-bad leaves the scene out".to_string(),
+        1 => "and 1 other scene; --skip-bad leaves them out".to_string(),
+        n => format!("and {n} other scenes; --skip-bad leaves them out"),
+    }
+}
+
+/// The first problem among a scene's `files` (each with whether the scene must have it): a file it must have
+/// that is missing, or any file that is there and is no readable regular file. Every command that reads a
+/// split decides through this one test, when the split is opened and before any sample is loaded.
+fn scene_problem(scene: &str, files: &[(PathBuf, bool)]) -> Option<BadScene> {
+    use ssc_core::files::{FileProblem, file_problem};
+    files.iter().find_map(|(file, required)| {
+        let problem = match file_problem(file)? {
+            FileProblem::Missing if !required => return None,
+            FileProblem::Missing => {
+                // The scene was listed by another of its files: say which.
+                let there = files
+                    .iter()
+                    .find(|(f, _)| f != file && f.symlink_metadata().is_ok())
+                    .and_then(|(f, _)| f.file_name());
+                match there {
+                    Some(name) => format!("missing ({} is there)", name.to_string_lossy()),
+                    None => "missing".to_string(),
+                }
+            }
+            other => other.to_string(),
+        };
+        Some(BadScene {
+            scene: scene.to_string(),
+            file: file.display().to_string(),
+            problem,
+        })
+    })
+}
+
 /// SemanticKITTI's split by sequence (MonoScene `KittiDataset`).
 const KITTI_TRAIN_SEQUENCES: [&str; 10] =
     ["00", "01", "02", "03", "04", "05", "06", "07", "09", "10"];
@@ -203,6 +278,78 @@ enum Item {
         sequence_dir: PathBuf,
         frame: String,
     },
+}
+
+impl Item {
+    /// The sample's name (NYU `NYU0001_0000`, KITTI `08/000000`).
+    fn name(&self) -> String {
+        match self {
+            Item::Nyu(scene) => scene.name.clone(),
+            Item::Kitti {
+                sequence_dir,
+                frame,
+            } => kitti_name(sequence_dir, frame),
+        }
+    }
+
+    /// The files the sample is loaded from, each with whether it must be there. NYU: the `.bin` and the
+    /// colour image, and the depth map and camera file when there ([`nyu::NyuScene::files`]). KITTI: the
+    /// `.bin` the frame is listed by, the `.label`, the image and `calib.txt`, and the `.invalid` mask and
+    /// depth map when there; a benchmark frame needs its image and `calib.txt` only.
+    fn files(&self, split: Split) -> Vec<(PathBuf, bool)> {
+        match self {
+            Item::Nyu(scene) => scene
+                .files()
+                .iter()
+                .map(|&(path, required)| (path.to_path_buf(), required))
+                .collect(),
+            Item::Kitti {
+                sequence_dir,
+                frame,
+            } => {
+                let p = KittiPaths::of(sequence_dir, frame);
+                let labelled = split != Split::Benchmark;
+                let mut files = Vec::with_capacity(6);
+                if labelled {
+                    files.push((p.bin, true));
+                }
+                files.extend([
+                    (p.label, labelled),
+                    (p.image, true),
+                    (p.calib, true),
+                    (p.invalid, false),
+                    (p.depth, false),
+                ]);
+                files
+            }
+        }
+    }
+}
+
+/// Where the files of a KITTI frame are.
+struct KittiPaths {
+    bin: PathBuf,
+    label: PathBuf,
+    invalid: PathBuf,
+    image: PathBuf,
+    depth: PathBuf,
+    calib: PathBuf,
+}
+
+impl KittiPaths {
+    fn of(sequence_dir: &Path, frame: &str) -> Self {
+        let voxels = sequence_dir.join("voxels");
+        Self {
+            bin: voxels.join(format!("{frame}.bin")),
+            label: voxels.join(format!("{frame}.label")),
+            invalid: voxels.join(format!("{frame}.invalid")),
+            image: sequence_dir.join("image_2").join(format!("{frame}.png")),
+            depth: sequence_dir
+                .join(KITTI_DEPTH_DIR)
+                .join(format!("{frame}.png")),
+            calib: sequence_dir.join("calib.txt"),
+        }
+    }
 }
 
 /// One loaded, augmented, normalised sample.
@@ -250,16 +397,69 @@ pub struct SscDataset {
     config: MonoMrnConfig,
     split: Split,
     image_transform: Option<ImageTransform>,
+    skipped: Vec<BadScene>,
 }
 
 impl SscDataset {
     /// Lists the samples of `split` under `root` (NYU: `NYUtrain/`, `NYUtest/`; KITTI:
-    /// `dataset/sequences/XX/voxels/*.bin`), sorted.
+    /// `dataset/sequences/XX/voxels/`), sorted, refusing a scene whose files are incomplete or unreadable
+    /// ([`BadScenes::Refuse`]).
     ///
     /// # Errors
-    /// [`DataError::Layout`] if the folder does not fit `config.dataset.kind`, [`DataError::Empty`] for a split
-    /// without samples, or the reader's I/O error.
+    /// As [`Self::open_with`].
     pub fn open(root: &Path, config: &MonoMrnConfig, split: Split) -> Result<Self, DataError> {
+        Self::open_with(root, config, split, BadScenes::Refuse)
+    }
+
+    /// [`Self::open`], with `bad` saying what to do with a scene that has some of its files but not all it
+    /// must have, or a file that is no readable regular file. Every scene of the split is checked, before any
+    /// is loaded; what is wrong with a file's content is found when the sample is loaded.
+    ///
+    /// # Errors
+    /// [`DataError::Layout`] if the folder does not fit `config.dataset.kind`, [`DataError::BadScene`] for
+    /// such a scene with [`BadScenes::Refuse`], [`DataError::Empty`] for a split without (other) samples, or
+    /// the reader's I/O error.
+    pub fn open_with(
+        root: &Path,
+        config: &MonoMrnConfig,
+        split: Split,
+        bad: BadScenes,
+    ) -> Result<Self, DataError> {
+        let listed = Self::list(root, config, split)?;
+        let mut items = Vec::with_capacity(listed.len());
+        let mut skipped = Vec::new();
+        for item in listed {
+            match scene_problem(&item.name(), &item.files(split)) {
+                Some(problem) => skipped.push(problem),
+                None => items.push(item),
+            }
+        }
+        if bad == BadScenes::Refuse
+            && let Some(first) = skipped.first()
+        {
+            return Err(DataError::BadScene {
+                first: first.clone(),
+                others: skipped.len() - 1,
+            });
+        }
+        if items.is_empty() {
+            return Err(DataError::Empty {
+                root: root.to_path_buf(),
+                split,
+            });
+        }
+        Ok(Self {
+            root: root.to_path_buf(),
+            items,
+            config: config.clone(),
+            split,
+            image_transform: None,
+            skipped,
+        })
+    }
+
+    /// Every scene of the split with a file there, whole or not.
+    fn list(root: &Path, config: &MonoMrnConfig, split: Split) -> Result<Vec<Item>, DataError> {
         let kind = config.dataset.kind;
         let items = match kind {
             DatasetKind::Nyu => {
@@ -316,19 +516,12 @@ impl SscDataset {
                 items
             }
         };
-        if items.is_empty() {
-            return Err(DataError::Empty {
-                root: root.to_path_buf(),
-                split,
-            });
-        }
-        Ok(Self {
-            root: root.to_path_buf(),
-            items,
-            config: config.clone(),
-            split,
-            image_transform: None,
-        })
+        Ok(items)
+    }
+
+    /// The scenes left out by [`BadScenes::Skip`], in name order (empty when every scene was whole).
+    pub fn skipped(&self) -> &[BadScene] {
+        &self.skipped
     }
 
     /// Number of samples.
@@ -362,13 +555,7 @@ impl SscDataset {
     /// # Panics
     /// If `index >= self.len()`.
     pub fn sample_name(&self, index: usize) -> String {
-        match &self.items[index] {
-            Item::Nyu(scene) => scene.name.clone(),
-            Item::Kitti {
-                sequence_dir,
-                frame,
-            } => kitti_name(sequence_dir, frame),
-        }
+        self.items[index].name()
     }
 
     /// Keeps only the first `n` samples (quick runs and tests).
@@ -442,22 +629,24 @@ impl SscDataset {
     }
 
     fn load_kitti(&self, sequence_dir: &Path, frame: &str) -> Result<RawSample, DataError> {
-        let label_path = sequence_dir.join("voxels").join(format!("{frame}.label"));
+        let KittiPaths {
+            label: label_path,
+            image: image_path,
+            depth: depth_path,
+            calib,
+            ..
+        } = KittiPaths::of(sequence_dir, frame);
         let target = if self.split == Split::Benchmark && !label_path.exists() {
             vec![255; ssc_core::kitti::KITTI_VOXELS]
         } else {
             kitti::read_target(&label_path)?
         };
-        let calib = kitti::Calib::read(&sequence_dir.join("calib.txt"))?;
-        let image_path = sequence_dir.join("image_2").join(format!("{frame}.png"));
+        let calib = kitti::Calib::read(&calib)?;
         let rgb = read_rgb(
             &image_path,
             Some([kitti::KITTI_CROP.0, kitti::KITTI_CROP.1]),
         )?;
         let crop = [rgb.width() as usize, rgb.height() as usize];
-        let depth_path = sequence_dir
-            .join(KITTI_DEPTH_DIR)
-            .join(format!("{frame}.png"));
         let depth = if depth_path.is_file() {
             let d = DepthMap::read_kitti_png(&depth_path)?;
             Some(crop_depth(&d, crop, &depth_path)?)
@@ -709,6 +898,11 @@ fn check_image_and_depth(raw: &RawSample, image: [usize; 2]) -> Result<(), DataE
 /// differ in it; one folder copied with its times kept does not. A resumed run and a reused ablation result
 /// compare it with the one they recorded. Links are followed; folders more than 8 levels down are not read.
 ///
+/// It is the digest of the folder as it is, whatever [`BadScenes`] leaves out: a skipped scene enters it by
+/// the files it has (a missing file is absent; a FIFO, a device or a link to one by its name alone, as such a
+/// file has no size or time of its own to read). Mending or removing that scene changes the digest, as it
+/// changes the scenes a run is given, so a run is never resumed on another set of scenes.
+///
 /// # Errors
 /// The I/O error of listing a folder.
 pub fn dataset_digest(root: &Path) -> std::io::Result<String> {
@@ -722,13 +916,15 @@ pub fn dataset_digest(root: &Path) -> std::io::Result<String> {
                 if depth < 8 {
                     walk(&path, depth + 1, out)?;
                 }
-            } else {
+            } else if meta.is_file() {
                 let modified = meta
                     .modified()
                     .ok()
                     .and_then(|t| t.duration_since(std::time::UNIX_EPOCH).ok())
                     .map_or(0, |d| d.as_nanos());
                 out.push((path, meta.len(), modified));
+            } else {
+                out.push((path, 0, 0));
             }
         }
         Ok(())

@@ -176,3 +176,133 @@ fn random_camera_samples_are_fitted_as_infer_fits() {
     }
     assert!(cropped > 0, "no scene needed a crop");
 }
+
+/// A copy of the NYU split folders under `from` in `to`.
+fn copy_nyu(from: &Path, to: &Path) {
+    for split in ["NYUtrain", "NYUtest"] {
+        std::fs::create_dir_all(to.join(split)).unwrap();
+        for e in std::fs::read_dir(from.join(split)).unwrap() {
+            let e = e.unwrap();
+            std::fs::copy(e.path(), to.join(split).join(e.file_name())).unwrap();
+        }
+    }
+}
+
+/// A scene with a file it must have missing, or a file that is no regular file (a FIFO, a link to
+/// `/dev/zero`, a folder), is named when its split is opened, before any sample is loaded; with
+/// [`BadScenes::Skip`] it is left out and listed, and every other scene loads. A depth map may be missing,
+/// but not be a FIFO.
+#[cfg(unix)]
+#[test]
+fn incomplete_or_unreadable_scenes_are_named_or_skipped() {
+    let whole = tempfile::tempdir().unwrap();
+    write_nyu_scenes(whole.path());
+    let config = tiny_nyu_config();
+    let fifo = |p: &Path| {
+        std::fs::remove_file(p).unwrap();
+        let made = std::process::Command::new("mkfifo").arg(p).status();
+        assert!(made.unwrap().success());
+    };
+    type Break = fn(&Path, &dyn Fn(&Path));
+    let cases: [(&str, &str, Break); 6] = [
+        (
+            ".bin",
+            "missing (NYU0002_0000_color.jpg is there)",
+            |p, _| std::fs::remove_file(p).unwrap(),
+        ),
+        (".bin", "a FIFO, not a regular file", |p, fifo| fifo(p)),
+        (
+            ".bin",
+            "a link to /dev/zero, a device, not a regular file",
+            |p, _| {
+                std::fs::remove_file(p).unwrap();
+                std::os::unix::fs::symlink("/dev/zero", p).unwrap();
+            },
+        ),
+        (".bin", "a folder, not a regular file", |p, _| {
+            std::fs::remove_file(p).unwrap();
+            std::fs::create_dir(p).unwrap();
+        }),
+        (
+            "_color.jpg",
+            "missing (NYU0002_0000.bin is there)",
+            |p, _| std::fs::remove_file(p).unwrap(),
+        ),
+        (".png", "a FIFO, not a regular file", |p, fifo| fifo(p)),
+    ];
+    for (suffix, problem, break_it) in cases {
+        let dir = tempfile::tempdir().unwrap();
+        copy_nyu(whole.path(), dir.path());
+        let file = dir.path().join(format!("NYUtrain/NYU0002_0000{suffix}"));
+        break_it(&file, &fifo);
+        let e = SscDataset::open(dir.path(), &config, Split::Train).unwrap_err();
+        let expected = BadScene {
+            scene: "NYU0002_0000".into(),
+            file: file.display().to_string(),
+            problem: problem.into(),
+        };
+        assert!(
+            matches!(&e, DataError::BadScene { first, others: 0 } if *first == expected),
+            "{suffix}: {e}"
+        );
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "{}: {problem} (--skip-bad leaves the scene out)",
+                file.display()
+            )
+        );
+        let ds = SscDataset::open_with(dir.path(), &config, Split::Train, BadScenes::Skip).unwrap();
+        assert_eq!(ds.skipped(), [expected]);
+        let names: Vec<String> = (0..ds.len()).map(|i| ds.sample_name(i)).collect();
+        assert_eq!(names, ["NYU0001_0000", "NYU0003_0000", "NYU0004_0000"]);
+        for i in 0..ds.len() {
+            ds.load(i, None).unwrap();
+        }
+        // The other split is whole.
+        SscDataset::open(dir.path(), &config, Split::Test).unwrap();
+    }
+
+    // A missing depth map is not a problem (the depth source decides whether one is needed); two bad
+    // scenes are counted.
+    let dir = tempfile::tempdir().unwrap();
+    copy_nyu(whole.path(), dir.path());
+    let train = dir.path().join("NYUtrain");
+    std::fs::remove_file(train.join("NYU0001_0000.png")).unwrap();
+    assert_eq!(
+        SscDataset::open(dir.path(), &config, Split::Train)
+            .unwrap()
+            .len(),
+        4
+    );
+    std::fs::remove_file(train.join("NYU0003_0000.bin")).unwrap();
+    std::fs::remove_file(train.join("NYU0004_0000_color.jpg")).unwrap();
+    let e = SscDataset::open(dir.path(), &config, Split::Train).unwrap_err();
+    assert!(
+        e.to_string()
+            .ends_with("NYU0003_0000.bin: missing (NYU0003_0000_color.jpg is there) (and 1 other scene; --skip-bad leaves them out)"),
+        "{e}"
+    );
+}
+
+/// A KITTI frame listed by its `.bin` whose `.label` is missing is named; skipped, the sequence's only frame
+/// leaves the split empty.
+#[test]
+fn a_kitti_frame_without_its_label_is_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = ssc_synth::dataset::kitti_sample(3, 0, 0.25);
+    let label = ssc_synth::dataset::write_kitti(dir.path(), 0, &s).unwrap();
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/kitti.toml");
+    let config = MonoMrnConfig::load(Path::new(path)).unwrap();
+    std::fs::remove_file(&label).unwrap();
+    let e = SscDataset::open(dir.path(), &config, Split::Train).unwrap_err();
+    assert_eq!(
+        e.to_string(),
+        format!(
+            "{}: missing (000000.bin is there) (--skip-bad leaves the scene out)",
+            label.display()
+        )
+    );
+    let e = SscDataset::open_with(dir.path(), &config, Split::Train, BadScenes::Skip).unwrap_err();
+    assert!(matches!(e, DataError::Empty { .. }), "{e}");
+}

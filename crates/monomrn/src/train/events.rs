@@ -91,6 +91,8 @@ pub enum StopReason {
 
 /// Receives the training loop's progress. Every method has an empty default.
 pub trait TrainEvents {
+    /// Scenes of the dataset were left out ([`crate::data::BadScenes::Skip`]), before training starts.
+    fn on_skipped(&mut self, _scenes: &[crate::data::BadScene]) {}
     /// Training starts (or resumes) at `step` of `total_steps`.
     fn on_start(&mut self, _step: u64, _total_steps: u64, _batches_per_epoch: u64) {}
     /// A step finished.

@@ -39,12 +39,13 @@ pub struct RunInfo {
     pub git_revision: Option<String>,
 }
 
-/// `config.toml` and `run.json` of a fresh run.
+/// `config.toml` and `run.json` of a fresh run (`skipped`: the scenes its datasets left out).
 pub(super) fn write_run_files(
     run_dir: &Path,
     config: &MonoMrnConfig,
     config_toml: &str,
     options: &TrainOptions,
+    skipped: &[crate::data::BadScene],
 ) -> Result<(), TrainError> {
     let config_path = run_dir.join(RUN_CONFIG);
     std::fs::write(&config_path, config_toml).map_err(io_error(&config_path))?;
@@ -58,6 +59,8 @@ pub(super) fn write_run_files(
         "dataset_digest": crate::data::dataset_digest(&options.data_root)
             .map_err(io_error(&options.data_root))?,
         "config": RUN_CONFIG,
+        // The scenes left out by `--skip-bad`: what the run's figures were not computed on.
+        "skipped_scenes": skipped,
     });
     let info_path = run_dir.join(RUN_INFO);
     let text = serde_json::to_string_pretty(&info).unwrap_or_default();

@@ -25,7 +25,9 @@ use super::run_files::{
 use super::schedule::PolyLr;
 use super::{TrainError, io_error};
 use crate::config::{DepthSource, MonoMrnConfig, OptimizerKind};
-use crate::data::{DataError, HostBatch, Prefetcher, Split, SscDataset, epoch_order};
+use crate::data::{
+    BadScene, BadScenes, DataError, HostBatch, Prefetcher, Split, SscDataset, epoch_order,
+};
 use crate::loss::{
     GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss, predicted_depth_loss,
 };
@@ -67,6 +69,9 @@ pub struct TrainOptions {
     pub device: Device,
     /// Caller-side facts saved in `run.json`.
     pub run_info: RunInfo,
+    /// What to do with a scene whose files are incomplete or unreadable: refuse the run, or leave it out
+    /// (recorded in `run.json` and the summary).
+    pub bad_scenes: BadScenes,
 }
 
 /// The outcome of [`train`].
@@ -84,6 +89,8 @@ pub struct TrainSummary {
     pub best: Option<(f64, u64)>,
     /// Wall time of the run so far, every invocation together (validation and checkpoints included).
     pub elapsed_s: f64,
+    /// Scenes of the training and validation splits left out ([`BadScenes::Skip`]).
+    pub skipped_scenes: Vec<BadScene>,
 }
 
 /// Every float parameter of `model`, flattened in module order: what two runs are compared by (the record
@@ -168,6 +175,8 @@ pub struct Trainer<'a> {
     last_val: Option<EvalScores>,
     /// Set for a fresh start: what [`Trainer::abandon`] removes if the run fails before its first checkpoint.
     fresh: Option<FreshRun>,
+    /// The scenes the datasets left out.
+    skipped: Vec<BadScene>,
 }
 
 /// What a fresh start created in the run directory.
@@ -198,25 +207,39 @@ struct RunData {
     batch_size: usize,
     batches_per_epoch: u64,
     total_steps: u64,
+    /// The scenes of both splits left out, each once.
+    skipped: Vec<BadScene>,
 }
 
 impl RunData {
+    /// Opens the training split and, unless `max_val_samples` is 0, the validation split (none when the
+    /// dataset has no such folder or scenes).
     fn open(config: &MonoMrnConfig, options: &TrainOptions) -> Result<Self, TrainError> {
-        let mut train_set = SscDataset::open(&options.data_root, config, Split::Train)?;
+        let open =
+            |split| SscDataset::open_with(&options.data_root, config, split, options.bad_scenes);
+        let mut train_set = open(Split::Train)?;
         if let Some(n) = options.max_train_samples {
             train_set.truncate(n);
         }
-        let val_set = match SscDataset::open(&options.data_root, config, Split::Val) {
-            Ok(_) if options.max_val_samples == Some(0) => None,
-            Ok(mut v) => {
-                if let Some(n) = options.max_val_samples {
-                    v.truncate(n);
+        let val_set = match options.max_val_samples {
+            Some(0) => None,
+            _ => match open(Split::Val) {
+                Ok(mut v) => {
+                    if let Some(n) = options.max_val_samples {
+                        v.truncate(n);
+                    }
+                    Some(Arc::new(v))
                 }
-                Some(Arc::new(v))
-            }
-            Err(DataError::Empty { .. } | DataError::Layout { .. }) => None,
-            Err(e) => return Err(e.into()),
+                Err(DataError::Empty { .. } | DataError::Layout { .. }) => None,
+                Err(e) => return Err(e.into()),
+            },
         };
+        let mut skipped = train_set.skipped().to_vec();
+        for scene in val_set.iter().flat_map(|v| v.skipped()) {
+            if !skipped.contains(scene) {
+                skipped.push(scene.clone());
+            }
+        }
         let batch_size = config.train.batch_size.max(1);
         let batches_per_epoch = train_set.len().div_ceil(batch_size) as u64;
         Ok(Self {
@@ -225,6 +248,7 @@ impl RunData {
             batch_size,
             batches_per_epoch,
             total_steps: batches_per_epoch * config.train.epochs as u64,
+            skipped,
         })
     }
 }
@@ -284,7 +308,7 @@ impl<'a> Trainer<'a> {
             .filter(|name| !run_dir.join(name).exists())
             .collect();
         let config_toml = config.to_toml_string();
-        write_run_files(run_dir, config, &config_toml, options)?;
+        write_run_files(run_dir, config, &config_toml, options, &data.skipped)?;
         let header = CheckpointHeader {
             config_toml,
             total_steps: data.total_steps,
@@ -407,6 +431,7 @@ impl<'a> Trainer<'a> {
             budget,
             last_val: None,
             fresh: state.fresh,
+            skipped: data.skipped,
         }
     }
 
@@ -656,6 +681,7 @@ impl<'a> Trainer<'a> {
             last_val: self.last_val.clone(),
             best: self.header.best,
             elapsed_s: self.header.elapsed_s + self.budget.elapsed_s(),
+            skipped_scenes: self.skipped.clone(),
         })
     }
 
@@ -836,6 +862,9 @@ pub fn train_for(
     } else {
         Trainer::start_for(objective, config, options)?
     };
+    if !trainer.skipped.is_empty() {
+        events.on_skipped(&trainer.skipped);
+    }
     events.on_start(
         trainer.step_count(),
         trainer.header.total_steps,
