@@ -25,7 +25,7 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::config::MonoMrnConfig;
-use crate::data::{BadScene, BadScenes, DataError, Split, SscDataset};
+use crate::data::{BadScene, BadScenes, DataError, Split, SscDataset, add_skipped};
 use crate::mask_report::MaskReport;
 use crate::model::cost::{model_cost, trainable_params};
 use crate::train::{
@@ -624,7 +624,7 @@ pub fn run_variant(
         dataset.truncate(n.max(1));
     }
     let mut skipped_scenes = summary.skipped_scenes.clone();
-    add_new(&mut skipped_scenes, dataset.skipped());
+    add_skipped(&mut skipped_scenes, dataset.skipped());
     let dataset = Arc::new(dataset);
     let scores = evaluate(
         &model,
@@ -680,15 +680,6 @@ pub fn run_variant(
     Ok((result, false))
 }
 
-/// Adds to `scenes` those of `more` it does not hold yet.
-fn add_new(scenes: &mut Vec<BadScene>, more: &[BadScene]) {
-    for scene in more {
-        if !scenes.contains(scene) {
-            scenes.push(scene.clone());
-        }
-    }
-}
-
 /// The split a study scores on.
 fn scored_split(options: &AblationOptions) -> Split {
     match options.scored_on {
@@ -708,18 +699,18 @@ pub fn skipped_scenes(
     config: &MonoMrnConfig,
     options: &AblationOptions,
 ) -> Result<Vec<BadScene>, AblationError> {
-    let open = |split| SscDataset::open_with(&options.data_root, config, split, options.bad_scenes);
-    let mut skipped = open(Split::Train)?.skipped().to_vec();
+    let (root, bad) = (&options.data_root, options.bad_scenes);
+    let mut skipped = SscDataset::open_with(root, config, Split::Train, bad)?
+        .skipped()
+        .to_vec();
     let mut others = vec![scored_split(options)];
     if options.max_val_samples != Some(0) {
         others.push(Split::Val);
     }
     for split in others {
-        match open(split) {
-            Ok(dataset) => add_new(&mut skipped, dataset.skipped()),
-            // An empty or absent split is the variant's to report, as it always was.
-            Err(DataError::Empty { .. } | DataError::Layout { .. }) => {}
-            Err(e) => return Err(e.into()),
+        // An empty or absent split is the variant's to report, as it always was.
+        if let Some(dataset) = SscDataset::open_if_present(root, config, split, bad)? {
+            add_skipped(&mut skipped, dataset.skipped());
         }
     }
     Ok(skipped)

@@ -18,6 +18,6 @@ pub use augment::{
 };
 pub use dataset::{
     BadScene, BadScenes, DataError, ImageTransform, ImageTransformFn, Sample, SampleCamera, Split,
-    SscDataset, dataset_digest,
+    SscDataset, add_skipped, dataset_digest,
 };
 pub use loader::{HostBatch, Prefetcher, epoch_order, sample_rng};

@@ -222,6 +222,15 @@ impl std::fmt::Display for BadScene {
     }
 }
 
+/// Adds the scenes of `more` that `scenes` does not hold yet: what several splits left out, each scene once.
+pub fn add_skipped(scenes: &mut Vec<BadScene>, more: &[BadScene]) {
+    for scene in more {
+        if !scenes.contains(scene) {
+            scenes.push(scene.clone());
+        }
+    }
+}
+
 fn skip_hint(others: usize) -> String {
     match others {
         0 => "--skip-bad leaves the scene out".to_string(),
@@ -517,6 +526,25 @@ impl SscDataset {
             }
         };
         Ok(items)
+    }
+
+    /// [`Self::open_with`] for a split a dataset may lack (the validation split of a training run, a study's
+    /// other splits): `None` when the split is absent or has no samples, so that its user reports that as it
+    /// always has.
+    ///
+    /// # Errors
+    /// As [`Self::open_with`], less [`DataError::Empty`] and [`DataError::Layout`].
+    pub fn open_if_present(
+        root: &Path,
+        config: &MonoMrnConfig,
+        split: Split,
+        bad: BadScenes,
+    ) -> Result<Option<Self>, DataError> {
+        match Self::open_with(root, config, split, bad) {
+            Ok(dataset) => Ok(Some(dataset)),
+            Err(DataError::Empty { .. } | DataError::Layout { .. }) => Ok(None),
+            Err(e) => Err(e),
+        }
     }
 
     /// The scenes left out by [`BadScenes::Skip`], in name order (empty when every scene was whole).

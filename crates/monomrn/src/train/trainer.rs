@@ -26,7 +26,7 @@ use super::schedule::PolyLr;
 use super::{TrainError, io_error};
 use crate::config::{DepthSource, MonoMrnConfig, OptimizerKind};
 use crate::data::{
-    BadScene, BadScenes, DataError, HostBatch, Prefetcher, Split, SscDataset, epoch_order,
+    BadScene, BadScenes, HostBatch, Prefetcher, Split, SscDataset, add_skipped, epoch_order,
 };
 use crate::loss::{
     GridOccupancy, MaskTarget, SequenceLossConfig, SscTarget, monomrn_loss, predicted_depth_loss,
@@ -225,30 +225,29 @@ impl RunData {
     ) -> Result<Self, TrainError> {
         check_objective(objective, config)?;
         let budget = TimeBudget::new(options.max_minutes, options.stop_after_steps);
-        let open =
-            |split| SscDataset::open_with(&options.data_root, config, split, options.bad_scenes);
-        let mut train_set = open(Split::Train)?;
+        let mut train_set =
+            SscDataset::open_with(&options.data_root, config, Split::Train, options.bad_scenes)?;
         if let Some(n) = options.max_train_samples {
             train_set.truncate(n);
         }
         let val_set = match options.max_val_samples {
             Some(0) => None,
-            _ => match open(Split::Val) {
-                Ok(mut v) => {
-                    if let Some(n) = options.max_val_samples {
-                        v.truncate(n);
-                    }
-                    Some(Arc::new(v))
+            _ => SscDataset::open_if_present(
+                &options.data_root,
+                config,
+                Split::Val,
+                options.bad_scenes,
+            )?
+            .map(|mut v| {
+                if let Some(n) = options.max_val_samples {
+                    v.truncate(n);
                 }
-                Err(DataError::Empty { .. } | DataError::Layout { .. }) => None,
-                Err(e) => return Err(e.into()),
-            },
+                Arc::new(v)
+            }),
         };
         let mut skipped = train_set.skipped().to_vec();
-        for scene in val_set.iter().flat_map(|v| v.skipped()) {
-            if !skipped.contains(scene) {
-                skipped.push(scene.clone());
-            }
+        if let Some(v) = &val_set {
+            add_skipped(&mut skipped, v.skipped());
         }
         let batch_size = config.train.batch_size.max(1);
         let batches_per_epoch = train_set.len().div_ceil(batch_size) as u64;
