@@ -6,6 +6,7 @@
 
 mod cmd;
 mod guard;
+mod heap;
 mod output;
 mod output_set;
 mod report;
@@ -13,6 +14,9 @@ mod report;
 use std::process::ExitCode;
 
 use clap::{CommandFactory, Parser, Subcommand};
+
+#[global_allocator]
+static HEAP: heap::CountedSystem = heap::CountedSystem;
 
 /// Monocular semantic scene completion (MonoMRN, ICCV 2025) in Rust.
 #[derive(Parser)]

@@ -5,11 +5,23 @@ mod common;
 
 use common::monomrn;
 
+/// Runs `command --json FILE`, which must succeed, and returns its stdout and the JSON it wrote.
+fn stdout_and_json(
+    command: &mut std::process::Command,
+    json: &std::path::Path,
+) -> (String, serde_json::Value) {
+    let o = command.arg("--json").arg(json).output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report = serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    (String::from_utf8_lossy(&o.stdout).into_owned(), report)
+}
+
 const TWIN: &str = r#"{"torch": "2.15.0", "threads": 2, "mkldnn": true, "active_voxels": 1, "pass": "forward",
  "parts": {"whole_dense": {"median_s": 0.5, "min_s": 0.5, "all_s": [0.5]},
            "whole_sparse": {"median_s": 0.25, "min_s": 0.25, "all_s": [0.25]},
            "encoder": {"median_s": 0.125, "min_s": 0.125, "all_s": [0.125]},
-           "gru_step_sparse": {"median_s": 0.0625, "min_s": 0.0625, "all_s": [0.0625]}}}"#;
+           "gru_step_sparse": {"median_s": 0.0625, "min_s": 0.0625, "all_s": [0.0625]}},
+ "conv3d": {"channels": 32, "pass": "forward", "median_s": 0.05, "min_s": 0.04, "all_s": [0.04, 0.05]}}"#;
 
 /// Each GRU kind's row gets the twin's median of the same kind, printed as a ratio and kept in `--json`; every
 /// part is timed under the twin's name, and those the twin timed get their ratio too; a report of the other
@@ -22,22 +34,17 @@ fn twin_timings_are_put_beside_ours() {
     std::fs::write(&twin, TWIN).unwrap();
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
     let json = dir.path().join("bench.json");
-    let o = monomrn()
-        .args([
-            "bench", "model", "--repeat", "1", "--parts", "--config", config, "--twin",
-        ])
-        .arg(&twin)
-        .arg("--json")
-        .arg(&json)
-        .env("SSC_SPARSE_ISA", "portable")
-        .output()
-        .unwrap();
-    let stdout = String::from_utf8_lossy(&o.stdout);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (stdout, report) = stdout_and_json(
+        monomrn()
+            .args([
+                "bench", "model", "--repeat", "1", "--parts", "--config", config, "--twin",
+            ])
+            .arg(&twin)
+            .env("SSC_SPARSE_ISA", "portable"),
+        &json,
+    );
     assert!(stdout.contains("against the PyTorch twin"), "{stdout}");
     assert!(stdout.contains("sparse micro-kernel portable"), "{stdout}");
-    let report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["sparse_kernel"], "portable");
     let rows = report["rows"].as_array().unwrap();
     let twin_of = |gru: &str| {
@@ -59,7 +66,9 @@ fn twin_timings_are_put_beside_ours() {
             "input_aic",
             "gru_step_dense",
             "gru_step_sparse",
-            "mask_updater"
+            "mrn_head",
+            "mask_updater",
+            "top_k"
         ]
     );
     let twin_parts: Vec<(&str, f64)> = parts
@@ -80,6 +89,8 @@ fn twin_timings_are_put_beside_ours() {
             "{ratio} not in {stdout}"
         );
     }
+
+    macs_and_rates_are_consistent(&report, &stdout, config, dir.path());
 
     let o = monomrn()
         .args([
@@ -103,4 +114,124 @@ fn twin_timings_are_put_beside_ours() {
         "{stderr}"
     );
     assert!(o.stdout.is_empty(), "nothing timed");
+}
+
+/// The MACs of the dense pass and of one dense GRU step are `monomrn stats`'s counts of the same model and scene;
+/// the twin's conv3d (32 -> 32, 3x3x3 on 60x36x60: 3.58 GMAC in its 0.04 s best) is one of the two yardsticks,
+/// the best of them divides every rate, and each part without convolutions is named as such.
+fn macs_and_rates_are_consistent(
+    report: &serde_json::Value,
+    stdout: &str,
+    config: &str,
+    dir: &std::path::Path,
+) {
+    let (_, stats) = stdout_and_json(
+        monomrn().args(["stats", "--seed", "42", "--config", config]),
+        &dir.join("stats.json"),
+    );
+    let entry = |list: &str, key: &str, value: &str| {
+        report[list]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r[key] == value)
+            .unwrap()
+            .clone()
+    };
+    let row = |gru: &str| entry("rows", "gru", gru);
+    let part = |name: &str| entry("parts", "part", name);
+    assert_eq!(row("dense")["macs"], stats["total_dense_macs"]);
+    assert_eq!(
+        part("gru_step_dense")["macs"],
+        stats["gru"]["dense_macs_per_iteration"]
+    );
+    let sparse = row("masked-sparse");
+    assert!(sparse["macs"].as_u64() < row("dense")["macs"].as_u64());
+    let rates = report["conv_rates"].as_array().unwrap();
+    assert_eq!(rates.len(), 2);
+    let onednn = &rates[1];
+    assert_eq!(onednn["macs"].as_u64(), Some(32 * 32 * 27 * 60 * 36 * 60));
+    assert!((onednn["gmac_per_s"].as_f64().unwrap() - 3.5831808 / 0.04).abs() < 1e-6);
+    let best = report["best_conv_gmac_per_s"].as_f64().unwrap();
+    let fastest = rates
+        .iter()
+        .map(|r| r["gmac_per_s"].as_f64().unwrap())
+        .fold(0.0, f64::max);
+    assert_eq!(best, fastest);
+    for r in [&sparse, &part("coarse")] {
+        let rate = r["macs"].as_f64().unwrap() / 1e9 / r["median_s"].as_f64().unwrap();
+        assert!((r["gmac_per_s"].as_f64().unwrap() - rate).abs() < 1e-9 * rate.max(1.0));
+        assert!((r["share_of_best_conv"].as_f64().unwrap() - rate / best).abs() < 1e-9);
+    }
+    for name in ["projection", "top_k"] {
+        assert_eq!(part(name)["macs"], 0);
+        assert!(
+            stdout
+                .lines()
+                .any(|l| l.contains(name) && l.contains("no convolutions")),
+            "{stdout}"
+        );
+    }
+    assert!(stdout.contains("by PyTorch (oneDNN)"), "{stdout}");
+    assert!(part("encoder")["peak_heap_mib"].as_f64().unwrap() > 0.0);
+}
+
+/// `--conv-reference` takes PyTorch's conv3d from a `twin.py conv` report as the second yardstick, refused when
+/// it timed another layer; `--twin` mirrors one model, so it is refused beside two configs. Both refusals are
+/// one line naming the problem, before anything is timed.
+#[test]
+fn a_pytorch_conv_is_the_second_yardstick() {
+    let dir = tempfile::tempdir().unwrap();
+    let conv = dir.path().join("conv-fwd.json");
+    std::fs::write(
+        &conv,
+        r#"{"torch": "2.16.0", "threads": 2, "mkldnn": true,
+            "conv3d": {"channels": 32, "pass": "forward", "median_s": 0.05, "min_s": 0.04, "all_s": [0.04]}}"#,
+    )
+    .unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let (_, report) = stdout_and_json(
+        monomrn()
+            .args([
+                "bench",
+                "model",
+                "--repeat",
+                "1",
+                "--config",
+                config,
+                "--conv-reference",
+            ])
+            .arg(&conv),
+        &dir.path().join("bench.json"),
+    );
+    let rates = report["conv_rates"].as_array().unwrap();
+    assert_eq!(rates[1]["by"], "PyTorch (oneDNN)");
+    assert!((rates[1]["gmac_per_s"].as_f64().unwrap() - 3.5831808 / 0.04).abs() < 1e-6);
+
+    let refused = |extra: &[&str], expect: &str| {
+        let o = monomrn()
+            .args(["bench", "model", "--repeat", "1"])
+            .args(extra)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{stderr}");
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+        assert!(stderr.contains(expect), "{stderr}");
+        assert!(o.stdout.is_empty(), "nothing timed");
+    };
+    let conv = conv.to_str().unwrap();
+    std::fs::write(
+        conv,
+        r#"{"conv3d": {"channels": 16, "pass": "forward", "median_s": 0.05, "min_s": 0.04}}"#,
+    )
+    .unwrap();
+    refused(
+        &["--config", config, "--conv-reference", conv],
+        "its conv3d has 16 channels",
+    );
+    refused(
+        &["--config", config, "--config", config, "--twin", conv],
+        "exactly one --config",
+    );
 }

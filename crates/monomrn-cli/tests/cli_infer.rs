@@ -439,10 +439,11 @@ fn demo_runs_the_shipped_checkpoint() {
     );
 }
 
-/// `monomrn demo --dataset kitti` runs the shipped `assets/demo-kitti.ckpt` on an unseen synthetic street and
-/// writes the SemanticKITTI prediction beside the other outputs. The printed scores pin the shipped outdoor
-/// model (final SC IoU 66.18 %, mIoU 4.02 % when it was committed), and its final output beats its own
-/// coarse output (15.79 %, 0.84 %). Its m0 covers 8.1 % of the model grid.
+/// `monomrn demo --dataset kitti` runs the shipped `assets/demo-kitti.ckpt` on an unseen synthetic street from
+/// the image alone (the street's rendered depth only judges the predicted one) and writes the SemanticKITTI
+/// prediction beside the other outputs. The printed scores pin the shipped outdoor model (final SC IoU 48.27 %,
+/// mIoU 6.53 % when it was committed), and its final output beats its own coarse output (16.94 %, 2.72 %). Its
+/// m0 covers 14.5 % of the model grid.
 #[test]
 fn demo_runs_the_shipped_outdoor_checkpoint() {
     let mut files = DEMO_FILES.to_vec();
@@ -456,16 +457,22 @@ fn demo_runs_the_shipped_outdoor_checkpoint() {
     );
     let [final_iou, final_miou] = d.fin;
     assert!(
-        (final_iou - 66.18).abs() < 0.5 && (final_miou - 4.02).abs() < 0.5,
+        (final_iou - 48.27).abs() < 0.5 && (final_miou - 6.53).abs() < 0.5,
         "{}",
         d.stdout
     );
     assert!(
-        final_miou > d.coarse[1] && final_iou >= d.coarse[0],
+        final_miou > d.coarse[1] && final_iou > d.coarse[0],
         "{}",
         d.stdout
     );
-    assert!((d.m0_coverage - 8.14).abs() < 0.5, "{}", d.stdout);
+    assert!((d.m0_coverage - 14.53).abs() < 0.5, "{}", d.stdout);
+    assert!(
+        d.stdout
+            .contains("predicted depth vs the depth map: abs_rel 0.17"),
+        "{}",
+        d.stdout
+    );
 }
 
 /// A checkpoint of the other kind than `--dataset` asks for is refused in one line naming it.

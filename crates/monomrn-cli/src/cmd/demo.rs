@@ -1,6 +1,7 @@
 //! `monomrn demo`: the whole system on a fresh machine, no downloads. Synthesizes a scene with a seed that no
 //! shipped model was trained on (an NYU-style room, or with `--dataset kitti` a SemanticKITTI-style street),
-//! runs the shipped checkpoint of that kind on its rendered image and depth, writes every `monomrn infer`
+//! runs the shipped checkpoint of that kind on its rendered image (both predict their own depth; the rendered
+//! depth map only judges it, and feeds a model that reads depth files), writes every `monomrn infer`
 //! output plus the ground truth panels, and prints SC IoU / mIoU against the scene's own ground truth
 //! (MonoScene's protocol, [`ssc_core::metrics`]).
 //!

@@ -240,6 +240,75 @@ pub fn gru_sparse_macs(
     Ok((gates + cand, a.len(), outputs))
 }
 
+/// MACs of one run of each part of the model on one sample: the units that `bench model --parts` times alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct PartMacs {
+    /// Image encoder: backbone and decoder.
+    pub encoder: u64,
+    /// Coarse 3D network.
+    pub coarse: u64,
+    /// One read of the coarse MSSC head.
+    pub head: u64,
+    /// The MRN's input bottleneck AIC (0 without an MRN).
+    pub input_aic: u64,
+    /// One dense GRU iteration on the whole model grid (0 without an MRN).
+    pub gru_step_dense: u64,
+    /// One run of the mask updater's convolutions (0 without one).
+    pub mask_updater: u64,
+}
+
+fn head_macs(h: &MsscHead, voxels: usize) -> u64 {
+    conv3d(&h.fc1, voxels) + conv3d(&h.fc2, voxels)
+}
+
+/// Reads per forward pass of the coarse MSSC head and of the MRN's own or correction head: the coarse head reads
+/// y0, and every y_t too unless the MRN has a head of its own.
+pub fn head_reads(model: &MonoMrn) -> (u64, u64) {
+    let Some(mrn) = &model.mrn else {
+        return (1, 0);
+    };
+    let iters = model.config().mrn.iterations as u64;
+    match mrn.head {
+        None => (1 + iters, 0),
+        Some(ReadoutHead::Own(_)) => (1, iters),
+        Some(ReadoutHead::Corrected(_)) => (1 + iters, iters),
+    }
+}
+
+/// [`PartMacs`] of `model`.
+pub fn part_macs(model: &MonoMrn) -> PartMacs {
+    let c = model.config();
+    let [iw, ih] = c.dataset.image_size;
+    let n = vol(c.grid.dims);
+    let (backbone, decoder, _) = encoder_macs(&model.coarse.encoder, [ih, iw]);
+    let cn = &model.coarse.net;
+    let d2 = half3(c.grid.dims);
+    let d4 = half3(d2);
+    let coarse = conv3d(&cn.stem.conv, n)
+        + conv3d(&cn.down1.conv, vol(d2))
+        + cn.block1.iter().map(|m| aic_macs(m, vol(d2))).sum::<u64>()
+        + linear(&cn.attention.squeeze)
+        + linear(&cn.attention.excite)
+        + conv3d(&cn.down2.conv, vol(d4))
+        + cn.block2.iter().map(|m| aic_macs(m, vol(d4))).sum::<u64>()
+        + deconv3d(&cn.up1.deconv, vol(d4))
+        + deconv3d(&cn.up2.deconv, vol(d2))
+        + conv3d(&cn.to_hidden, n);
+    let mrn = model.mrn.as_ref();
+    PartMacs {
+        encoder: backbone + decoder,
+        coarse,
+        head: head_macs(&model.coarse.head, n),
+        input_aic: mrn.map_or(0, |m| bottleneck_macs(&m.input, n)),
+        gru_step_dense: mrn
+            .and_then(|m| m.grus.first())
+            .map_or(0, |g| g.dense_macs(n)),
+        mask_updater: mrn
+            .and_then(|m| m.mask_updater.as_ref())
+            .map_or(0, |u| conv3d(&u.conv1, n) + conv3d(&u.conv2, vol(d2))),
+    }
+}
+
 /// Parameters and MACs of `model` for one sample; with `occupancy` (a model-grid mask, C order) the MS-GRU's
 /// rulebook MACs on it as well.
 ///
@@ -283,64 +352,48 @@ pub fn model_cost(
             macs: backbone + decoder + depth_head_macs(&d.head, cells),
         });
     }
-    let cn = &model.coarse.net;
-    let d2 = half3(c.grid.dims);
-    let d4 = half3(d2);
-    let coarse_macs = conv3d(&cn.stem.conv, n)
-        + conv3d(&cn.down1.conv, vol(d2))
-        + cn.block1.iter().map(|m| aic_macs(m, vol(d2))).sum::<u64>()
-        + linear(&cn.attention.squeeze)
-        + linear(&cn.attention.excite)
-        + conv3d(&cn.down2.conv, vol(d4))
-        + cn.block2.iter().map(|m| aic_macs(m, vol(d4))).sum::<u64>()
-        + deconv3d(&cn.up1.deconv, vol(d4))
-        + deconv3d(&cn.up2.deconv, vol(d2))
-        + conv3d(&cn.to_hidden, n);
+    let once = part_macs(model);
     modules.push(ModuleCost {
         name: "coarse".into(),
-        params: trainable_params(cn),
-        macs: coarse_macs,
+        params: trainable_params(&model.coarse.net),
+        macs: once.coarse,
     });
-    let head_macs = |h: &MsscHead| conv3d(&h.fc1, n) + conv3d(&h.fc2, n);
     let mrn = model.mrn.as_ref();
-    let readout = mrn.and_then(|m| m.head.as_ref());
-    // The shared head reads y0, and every y_t unless the MRN has a head of its own.
-    let shared_reads_mrn = mrn.is_some() && !matches!(readout, Some(ReadoutHead::Own(_)));
-    let head_runs = if shared_reads_mrn { 1 + iters } else { 1 };
+    let (coarse_head_reads, mrn_head_reads) = head_reads(model);
     modules.push(ModuleCost {
         name: "head".into(),
         params: trainable_params(&model.coarse.head),
-        macs: head_macs(&model.coarse.head) * head_runs,
+        macs: once.head * coarse_head_reads,
     });
-    if let Some(ReadoutHead::Own(h) | ReadoutHead::Corrected(h)) = readout {
+    if let Some(ReadoutHead::Own(h) | ReadoutHead::Corrected(h)) = mrn.and_then(|m| m.head.as_ref())
+    {
         modules.push(ModuleCost {
             name: "mrn_head".into(),
             params: trainable_params(h),
-            macs: head_macs(h) * iters,
+            macs: head_macs(h, n) * mrn_head_reads,
         });
     }
     if let Some(b) = mrn.map(|m| &m.input) {
         modules.push(ModuleCost {
             name: "input_aic".into(),
             params: trainable_params(b),
-            macs: bottleneck_macs(b, n),
+            macs: once.input_aic,
         });
     }
     let grus: &[MsGru] = mrn.map_or(&[], |m| &m.grus);
     let gru_params: usize = grus.iter().map(trainable_params).sum();
-    let dense_per_iter = grus.first().map_or(0, |g| g.dense_macs(n));
+    let dense_per_iter = once.gru_step_dense;
     modules.push(ModuleCost {
         name: "grus".into(),
         params: gru_params,
         macs: dense_per_iter * iters,
     });
     if let Some(u) = mrn.and_then(|m| m.mask_updater.as_ref()) {
-        let runs = iters + u64::from(!c.mask.init);
-        let once = conv3d(&u.conv1, n) + conv3d(&u.conv2, vol(d2));
         modules.push(ModuleCost {
             name: "mask_updater".into(),
             params: trainable_params(u),
-            macs: once * runs,
+            // Once per iteration, and once more for m0 without Eq. 7's initialisation.
+            macs: once.mask_updater * (iters + u64::from(!c.mask.init)),
         });
     }
     let sparse = match (occupancy, grus.is_empty()) {

@@ -752,8 +752,8 @@ mod tests {
         assert!(model.unwrap().mrn.is_some());
     }
 
-    /// Every checkpoint of an earlier release and the street demo (format versions 1 and 2, written when an omitted key had other defaults and
-    /// every key was stored) loads as the model it was trained as: its config upgraded to the same head,
+    /// Every checkpoint of an earlier release (format versions 1 and 2, written when an omitted key had other
+    /// defaults and every key was stored) loads as the model it was trained as: its config upgraded to the same head,
     /// gradient routing, mask input and `L_scal` placement, without the keys that have no effect, and its
     /// weights fit that model exactly (Burn refuses a missing or an unused tensor, so a version-1 checkpoint
     /// read with today's `corrected` default would fail for want of the correction head's weights).
@@ -768,7 +768,7 @@ mod tests {
                 CoarseGradient::MrnOnly,
             ),
             (
-                "assets/demo-kitti.ckpt",
+                "fixtures/checkpoint-kitti-v2.ckpt",
                 MrnHead::Shared,
                 CoarseGradient::Flows,
             ),

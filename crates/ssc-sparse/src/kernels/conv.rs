@@ -105,7 +105,7 @@ pub fn conv_backward_weight(
                 let mut part = vec![0f32; cin * cout];
                 let mut ci0 = 0;
                 while ci0 < cin {
-                    let rows = MR_MAX.min(cin - ci0);
+                    let rows = isa.rows_for(cin - ci0);
                     let mut a = [std::ptr::null::<f32>(); MR_MAX];
                     let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
                     let (a_base, c_base) = (a_buf.as_ptr(), part.as_mut_ptr());
@@ -228,9 +228,11 @@ pub(crate) fn gather_conv(
                 let w = weights[k * block_len..(k + 1) * block_len].as_ptr();
                 let (mut lo, hi) = (bucket[k] as usize, bucket[k + 1] as usize);
                 while lo < hi {
-                    let rows = MR_MAX.min(hi - lo);
+                    let rows = isa.rows_for(hi - lo);
                     // The rows of the next group are scattered: fetch them while this one computes.
-                    for &s in &map.src[(lo + rows).min(e_end)..(lo + rows + MR_MAX).min(e_end)] {
+                    for &s in &map.src
+                        [(lo + rows).min(e_end)..(lo + rows + isa.rows_per_block()).min(e_end)]
+                    {
                         prefetch_row(&src[s as usize * c_src..(s as usize + 1) * c_src]);
                     }
                     let mut a = [std::ptr::null::<f32>(); MR_MAX];

@@ -220,7 +220,7 @@ pub(super) fn forward_stride1(
                 let x_tap = x_pad[first + offset..].as_ptr();
                 let mut co0 = 0;
                 while co0 < cout {
-                    let group = MR_MAX.min(cout - co0);
+                    let group = isa.rows_for(cout - co0);
                     let mut a = [std::ptr::null::<f32>(); MR_MAX];
                     let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
                     for g in 0..group {
@@ -392,7 +392,7 @@ pub(super) fn backward_weight_stride1(
                     let x_tap = x_last[(first + offset) * cin..].as_ptr();
                     let mut j0 = 0;
                     while j0 < channels {
-                        let group = MR_MAX.min(channels - j0);
+                        let group = isa.rows_for(channels - j0);
                         let mut a = [std::ptr::null::<f32>(); MR_MAX];
                         let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
                         let part_base = part.as_mut_ptr();

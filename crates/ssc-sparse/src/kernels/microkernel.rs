@@ -10,8 +10,10 @@
 //!
 //! On x86-64 with AVX-512F the block is `MR <= 8` rows by 32 columns (16 zmm accumulators, two
 //! weight vectors, one broadcast: FMA-bound on one core), with masked loads for column tails.
-//! With AVX2 and FMA but no AVX-512 (AMD Zen 1-3, older Intel cores) it is 4 rows by 16 columns
-//! or 8 rows by 8 (8 of the 16 ymm registers accumulate, so nothing spills). Elsewhere a portable
+//! With AVX2 and FMA but no AVX-512 (AMD Zen 1-3, older Intel cores) it is 6 rows by 16 columns
+//! or 12 rows by 8: 12 of the 16 ymm registers accumulate, enough independent chains to cover
+//! the FMA latency of two pipes, and the two weight vectors and the broadcast fit beside them.
+//! The callers hand each call [`Isa::rows_for`] rows. Elsewhere a portable
 //! loop that LLVM vectorises for the compile target (baseline x86-64 is SSE2 only, which is why
 //! the AVX2 path exists: on an AMD EPYC it made nyu.toml's sparse GRU step, forward + backward,
 //! 2.9x faster).
@@ -20,7 +22,7 @@
 //! benchmarks can put them side by side on one machine.
 
 /// Largest row block of any implementation.
-pub(crate) const MR_MAX: usize = 8;
+pub(crate) const MR_MAX: usize = 12;
 
 /// Which implementation the machine runs, detected once per kernel call.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -65,6 +67,26 @@ impl Isa {
         }
         isas.push(Isa::Portable);
         isas
+    }
+
+    /// Rows of the next [`block`] call when `left` rows remain: at most [`Self::rows_per_block`],
+    /// and the remaining calls as even as can be (32 rows as 11 + 11 + 10, not 12 + 12 + 8), so
+    /// that no call is left with a few rows whose accumulators cannot hide the FMA latency.
+    pub(crate) fn rows_for(self, left: usize) -> usize {
+        let per = self.rows_per_block();
+        left.div_ceil(left.div_ceil(per).max(1)).min(per)
+    }
+
+    /// Rows one [`block`] call takes at most ([`MR_MAX`] or fewer): what the implementation's
+    /// register blocking covers in whole blocks.
+    pub(crate) fn rows_per_block(self) -> usize {
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx512 => 8,
+            #[cfg(target_arch = "x86_64")]
+            Isa::Avx2Fma => 12,
+            Isa::Portable => 8,
+        }
     }
 
     /// The name `SSC_SPARSE_ISA` takes.
@@ -129,6 +151,10 @@ macro_rules! for_row_count {
             6 => $kernel::<6, $v>($($arg),*),
             7 => $kernel::<7, $v>($($arg),*),
             8 => $kernel::<8, $v>($($arg),*),
+            9 => $kernel::<9, $v>($($arg),*),
+            10 => $kernel::<10, $v>($($arg),*),
+            11 => $kernel::<11, $v>($($arg),*),
+            12 => $kernel::<12, $v>($($arg),*),
             _ => {}
         }
     };
@@ -319,8 +345,8 @@ mod avx2 {
     /// Lanes per ymm register.
     const L: usize = 8;
 
-    /// Column strips of 16 (two vectors) in blocks of 4 rows, or a last strip of at most 8
-    /// columns in blocks of 8 rows: 8 accumulators either way.
+    /// Column strips of 16 (two vectors) in blocks of 6 rows, or a last strip of at most 8
+    /// columns in blocks of 12 rows: 12 accumulators either way.
     #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn block(
@@ -342,10 +368,12 @@ mod avx2 {
                 (1, left)
             };
             let tail = mask(tail);
-            let row_block = if vectors == 2 { 4 } else { 8 };
+            let row_block = if vectors == 2 { 6 } else { 12 };
             let mut r0 = 0;
             while r0 < rows {
-                let mr = row_block.min(rows - r0);
+                // Even blocks: 8 rows as 4 + 4, not 6 + 2.
+                let left = rows - r0;
+                let mr = left.div_ceil(left.div_ceil(row_block));
                 let (a_blk, c_blk) = (&a[r0..r0 + mr], &c[r0..r0 + mr]);
                 // SAFETY: the caller's contract, restricted to rows r0..r0 + mr; the mask keeps
                 // accesses inside n.
@@ -448,6 +476,32 @@ mod avx2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The row groups of a run of rows cover it, each within the implementation's block, as even as
+    /// can be.
+    #[test]
+    fn row_groups_are_even_and_cover_every_row() {
+        for isa in Isa::supported() {
+            let per = isa.rows_per_block();
+            assert!(per <= MR_MAX);
+            for total in 1..=100 {
+                let mut groups = Vec::new();
+                let mut left = total;
+                while left > 0 {
+                    let rows = isa.rows_for(left);
+                    groups.push(rows);
+                    left -= rows;
+                }
+                let (lo, hi) = (groups.iter().min().unwrap(), groups.iter().max().unwrap());
+                assert!(*hi <= per && hi - lo <= 1, "{isa:?} {total}: {groups:?}");
+                assert_eq!(
+                    groups.len(),
+                    total.div_ceil(per),
+                    "{isa:?} {total}: {groups:?}"
+                );
+            }
+        }
+    }
 
     /// Every implementation computes the same block product as a plain triple loop (to 1e-5:
     /// fused and unfused multiply-adds round differently), for all row counts and column tails.
