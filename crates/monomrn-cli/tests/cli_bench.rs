@@ -5,6 +5,21 @@ mod common;
 
 use common::monomrn;
 
+/// The entry of `report[list]` whose `key` is `value` (a row by its GRU, a part by its name).
+fn entry<'a>(
+    report: &'a serde_json::Value,
+    list: &str,
+    key: &str,
+    value: &str,
+) -> &'a serde_json::Value {
+    report[list]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r[key] == value)
+        .unwrap()
+}
+
 /// Runs `command --json FILE`, which must succeed, and returns its stdout and the JSON it wrote.
 fn stdout_and_json(
     command: &mut std::process::Command,
@@ -129,17 +144,8 @@ fn macs_and_rates_are_consistent(
         monomrn().args(["stats", "--seed", "42", "--config", config]),
         &dir.join("stats.json"),
     );
-    let entry = |list: &str, key: &str, value: &str| {
-        report[list]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|r| r[key] == value)
-            .unwrap()
-            .clone()
-    };
-    let row = |gru: &str| entry("rows", "gru", gru);
-    let part = |name: &str| entry("parts", "part", name);
+    let row = |gru: &str| entry(report, "rows", "gru", gru).clone();
+    let part = |name: &str| entry(report, "parts", "part", name).clone();
     assert_eq!(row("dense")["macs"], stats["total_dense_macs"]);
     assert_eq!(
         part("gru_step_dense")["macs"],
@@ -233,5 +239,40 @@ fn a_pytorch_conv_is_the_second_yardstick() {
     refused(
         &["--config", config, "--config", config, "--twin", conv],
         "exactly one --config",
+    );
+}
+
+/// A part's heap peak is its own: the encoder alone, forward + backward, holds less at once than the whole
+/// training step it belongs to. (The pass that gives the parts their input shapes leaves its graph on the
+/// autodiff device until a backward frees it; left there, it landed in the first part's figure.)
+#[test]
+fn a_part_holds_less_memory_than_the_whole_step() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let (_, report) = stdout_and_json(
+        monomrn().args([
+            "bench",
+            "model",
+            "--repeat",
+            "1",
+            "--backward",
+            "--parts",
+            "--config",
+            config,
+        ]),
+        &dir.path().join("bench.json"),
+    );
+    let heap = |list: &str, key: &str, value: &str| {
+        entry(&report, list, key, value)["peak_heap_mib"]
+            .as_f64()
+            .unwrap()
+    };
+    let (encoder, whole) = (
+        heap("parts", "part", "encoder"),
+        heap("rows", "gru", "masked-sparse"),
+    );
+    assert!(
+        encoder < whole,
+        "encoder {encoder:.1} MiB, whole step {whole:.1} MiB"
     );
 }

@@ -523,9 +523,16 @@ fn bench_parts(
         depth_source: DepthSource::File,
         gru_steps: Vec::new(),
     };
-    // Only the shapes were wanted: the pass's activations (and, with --backward, its graph) would stay in
-    // every part's memory figure.
+    // Only the shapes were wanted. Dropping the outputs is not enough on the autodiff device: its graph keeps
+    // the pass's activations until the next backward frees the nodes no tensor reaches, which would land in the
+    // first part's memory figure. An empty backward frees them now.
     drop(shapes);
+    if args.backward {
+        let _ = Tensor::<1>::zeros([1], &device)
+            .require_grad()
+            .sum()
+            .backward();
+    }
     let mut parts: Vec<Part<'_>> = vec![
         Part::new(
             "encoder",
