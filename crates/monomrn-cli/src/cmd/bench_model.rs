@@ -132,13 +132,15 @@ struct ConvReport {
 impl TwinConv {
     /// PyTorch's rate of the reference layer, checked against the layer.
     fn rate(&self, path: &std::path::Path) -> anyhow::Result<ConvRate> {
-        let backward = match self.pass.as_str() {
-            "forward" => false,
-            "forward+backward" => true,
-            other => anyhow::bail!(
-                "{}: its conv3d timed an unknown pass {other:?}",
-                path.display()
-            ),
+        let Some(backward) = [false, true]
+            .into_iter()
+            .find(|&b| pass_name(b) == self.pass)
+        else {
+            anyhow::bail!(
+                "{}: its conv3d timed an unknown pass {:?}",
+                path.display(),
+                self.pass
+            );
         };
         if self.channels != REFERENCE_CONV_CHANNELS {
             anyhow::bail!(
@@ -147,13 +149,18 @@ impl TwinConv {
                 self.channels
             );
         }
-        Ok(conv_rate(
-            "PyTorch (oneDNN)".into(),
-            backward,
-            reference_conv_macs(self.channels, backward),
-            self.min_s,
-        ))
+        Ok(conv_rate("PyTorch (oneDNN)".into(), backward, self.min_s))
     }
+}
+
+/// The JSON report at `path`, which `what` wrote; the error names the file.
+fn read_report<T: serde::de::DeserializeOwned>(
+    path: &std::path::Path,
+    what: &str,
+) -> anyhow::Result<T> {
+    let text =
+        ssc_core::files::read_text(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not a {what} report", path.display()))
 }
 
 /// PyTorch's rates of the reference layer from `--twin` or `--conv-reference`, as many as they give.
@@ -168,10 +175,7 @@ fn pytorch_conv_rates(args: &Args, twin: Option<&TwinReport>) -> anyhow::Result<
     let Some(path) = &args.conv_reference else {
         return Ok(Vec::new());
     };
-    let text =
-        ssc_core::files::read_text(path).with_context(|| format!("reading {}", path.display()))?;
-    let report: ConvReport = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a twin.py conv --json report", path.display()))?;
+    let report: ConvReport = read_report(path, "twin.py conv --json")?;
     let conv = report
         .conv3d
         .with_context(|| format!("{}: no conv3d timing in it", path.display()))?;
@@ -185,10 +189,7 @@ struct TwinPart {
 
 impl TwinReport {
     fn read(path: &std::path::Path, backward: bool) -> anyhow::Result<Self> {
-        let text = ssc_core::files::read_text(path)
-            .with_context(|| format!("reading {}", path.display()))?;
-        let report: Self = serde_json::from_str(&text)
-            .with_context(|| format!("{}: not a twin.py time --json report", path.display()))?;
+        let report: Self = read_report(path, "twin.py time --json")?;
         let ours = pass_name(backward);
         if report.pass != ours {
             anyhow::bail!(
@@ -317,14 +318,25 @@ struct Report {
     parts: Vec<PartRow>,
 }
 
-/// Median and minimum of `repeat` timed runs of `f` after one warm-up, and the most heap it held at once
-/// (MiB, its inputs and the model included); with `backward`, `f`'s outputs get a mean-square loss and its backward pass. A part without
-/// differentiable outputs (the top-K) returns none and runs on the host.
-fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f64, f64, f64) {
-    heap::reset_peak();
+/// Median and minimum of `repeat` timed runs of `run` after one warm-up.
+fn timed_runs(repeat: u32, mut run: impl FnMut()) -> (f64, f64) {
     let mut times = Vec::new();
     for i in 0..=repeat {
         let t0 = Instant::now();
+        run();
+        if i > 0 {
+            times.push(t0.elapsed().as_secs_f64());
+        }
+    }
+    median_and_min(times)
+}
+
+/// Median and minimum of `repeat` timed runs of `f` after one warm-up, and the most heap it held at once (MiB,
+/// its inputs and the model included); with `backward`, `f`'s outputs get a mean-square loss and its backward
+/// pass. A part without differentiable outputs (the top-K) returns none and runs on the host.
+fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f64, f64, f64) {
+    heap::reset_peak();
+    let (median_s, min_s) = timed_runs(repeat, || {
         let outputs = f();
         let loss = outputs
             .into_iter()
@@ -341,11 +353,7 @@ fn time_part(repeat: u32, backward: bool, f: impl Fn() -> Vec<Tensor<5>>) -> (f6
             }
             None => {}
         }
-        if i > 0 {
-            times.push(t0.elapsed().as_secs_f64());
-        }
-    }
-    let (median_s, min_s) = median_and_min(times);
+    });
     (median_s, min_s, heap::peak_mib())
 }
 
@@ -359,9 +367,10 @@ fn reference_conv_layer() -> String {
     format!("conv3d {c}->{c} 3x3x3 pad 1, [1, {c}, {x}, {y}, {z}]")
 }
 
-fn reference_conv_macs(channels: usize, backward: bool) -> u64 {
+fn reference_conv_macs(backward: bool) -> u64 {
+    let c = REFERENCE_CONV_CHANNELS;
     let voxels: usize = REFERENCE_CONV_DIMS.iter().product();
-    (channels * channels * 27 * voxels) as u64 * pass_factor(backward)
+    (c * c * 27 * voxels) as u64 * pass_factor(backward)
 }
 
 /// The reference layer's rate through the model's convolution router, best of `repeat.max(5)` (as the twin
@@ -377,9 +386,7 @@ fn time_reference_conv(device: &Device, backward: bool, repeat: u32) -> ConvRate
         Tensor::<5>::random([1, c, x, y, z], Distribution::Normal(0.0, 1.0), device),
         backward,
     );
-    let mut times = Vec::new();
-    for i in 0..=repeat.max(5) {
-        let t0 = Instant::now();
+    let (_, min_s) = timed_runs(repeat.max(5), || {
         let out = conv3d(&layer, input.clone());
         if backward {
             let _grads = out.sum().backward();
@@ -387,20 +394,13 @@ fn time_reference_conv(device: &Device, backward: bool, repeat: u32) -> ConvRate
             drop(out);
         }
         ssc_sparse::bench::wait(device);
-        if i > 0 {
-            times.push(t0.elapsed().as_secs_f64());
-        }
-    }
-    let (_, min_s) = median_and_min(times);
-    conv_rate(
-        "monomrn".into(),
-        backward,
-        reference_conv_macs(c, backward),
-        min_s,
-    )
+    });
+    conv_rate("monomrn".into(), backward, min_s)
 }
 
-fn conv_rate(by: String, backward: bool, macs: u64, min_s: f64) -> ConvRate {
+/// The reference layer's rate from its fastest time.
+fn conv_rate(by: String, backward: bool, min_s: f64) -> ConvRate {
+    let macs = reference_conv_macs(backward);
     ConvRate {
         by,
         layer: reference_conv_layer(),
@@ -771,7 +771,6 @@ fn bench_config(
             last = Some(stats);
         }
         let stats = last.unwrap_or_default();
-        let peak = status_kib("VmHWM:");
         let (median_s, min_s) = median_and_min(times);
         let macs = (macs_without_gru + stats.iter().map(|s| s.macs).sum::<u64>())
             * pass_factor(args.backward);
@@ -789,7 +788,7 @@ fn bench_config(
             gru_median_s: median(gru_times),
             peak_heap_mib: heap::peak_mib(),
             start_heap_mib,
-            peak_rss_mib: peak.map(|k| k / 1024.0),
+            peak_rss_mib: crate::output::peak_rss_mib(),
             start_rss_mib: start_rss.map(|k| k / 1024.0),
             gru_macs_per_iteration: stats.first().map_or(0, |s| s.macs),
             active_voxels: stats.first().map_or(0, |s| s.active),

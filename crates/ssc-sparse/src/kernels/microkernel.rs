@@ -73,8 +73,7 @@ impl Isa {
     /// and the remaining calls as even as can be (32 rows as 11 + 11 + 10, not 12 + 12 + 8), so
     /// that no call is left with a few rows whose accumulators cannot hide the FMA latency.
     pub(crate) fn rows_for(self, left: usize) -> usize {
-        let per = self.rows_per_block();
-        left.div_ceil(left.div_ceil(per).max(1)).min(per)
+        even_group(left, self.rows_per_block())
     }
 
     /// Rows one [`block`] call takes at most ([`MR_MAX`] or fewer): what the implementation's
@@ -136,6 +135,11 @@ pub(crate) unsafe fn block(
         // SAFETY: the caller's contract.
         Isa::Portable => unsafe { portable(rows, a, a_stride, b, b_stride, t_len, c, n) },
     }
+}
+
+/// The first of the fewest groups of at most `per` that split `left` rows evenly (sizes differ by at most one).
+fn even_group(left: usize, per: usize) -> usize {
+    left.div_ceil(left.div_ceil(per).max(1)).min(per)
 }
 
 /// `match rows { 1 => kernel::<1, V>(args), ..., 8 => kernel::<8, V>(args), _ => {} }`: the row count
@@ -339,7 +343,7 @@ mod avx512 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::MR_MAX;
+    use super::{MR_MAX, even_group};
     use std::arch::x86_64::*;
 
     /// Lanes per ymm register.
@@ -372,8 +376,7 @@ mod avx2 {
             let mut r0 = 0;
             while r0 < rows {
                 // Even blocks: 8 rows as 4 + 4, not 6 + 2.
-                let left = rows - r0;
-                let mr = left.div_ceil(left.div_ceil(row_block));
+                let mr = even_group(rows - r0, row_block);
                 let (a_blk, c_blk) = (&a[r0..r0 + mr], &c[r0..r0 + mr]);
                 // SAFETY: the caller's contract, restricted to rows r0..r0 + mr; the mask keeps
                 // accesses inside n.
