@@ -11,7 +11,7 @@
 
 use rayon::prelude::*;
 
-use super::microkernel::{Isa, MR_MAX, block};
+use super::microkernel::{Isa, MR_MAX, ONE_TAP, block};
 use crate::rulebook::{Rulebook, TILE_ROWS, TiledMap};
 
 /// Pairs per weight-gradient task (fixed, so the reduction order is thread-independent).
@@ -116,7 +116,20 @@ pub fn conv_backward_weight(
                     }
                     // SAFETY: a(t) = a_buf[t * cin + ci0 + r] with t < p; b(t) = g_buf[t * cout..]
                     // for cout floats; c rows are disjoint rows of `part`.
-                    unsafe { block(isa, rows, &a, cin, g_buf.as_ptr(), cout, p, &c, cout) };
+                    unsafe {
+                        block(
+                            isa,
+                            rows,
+                            &a,
+                            cin,
+                            g_buf.as_ptr(),
+                            cout,
+                            p,
+                            ONE_TAP,
+                            &c,
+                            cout,
+                        )
+                    };
                     ci0 += rows;
                 }
                 part
@@ -245,7 +258,7 @@ pub(crate) fn gather_conv(
                     }
                     // SAFETY: a rows hold c_src floats (stride 1), W[k] is c_src x c_dst, and the c
                     // rows are distinct (one entry per (row, offset)) rows of this tile.
-                    unsafe { block(isa, rows, &a, 1, w, c_dst, c_src, &c, c_dst) };
+                    unsafe { block(isa, rows, &a, 1, w, c_dst, c_src, ONE_TAP, &c, c_dst) };
                     lo += rows;
                 }
             }

@@ -9,7 +9,9 @@
 //! column matrix is built. The input is zero-padded once; then, for a whole padded row of the last
 //! axis, the input a kernel tap reads is a contiguous run of the padded grid shifted by a constant,
 //! so each tap is one register-blocked product `W_tap [Cout, Cin] . X_shifted [Cin, n]` straight
-//! out of the padded buffer. Outputs are computed over whole padded rows and the padding columns
+//! out of the padded buffer. A block of output channels sums a run of taps over a chunk of columns
+//! in registers ([`super::microkernel::block`]): its accumulators are read and written once
+//! per run instead of once per tap, and the chunk's input stays in L1 for every block. Outputs are computed over whole padded rows and the padding columns
 //! are dropped when the task's accumulator is written out (at most `k2 - 1` columns a row).
 //!
 //! - input gradient: the same forward on the output gradient, with the weights transposed and
@@ -25,12 +27,19 @@
 use rayon::prelude::*;
 
 use super::conv::check_len;
-use super::microkernel::{Isa, MR_MAX, block};
+use super::microkernel::{Isa, MR_MAX, ONE_TAP, block};
 use super::strided;
 
 /// Input floats a forward task reads per tap (`cin` x its output columns, whole padded rows): the
 /// panel stays in L2 while every block of output channels reads it.
 const TASK_PANEL_FLOATS: usize = 16384;
+/// Output columns of one forward block: every block of output channels sums a run of taps over them
+/// while the input the taps read is still in L1 (two AVX-512 strips, four AVX2 ones).
+const COLUMN_CHUNK: usize = 64;
+/// Reduction length (taps x input channels) a forward block sums in registers before its
+/// accumulators go back to memory: all 27 taps of a 3x3x3 kernel at 32 channels, fewer at more, so
+/// that the weights of a run of taps (`cout` x this many floats) stay in L2 for every column chunk.
+const REDUCTION_FLOATS: usize = 1024;
 /// Output columns (whole slabs of the first axis) per weight-gradient task; fixed, so the
 /// partial sums and their order do not depend on the thread count.
 const GRAD_TASK_COLUMNS: usize = 8192;
@@ -194,7 +203,11 @@ pub(super) fn forward_stride1(
     let x_pad = pad_channels_first(x, shape, 1);
     // [tap, cout, cin]: one output channel's weights for one tap are contiguous.
     let w_tap = weights_tap_major(weight, cout, cin, kvol, false);
-    let offsets = shape.tap_offsets();
+    // Per tap: its weights' offset in `w_tap` and its input's shift in the padded grid.
+    let taps: Vec<(usize, usize)> = (shape.tap_offsets().into_iter().enumerate())
+        .map(|(tap, offset)| (tap * cout * cin, offset))
+        .collect();
+    let taps_per_block = (REDUCTION_FLOATS / cin.max(1)).max(1);
     let rows_per_task = (TASK_PANEL_FLOATS / cin.max(1) / p2).clamp(1, o1);
     let tasks: Vec<(usize, usize, usize)> = (0..batch)
         .flat_map(|b| (0..o0).map(move |i| (b, i)))
@@ -216,23 +229,32 @@ pub(super) fn forward_stride1(
             }
             let first = (b * cin * volume) + i * plane + r0 * p2;
             let acc_base = acc.as_mut_ptr();
-            for (tap, &offset) in offsets.iter().enumerate() {
-                let x_tap = x_pad[first + offset..].as_ptr();
-                let mut co0 = 0;
-                while co0 < cout {
-                    let group = isa.rows_for(cout - co0);
-                    let mut a = [std::ptr::null::<f32>(); MR_MAX];
-                    let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
-                    for g in 0..group {
-                        a[g] = w_tap[(tap * cout + co0 + g) * cin..].as_ptr();
-                        // SAFETY: (co0 + g) * len + len <= cout * len = acc.len().
-                        c[g] = unsafe { acc_base.add((co0 + g) * len) };
+            let x_task = x_pad[first..].as_ptr();
+            for tap_block in taps.chunks(taps_per_block) {
+                let mut col0 = 0;
+                while col0 < len {
+                    let n = COLUMN_CHUNK.min(len - col0);
+                    let mut co0 = 0;
+                    while co0 < cout {
+                        let group = isa.rows_for(cout - co0);
+                        let mut a = [std::ptr::null::<f32>(); MR_MAX];
+                        let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
+                        for g in 0..group {
+                            a[g] = w_tap[(co0 + g) * cin..].as_ptr();
+                            // SAFETY: (co0 + g) * len + col0 + n <= cout * len = acc.len().
+                            c[g] = unsafe { acc_base.add((co0 + g) * len + col0) };
+                        }
+                        // SAFETY: for tap j, a(t) = w_tap[(j, co, t)] for t < cin; b(t) =
+                        // x_pad[first + offset_j + t * volume + col0 ..][..n], inside the padded
+                        // buffer by its one-row tail (see `pad_channels_first`); the c rows are
+                        // disjoint runs of `acc`.
+                        unsafe {
+                            let b = x_task.add(col0);
+                            block(isa, group, &a, 1, b, volume, cin, tap_block, &c, n)
+                        };
+                        co0 += group;
                     }
-                    // SAFETY: a(t) = w_tap[(tap, co, t)] for t < cin; b(t) = x_pad[first + offset +
-                    // t * volume ..][..len], inside the padded buffer by its one-row tail (see
-                    // `pad_channels_first`); the c rows are disjoint rows of `acc`.
-                    unsafe { block(isa, group, &a, 1, x_tap, volume, cin, &c, len) };
-                    co0 += group;
+                    col0 += n;
                 }
             }
             for co in 0..cout {
@@ -404,7 +426,7 @@ pub(super) fn backward_weight_stride1(
                         // SAFETY: a(t) = dy[j, t] for t < slab_len; b(t) = x_last[(first + offset
                         // + t) * cin ..][..cin], inside the buffer by its one-row tail; the c rows
                         // are disjoint rows of `part`.
-                        unsafe { block(isa, group, &a, 1, x_tap, cin, slab_len, &c, cin) };
+                        unsafe { block(isa, group, &a, 1, x_tap, cin, slab_len, ONE_TAP, &c, cin) };
                         j0 += group;
                     }
                 }

@@ -106,12 +106,18 @@ pub fn kernel_isa() -> &'static str {
     Isa::detect().name()
 }
 
-/// One block update; see the module docs for the meaning of the arguments.
+/// One block update, summed over taps; see the module docs for the meaning of the arguments. For
+/// each `(a_offset, b_offset)` of `taps` in order, the update with `a[r].add(a_offset)` and
+/// `b.add(b_offset)`: the accumulators stay in registers from the first tap to the last, so `c` is
+/// read and written once per column strip instead of once per tap. Each output element sees the
+/// same multiply-adds in the same order as one call per tap, so the sums are bit-identical to
+/// those. Most callers pass [`ONE_TAP`].
 ///
 /// # Safety
-/// `rows <= MR_MAX` entries of `a` and `c` are used. For every `r < rows` and `t < t_len`,
-/// `a[r].add(t * a_stride)` must be readable, `b.add(t * b_stride)` must be readable for `n`
-/// floats, and `c[r]` writable for `n` floats; the `c[r]` must not overlap each other or `a`/`b`.
+/// `rows <= MR_MAX` entries of `a` and `c` are used. For every tap, `r < rows` and `t < t_len`,
+/// `a[r].add(a_offset + t * a_stride)` must be readable, `b.add(b_offset + t * b_stride)` must be
+/// readable for `n` floats, and `c[r]` writable for `n` floats; the `c[r]` must not overlap each
+/// other or `a`/`b`.
 #[inline]
 #[allow(clippy::too_many_arguments)]
 pub(crate) unsafe fn block(
@@ -122,19 +128,39 @@ pub(crate) unsafe fn block(
     b: *const f32,
     b_stride: usize,
     t_len: usize,
+    taps: &[(usize, usize)],
     c: &[*mut f32; MR_MAX],
     n: usize,
 ) {
+    let k = Reduction {
+        a_stride,
+        b_stride,
+        t_len,
+        taps,
+    };
     match isa {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the caller's contract, and `Isa::Avx512` is only chosen when detected.
-        Isa::Avx512 => unsafe { avx512::block(rows, a, a_stride, b, b_stride, t_len, c, n) },
+        Isa::Avx512 => unsafe { avx512::block(rows, a, b, &k, c, n) },
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the caller's contract, and `Isa::Avx2Fma` is only chosen when detected.
-        Isa::Avx2Fma => unsafe { avx2::block(rows, a, a_stride, b, b_stride, t_len, c, n) },
+        Isa::Avx2Fma => unsafe { avx2::block(rows, a, b, &k, c, n) },
         // SAFETY: the caller's contract.
-        Isa::Portable => unsafe { portable(rows, a, a_stride, b, b_stride, t_len, c, n) },
+        Isa::Portable => unsafe { portable(rows, a, b, &k, c, n) },
     }
+}
+
+/// The one unshifted tap of a plain block product.
+pub(crate) const ONE_TAP: &[(usize, usize)] = &[(0, 0)];
+
+/// The reduction of one block update: `t_len` steps of `a_stride` / `b_stride` from each tap's
+/// offsets.
+#[derive(Clone, Copy)]
+struct Reduction<'a> {
+    a_stride: usize,
+    b_stride: usize,
+    t_len: usize,
+    taps: &'a [(usize, usize)],
 }
 
 /// The first of the fewest groups of at most `per` that split `left` rows evenly (sizes differ by at most one).
@@ -165,14 +191,11 @@ macro_rules! for_row_count {
 }
 
 /// Portable fallback: column chunks of 16 so the inner loop is a fixed-width, vectorisable body.
-#[allow(clippy::too_many_arguments)]
 unsafe fn portable(
     rows: usize,
     a: &[*const f32; MR_MAX],
-    a_stride: usize,
     b: *const f32,
-    b_stride: usize,
-    t_len: usize,
+    k: &Reduction,
     c: &[*mut f32; MR_MAX],
     n: usize,
 ) {
@@ -185,17 +208,21 @@ unsafe fn portable(
             // SAFETY: c[r] is writable for n floats and col + width <= n.
             let c_row = unsafe { std::slice::from_raw_parts_mut(c[r].add(col), width) };
             acc[..width].copy_from_slice(c_row);
-            for t in 0..t_len {
-                // SAFETY: the caller guarantees a(t) and b(t)[0..n] are readable.
-                let av = unsafe { *a[r].add(t * a_stride) };
-                let b_row = unsafe { std::slice::from_raw_parts(b.add(t * b_stride + col), width) };
-                if width == W {
-                    for j in 0..W {
-                        acc[j] += av * b_row[j];
-                    }
-                } else {
-                    for j in 0..width {
-                        acc[j] += av * b_row[j];
+            for &(a_off, b_off) in k.taps {
+                for t in 0..k.t_len {
+                    // SAFETY: the caller guarantees a(t) and b(t)[0..n] are readable.
+                    let av = unsafe { *a[r].add(a_off + t * k.a_stride) };
+                    let b_row = unsafe {
+                        std::slice::from_raw_parts(b.add(b_off + t * k.b_stride + col), width)
+                    };
+                    if width == W {
+                        for j in 0..W {
+                            acc[j] += av * b_row[j];
+                        }
+                    } else {
+                        for j in 0..width {
+                            acc[j] += av * b_row[j];
+                        }
                     }
                 }
             }
@@ -207,56 +234,32 @@ unsafe fn portable(
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::MR_MAX;
+    use super::{MR_MAX, Reduction};
     use std::arch::x86_64::*;
 
     /// Lanes per zmm register.
     const L: usize = 16;
 
-    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx512f")]
     pub(super) unsafe fn block(
         rows: usize,
         a: &[*const f32; MR_MAX],
-        a_stride: usize,
         b: *const f32,
-        b_stride: usize,
-        t_len: usize,
+        k: &Reduction,
         c: &[*mut f32; MR_MAX],
         n: usize,
     ) {
         let mut col = 0;
         while col < n {
             let left = n - col;
-            // SAFETY (all calls below): the caller's contract; masks keep accesses inside n.
+            // SAFETY (both calls): the caller's contract; masks keep accesses inside n.
             unsafe {
                 if left > L {
                     let tail = mask(left.min(2 * L) - L);
-                    rows_dispatch::<2>(
-                        rows,
-                        a,
-                        a_stride,
-                        b.add(col),
-                        b_stride,
-                        t_len,
-                        c,
-                        col,
-                        tail,
-                    );
+                    rows_dispatch::<2>(rows, a, b.add(col), k, c, col, tail);
                     col += 2 * L;
                 } else {
-                    let tail = mask(left);
-                    rows_dispatch::<1>(
-                        rows,
-                        a,
-                        a_stride,
-                        b.add(col),
-                        b_stride,
-                        t_len,
-                        c,
-                        col,
-                        tail,
-                    );
+                    rows_dispatch::<1>(rows, a, b.add(col), k, c, col, mask(left));
                     col += L;
                 }
             }
@@ -273,39 +276,28 @@ mod avx512 {
         }
     }
 
-    #[allow(clippy::too_many_arguments)]
     #[inline]
     #[target_feature(enable = "avx512f")]
     unsafe fn rows_dispatch<const V: usize>(
         rows: usize,
         a: &[*const f32; MR_MAX],
-        a_stride: usize,
         b: *const f32,
-        b_stride: usize,
-        t_len: usize,
+        k: &Reduction,
         c: &[*mut f32; MR_MAX],
         col: usize,
         tail: __mmask16,
     ) {
         // SAFETY: forwarded contract.
-        unsafe {
-            for_row_count!(
-                rows,
-                kernel::<_, V>(a, a_stride, b, b_stride, t_len, c, col, tail)
-            )
-        }
+        unsafe { for_row_count!(rows, kernel::<_, V>(a, b, k, c, col, tail)) }
     }
 
     /// `MR x (16 * V)` block; the last of the `V` vectors is masked with `tail`.
-    #[allow(clippy::too_many_arguments)]
     #[inline]
     #[target_feature(enable = "avx512f")]
     unsafe fn kernel<const MR: usize, const V: usize>(
         a: &[*const f32; MR_MAX],
-        a_stride: usize,
         b: *const f32,
-        b_stride: usize,
-        t_len: usize,
+        k: &Reduction,
         c: &[*mut f32; MR_MAX],
         col: usize,
         tail: __mmask16,
@@ -319,16 +311,19 @@ mod avx512 {
                     acc[r][v] = _mm512_maskz_loadu_ps(masks[v], c[r].add(col + v * L));
                 }
             }
-            for t in 0..t_len {
-                let bp = b.add(t * b_stride);
-                let mut bv = [_mm512_setzero_ps(); V];
-                for v in 0..V {
-                    bv[v] = _mm512_maskz_loadu_ps(masks[v], bp.add(v * L));
-                }
-                for r in 0..MR {
-                    let av = _mm512_set1_ps(*a[r].add(t * a_stride));
+            for &(a_off, b_off) in k.taps {
+                let ar: [*const f32; MR] = std::array::from_fn(|r| a[r].add(a_off));
+                for t in 0..k.t_len {
+                    let bp = b.add(b_off + t * k.b_stride);
+                    let mut bv = [_mm512_setzero_ps(); V];
                     for v in 0..V {
-                        acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
+                        bv[v] = _mm512_maskz_loadu_ps(masks[v], bp.add(v * L));
+                    }
+                    for r in 0..MR {
+                        let av = _mm512_set1_ps(*ar[r].add(t * k.a_stride));
+                        for v in 0..V {
+                            acc[r][v] = _mm512_fmadd_ps(av, bv[v], acc[r][v]);
+                        }
                     }
                 }
             }
@@ -343,7 +338,7 @@ mod avx512 {
 
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
-    use super::{MR_MAX, even_group};
+    use super::{MR_MAX, Reduction, even_group};
     use std::arch::x86_64::*;
 
     /// Lanes per ymm register.
@@ -351,15 +346,12 @@ mod avx2 {
 
     /// Column strips of 16 (two vectors) in blocks of 6 rows, or a last strip of at most 8
     /// columns in blocks of 12 rows: 12 accumulators either way.
-    #[allow(clippy::too_many_arguments)]
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn block(
         rows: usize,
         a: &[*const f32; MR_MAX],
-        a_stride: usize,
         b: *const f32,
-        b_stride: usize,
-        t_len: usize,
+        k: &Reduction,
         c: &[*mut f32; MR_MAX],
         n: usize,
     ) {
@@ -383,9 +375,9 @@ mod avx2 {
                 unsafe {
                     let bc = b.add(col);
                     if vectors == 2 {
-                        rows_dispatch::<2>(a_blk, a_stride, bc, b_stride, t_len, c_blk, col, tail);
+                        rows_dispatch::<2>(a_blk, bc, k, c_blk, col, tail);
                     } else {
-                        rows_dispatch::<1>(a_blk, a_stride, bc, b_stride, t_len, c_blk, col, tail);
+                        rows_dispatch::<1>(a_blk, bc, k, c_blk, col, tail);
                     }
                 }
                 r0 += mr;
@@ -396,26 +388,18 @@ mod avx2 {
 
     /// `kernel::<a.len(), V>`; the row count becomes a constant so the accumulators stay in
     /// registers.
-    #[allow(clippy::too_many_arguments)]
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn rows_dispatch<const V: usize>(
         a: &[*const f32],
-        a_stride: usize,
         b: *const f32,
-        b_stride: usize,
-        t_len: usize,
+        k: &Reduction,
         c: &[*mut f32],
         col: usize,
         tail: __m256i,
     ) {
         // SAFETY: forwarded contract.
-        unsafe {
-            for_row_count!(
-                a.len(),
-                kernel::<_, V>(a, a_stride, b, b_stride, t_len, c, col, tail)
-            )
-        }
+        unsafe { for_row_count!(a.len(), kernel::<_, V>(a, b, k, c, col, tail)) }
     }
 
     /// Lane mask of the first `k` lanes (`1 <= k <= 8`), as `maskload`/`maskstore` take it.
@@ -428,15 +412,13 @@ mod avx2 {
 
     /// `MR x (8 * V)` block; the last of the `V` vectors is masked with `tail`.
     // Index loops over the register arrays mirror the AVX-512 kernel's.
-    #[allow(clippy::too_many_arguments, clippy::needless_range_loop)]
+    #[allow(clippy::needless_range_loop)]
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn kernel<const MR: usize, const V: usize>(
         a: &[*const f32],
-        a_stride: usize,
         b: *const f32,
-        b_stride: usize,
-        t_len: usize,
+        k: &Reduction,
         c: &[*mut f32],
         col: usize,
         tail: __m256i,
@@ -452,17 +434,20 @@ mod avx2 {
                 }
                 acc[r][V - 1] = _mm256_maskload_ps(c[r].add(col + (V - 1) * L), tail);
             }
-            for t in 0..t_len {
-                let bp = b.add(t * b_stride);
-                let mut bv = [_mm256_setzero_ps(); V];
-                for v in 0..V - 1 {
-                    bv[v] = _mm256_loadu_ps(bp.add(v * L));
-                }
-                bv[V - 1] = _mm256_maskload_ps(bp.add((V - 1) * L), tail);
-                for r in 0..MR {
-                    let av = _mm256_broadcast_ss(&*a[r].add(t * a_stride));
-                    for v in 0..V {
-                        acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
+            for &(a_off, b_off) in k.taps {
+                let ar: [*const f32; MR] = std::array::from_fn(|r| a[r].add(a_off));
+                for t in 0..k.t_len {
+                    let bp = b.add(b_off + t * k.b_stride);
+                    let mut bv = [_mm256_setzero_ps(); V];
+                    for v in 0..V - 1 {
+                        bv[v] = _mm256_loadu_ps(bp.add(v * L));
+                    }
+                    bv[V - 1] = _mm256_maskload_ps(bp.add((V - 1) * L), tail);
+                    for r in 0..MR {
+                        let av = _mm256_broadcast_ss(&*ar[r].add(t * k.a_stride));
+                        for v in 0..V {
+                            acc[r][v] = _mm256_fmadd_ps(av, bv[v], acc[r][v]);
+                        }
                     }
                 }
             }
@@ -506,6 +491,52 @@ mod tests {
         }
     }
 
+    /// Several taps summed by one `block` call give exactly (bit for bit) the sums of one call per
+    /// tap, for every implementation, row count and column tail.
+    #[test]
+    fn summed_taps_match_one_block_per_tap() {
+        let (t_len, taps) = (5, [(0, 0), (7, 3), (19, 41)]);
+        let a_data: Vec<f32> = (0..MR_MAX * 64)
+            .map(|i| ((i * 37) % 23) as f32 * 0.1 - 1.1)
+            .collect();
+        let b_data: Vec<f32> = (0..512)
+            .map(|i| ((i * 13) % 17) as f32 * 0.3 - 2.0)
+            .collect();
+        for isa in Isa::supported() {
+            for rows in 1..=MR_MAX {
+                for n in [3, 16, 21, 40] {
+                    let run = |per_tap: bool| {
+                        let mut c_data: Vec<f32> = (0..rows * n).map(|i| i as f32 * 0.25).collect();
+                        let mut a = [std::ptr::null::<f32>(); MR_MAX];
+                        let mut c = [std::ptr::null_mut::<f32>(); MR_MAX];
+                        for r in 0..rows {
+                            // SAFETY: offsets stay inside the buffers.
+                            a[r] = unsafe { a_data.as_ptr().add(r * 64) };
+                            c[r] = unsafe { c_data.as_mut_ptr().add(r * n) };
+                        }
+                        // SAFETY: a(t) reads at most r * 64 + 19 + 2 * 4 < a_data.len(); b(t) at most
+                        // 41 + 4 * 9 + 40 < b_data.len(); the c rows are disjoint.
+                        unsafe {
+                            if per_tap {
+                                for &(ao, bo) in &taps {
+                                    let shifted: [*const f32; MR_MAX] =
+                                        std::array::from_fn(|r| a[r].wrapping_add(ao));
+                                    let b = b_data.as_ptr().add(bo);
+                                    block(isa, rows, &shifted, 2, b, 9, t_len, ONE_TAP, &c, n);
+                                }
+                            } else {
+                                let b = b_data.as_ptr();
+                                block(isa, rows, &a, 2, b, 9, t_len, &taps, &c, n);
+                            }
+                        }
+                        c_data
+                    };
+                    assert!(run(true) == run(false), "{isa:?} rows {rows} n {n}");
+                }
+            }
+        }
+    }
+
     /// Every implementation computes the same block product as a plain triple loop (to 1e-5:
     /// fused and unfused multiply-adds round differently), for all row counts and column tails.
     #[test]
@@ -540,7 +571,10 @@ mod tests {
                         c[r] = unsafe { c_base.add(r * n) };
                     }
                     // SAFETY: all pointers index inside the buffers above.
-                    unsafe { block(isa, rows, &a, a_stride, b_data.as_ptr(), n, t_len, &c, n) };
+                    unsafe {
+                        let b = b_data.as_ptr();
+                        block(isa, rows, &a, a_stride, b, n, t_len, ONE_TAP, &c, n)
+                    };
                     for (x, y) in c_data.iter().zip(&expected) {
                         assert!(
                             (x - y).abs() < 1e-4,
