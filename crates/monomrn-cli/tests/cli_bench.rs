@@ -20,6 +20,21 @@ fn entry<'a>(
         .unwrap()
 }
 
+/// `bench model --repeat 1 --backward --config CONFIG`: one training step of the config.
+fn training_step(config: &str) -> std::process::Command {
+    let mut cmd = monomrn();
+    cmd.args([
+        "bench",
+        "model",
+        "--repeat",
+        "1",
+        "--backward",
+        "--config",
+        config,
+    ]);
+    cmd
+}
+
 /// Runs `command --json FILE`, which must succeed, and returns its stdout and the JSON it wrote.
 fn stdout_and_json(
     command: &mut std::process::Command,
@@ -107,17 +122,8 @@ fn twin_timings_are_put_beside_ours() {
 
     macs_and_rates_are_consistent(&report, &stdout, config, dir.path());
 
-    let o = monomrn()
-        .args([
-            "bench",
-            "model",
-            "--repeat",
-            "1",
-            "--backward",
-            "--config",
-            config,
-            "--twin",
-        ])
+    let o = training_step(config)
+        .arg("--twin")
         .arg(&twin)
         .output()
         .unwrap();
@@ -240,6 +246,35 @@ fn a_pytorch_conv_is_the_second_yardstick() {
         &["--config", config, "--config", config, "--twin", conv],
         "exactly one --config",
     );
+    refused(
+        &["--config", config, "--recompute"],
+        "give it with --backward",
+    );
+}
+
+/// `--recompute` (as `train --recompute` trains) lowers a training step's heap peak: the elementwise ops'
+/// outputs are recomputed in the backward pass instead of kept. The report says which way it ran.
+#[test]
+fn recomputing_activations_lowers_the_training_peak() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
+    let step = |recompute: bool| {
+        let json = dir.path().join(format!("bench-{recompute}.json"));
+        let mut cmd = training_step(config);
+        if recompute {
+            cmd.arg("--recompute");
+        }
+        let (_, report) = stdout_and_json(&mut cmd, &json);
+        assert_eq!(report["recompute"], recompute);
+        entry(&report, "rows", "gru", "masked-sparse")["peak_heap_mib"]
+            .as_f64()
+            .unwrap()
+    };
+    let (kept, recomputed) = (step(false), step(true));
+    assert!(
+        recomputed < 0.9 * kept,
+        "recomputed {recomputed:.1} MiB, kept {kept:.1} MiB"
+    );
 }
 
 /// A part's heap peak is its own: the encoder alone, forward + backward, holds less at once than the whole
@@ -250,16 +285,7 @@ fn a_part_holds_less_memory_than_the_whole_step() {
     let dir = tempfile::tempdir().unwrap();
     let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/synth-tiny.toml");
     let (_, report) = stdout_and_json(
-        monomrn().args([
-            "bench",
-            "model",
-            "--repeat",
-            "1",
-            "--backward",
-            "--parts",
-            "--config",
-            config,
-        ]),
+        training_step(config).arg("--parts"),
         &dir.path().join("bench.json"),
     );
     let heap = |list: &str, key: &str, value: &str| {

@@ -443,6 +443,8 @@ pub struct AblationOptions {
     pub max_eval_samples: Option<usize>,
     /// Compute device (without autodiff).
     pub device: Device,
+    /// Train with [`TrainOptions::recompute`].
+    pub recompute: bool,
     /// Caller-side facts for each run's `run.json`.
     pub run_info: RunInfo,
     /// What to do with a scene whose files are incomplete or unreadable (left out: recorded with every result).
@@ -605,6 +607,7 @@ pub fn run_variant(
         max_val_samples: options.max_val_samples,
         stop_after_steps: None,
         device: options.device.clone(),
+        recompute: options.recompute,
         run_info: options.run_info.clone(),
         bad_scenes: options.bad_scenes,
     };

@@ -194,6 +194,34 @@ fn resume_without_validation_keeps_the_batchnorm_statistics() {
     assert_eq!(step_losses(full.path()), step_losses(split.path()));
 }
 
+/// Recomputing the elementwise ops' outputs in the backward pass (`recompute`) changes where the
+/// activations come from, not the arithmetic: the same steps end with the same tensors and step losses.
+#[test]
+fn recomputing_activations_trains_the_same_model() {
+    let _turn = exclusive();
+    let data = tempfile::tempdir().unwrap();
+    write_dataset(data.path());
+    let config = tiny_config(1);
+    let run = |recompute: bool| {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = TrainOptions {
+            stop_after_steps: Some(4),
+            max_val_samples: Some(0),
+            recompute,
+            ..options(data.path(), dir.path())
+        };
+        assert_eq!(train(&config, &opts, &mut NoEvents).unwrap().step, 4);
+        let path = dir.path().join(LATEST_CHECKPOINT);
+        let ckpt = Checkpoint::read(&path).unwrap();
+        let tensors =
+            parameter_values(&load_model(&config, &ckpt, &path, &Device::flex()).unwrap());
+        (tensors, step_losses(dir.path()))
+    };
+    let (kept, recomputed) = (run(false), run(true));
+    assert!(kept.0 == recomputed.0, "tensors differ with recompute");
+    assert_eq!(kept.1, recomputed.1);
+}
+
 /// A dataset and a run directory whose names are not UTF-8 train (run.json names the data lossily) instead of
 /// panicking.
 #[cfg(unix)]

@@ -229,6 +229,7 @@ fn training_steps_track_flex() {
             max_val_samples: Some(0),
             stop_after_steps: Some(3),
             device,
+            recompute: false,
             run_info: RunInfo::default(),
             bad_scenes: monomrn::data::BadScenes::Refuse,
         };

@@ -98,6 +98,8 @@ pub struct Args {
     pub quiet: bool,
     #[command(flatten)]
     pub skip_bad: super::SkipBadArg,
+    #[command(flatten)]
+    pub recompute: super::RecomputeArg,
 }
 
 /// A split of the study ([`StudySplit`]).
@@ -172,6 +174,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         selected_on,
         max_eval_samples: args.max_eval_samples,
         device: args.device.device()?,
+        recompute: args.recompute.on,
         run_info: RunInfo {
             git_revision: git_revision(),
         },

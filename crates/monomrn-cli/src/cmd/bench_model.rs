@@ -78,6 +78,8 @@ pub struct Args {
     /// inference.
     #[arg(long)]
     pub backward: bool,
+    #[command(flatten)]
+    pub recompute: super::RecomputeArg,
     /// Seed of the weights, the input and the synthetic scene.
     #[arg(long, default_value_t = 42)]
     pub seed: u64,
@@ -309,6 +311,8 @@ struct Report {
     /// ssc-sparse's micro-kernel on this CPU (`avx512`, `avx2` or `portable`): it decides the
     /// masked-sparse GRU's times.
     sparse_kernel: &'static str,
+    /// The backward pass recomputed the elementwise ops' outputs (`--recompute`).
+    recompute: bool,
     repeat: usize,
     /// The reference convolution's rates of this run; the best is the yardstick.
     conv_rates: Vec<ConvRate>,
@@ -832,6 +836,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         )
         .writes("--json", args.json.as_deref())
         .check()?;
+    if args.recompute.on && !args.backward {
+        anyhow::bail!("--recompute changes the backward pass: give it with --backward");
+    }
     if args.twin.is_some() && configs.len() != 1 {
         anyhow::bail!(
             "--twin mirrors one model (configs/nyu.toml): give it with exactly one --config, not {}",
@@ -840,7 +847,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     }
     let opened = args.device.open()?;
     let device = if args.backward {
-        opened.device.clone().autodiff()
+        monomrn::compute::training_device(&opened.device, args.recompute.on)
     } else {
         opened.device.clone()
     };
@@ -886,10 +893,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         p.share_of_pass = p.runs_per_pass as f64 * p.median_s / whole;
     }
     println!(
-        "{}, {} threads, sparse micro-kernel {}",
+        "{}, {} threads, sparse micro-kernel {}{}",
         opened.adapter,
         rayon::current_num_threads(),
-        ssc_sparse::kernels::kernel_isa()
+        ssc_sparse::kernels::kernel_isa(),
+        if args.recompute.on {
+            ", elementwise outputs recomputed in the backward (--recompute)"
+        } else {
+            ""
+        }
     );
     for r in &conv_rates {
         println!(
@@ -1014,6 +1026,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 device: opened.adapter.clone(),
                 threads,
                 sparse_kernel: ssc_sparse::kernels::kernel_isa(),
+                recompute: args.recompute.on,
                 repeat: args.repeat as usize,
                 conv_rates,
                 best_conv_gmac_per_s: best_conv,

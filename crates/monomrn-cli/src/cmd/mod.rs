@@ -133,6 +133,16 @@ pub struct DeviceArg {
     pub choice: DeviceChoice,
 }
 
+/// `--recompute`, shared by the commands that train.
+#[derive(clap::Args, Clone, Copy)]
+pub struct RecomputeArg {
+    /// Recompute the elementwise ops' outputs in the backward pass instead of keeping them (Burn's gradient
+    /// checkpointing): about a quarter less memory per training step (kitti.toml: 5.1 -> 3.7 GiB of heap),
+    /// the same gradients, 2-16 % more time.
+    #[arg(long = "recompute")]
+    pub on: bool,
+}
+
 impl DeviceArg {
     /// The library's backend for the flag.
     pub fn compute(self) -> Compute {

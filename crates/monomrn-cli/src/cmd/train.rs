@@ -74,6 +74,8 @@ pub struct Args {
     pub quiet: bool,
     #[command(flatten)]
     pub skip_bad: super::SkipBadArg,
+    #[command(flatten)]
+    pub recompute: super::RecomputeArg,
 }
 
 /// Flags of `monomrn train-depth`: those of `train`.
@@ -136,6 +138,7 @@ fn run_for(objective: Objective, args: Args) -> anyhow::Result<()> {
         max_val_samples: args.max_val_samples,
         stop_after_steps: None,
         device: args.device.device()?,
+        recompute: args.recompute.on,
         run_info: RunInfo {
             git_revision: git_revision(),
         },

@@ -67,6 +67,9 @@ pub struct TrainOptions {
     pub stop_after_steps: Option<u64>,
     /// Compute device without autodiff (e.g. `Device::flex()`); training adds autodiff.
     pub device: Device,
+    /// Recompute the elementwise ops' outputs in the backward pass instead of keeping them
+    /// ([`crate::compute::training_device`]): less memory, the same gradients, a little more time.
+    pub recompute: bool,
     /// Caller-side facts saved in `run.json`.
     pub run_info: RunInfo,
     /// What to do with a scene whose files are incomplete or unreadable: refuse the run, or leave it out
@@ -258,7 +261,7 @@ impl RunData {
             batch_size,
             batches_per_epoch,
             total_steps: batches_per_epoch * config.train.epochs as u64,
-            device: options.device.clone().autodiff(),
+            device: crate::compute::training_device(&options.device, options.recompute),
             skipped,
         })
     }
@@ -292,7 +295,9 @@ impl<'a> Trainer<'a> {
         let device = &data.device;
         // The weights are drawn on the CPU whatever the device, so that one seed gives one initial model on
         // every backend (a GPU's RNG draws other numbers); the device's own RNG, seeded too, drives dropout.
-        let init_device = Device::flex().autodiff();
+        // Its recompute setting is the training device's: a device on the same hardware counts as the same one
+        // to `fork`, which would leave the weights with the other setting.
+        let init_device = crate::compute::training_device(&Device::flex(), options.recompute);
         init_device.seed(config.train.seed);
         let mut model = MonoMrn::init(config, &init_device).fork(device);
         device.seed(config.train.seed);

@@ -42,6 +42,7 @@ pub fn options(root: &Path, run_dir: &Path) -> TrainOptions {
         max_val_samples: None,
         stop_after_steps: None,
         device: Device::flex(),
+        recompute: false,
         run_info: RunInfo::default(),
         bad_scenes: monomrn::data::BadScenes::Refuse,
     }
