@@ -59,7 +59,8 @@ const WALL_DEPTH_FRACTION_OF_MAX: f32 = 0.3;
     monomrn bench model --config configs/nyu.toml --repeat 3 --json bench-nyu.json\n  \
     monomrn bench model --config configs/kitti.toml --repeat 1 --iterations 2\n  \
     monomrn bench model --config configs/nyu.toml --repeat 2 --twin torch-fwd.json\n  \
-    monomrn bench model --config configs/kitti.toml --repeat 1 --backward --parts --conv-reference conv-bwd.json\n\n\
+    monomrn bench model --config configs/kitti.toml --repeat 1 --backward --parts --conv-reference conv-bwd.json\n  \
+    monomrn bench model --config configs/kitti.toml --repeat 1 --backward --recompute\n\n\
     Times one sample's forward pass (inference, no autodiff) on Flex with the masked-sparse and the dense GRU,\n\
     same weights and input; the MS-GRU mask is a synthetic scene's ground-truth occupancy.")]
 pub struct Args {

@@ -25,6 +25,7 @@ use crate::report::report_skipped;
   monomrn train --config configs/synth-tiny.toml --data data/synth-nyu --out runs/tiny --max-minutes 15
   monomrn train --config configs/synth-tiny.toml --data data/synth-nyu --out runs/frustum --set train.frustum_loss=true
   monomrn train --config runs/tiny/config.toml --data data/synth-nyu --out runs/tiny --resume
+  monomrn train --config configs/kitti.toml --data KITTI --out runs/kitti --recompute
 
 The run directory receives config.toml (the resolved config), run.json (seed, git revision, Burn version,
 the dataset's digest, the scenes --skip-bad left out),
