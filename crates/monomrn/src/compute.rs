@@ -62,6 +62,22 @@ impl Compute {
     }
 }
 
+/// The autodiff device a training step runs on, on top of `device` (which may already be one).
+///
+/// With `recompute`, the outputs of elementwise ops (activations, sums, products by scalars: the ops Burn
+/// marks memory-bound) are not kept for the backward pass but recomputed there from the nearest kept tensor
+/// (Burn's balanced gradient checkpointing). Convolutions still keep their inputs, so only cheap ops run
+/// twice; the gradients are the same, and a training step holds about a quarter less memory
+/// (docs/performance.md, Memory).
+pub fn training_device(device: &Device, recompute: bool) -> Device {
+    let device = device.clone().autodiff();
+    if recompute {
+        device.gradient_checkpointing()
+    } else {
+        device
+    }
+}
+
 #[cfg(feature = "wgpu")]
 fn open_wgpu() -> Result<OpenDevice, ComputeError> {
     use std::sync::OnceLock;
@@ -78,22 +94,6 @@ fn open_wgpu() -> Result<OpenDevice, ComputeError> {
             })
         })
         .clone()
-}
-
-/// The autodiff device a training step runs on, on top of `device` (which may already be one).
-///
-/// With `recompute`, the outputs of elementwise ops (activations, sums, products by scalars: the ops Burn
-/// marks memory-bound) are not kept for the backward pass but recomputed there from the nearest kept tensor
-/// (Burn's balanced gradient checkpointing). Convolutions still keep their inputs, so only cheap ops run
-/// twice; the gradients are the same, and a training step holds about a quarter less memory
-/// (docs/performance.md, Memory).
-pub fn training_device(device: &Device, recompute: bool) -> Device {
-    let device = device.clone().autodiff();
-    if recompute {
-        device.gradient_checkpointing()
-    } else {
-        device
-    }
 }
 
 #[cfg(not(feature = "wgpu"))]

@@ -10,9 +10,10 @@
 //! axis, the input a kernel tap reads is a contiguous run of the padded grid shifted by a constant,
 //! so each tap is one register-blocked product `W_tap [Cout, Cin] . X_shifted [Cin, n]` straight
 //! out of the padded buffer. A block of output channels sums a run of taps over a chunk of columns
-//! in registers ([`super::microkernel::block`]): its accumulators are read and written once
-//! per run instead of once per tap, and the chunk's input stays in L1 for every block. Outputs are computed over whole padded rows and the padding columns
-//! are dropped when the task's accumulator is written out (at most `k2 - 1` columns a row).
+//! in registers ([`super::microkernel::block`]): its accumulators are read and written once per
+//! run instead of once per tap, and the chunk's input stays in L1 for every block. Outputs are
+//! computed over whole padded rows and the padding columns are dropped when the task's accumulator
+//! is written out (at most `k2 - 1` columns a row).
 //!
 //! - input gradient: the same forward on the output gradient, with the weights transposed and
 //!   flipped and the padding `k - 1 - p` (the adjoint of a stride-1 convolution);

@@ -1,12 +1,15 @@
 //! The register-blocked multiply-accumulate at the heart of every sparse-conv kernel:
 //!
-//! `c[r][0..n] += sum_t a[r](t) * b(t)[0..n]` for `r < MR`,
+//! `c[r][0..n] += sum_j sum_t a[r](j, t) * b(j, t)[0..n]` for `r < MR`,
 //!
-//! where `a[r](t) = *a[r].add(t * a_stride)` and `b(t) = b.add(t * b_stride)`. The forward and
-//! input-gradient kernels use it with `a` = gathered feature rows and `b` = one offset's weight
-//! matrix; the weight-gradient kernel with `a` = columns of gathered inputs and `b` = gathered
-//! output gradients. Accumulation order per output element is always `t = 0, 1, ...`, whatever
-//! `MR` or the thread count, which keeps results bit-identical across thread counts.
+//! where `a[r](j, t) = *a[r].add(a_j + t * a_stride)` and `b(j, t) = b.add(b_j + t * b_stride)`
+//! for each tap `(a_j, b_j)`. The sparse forward and input-gradient kernels use it with `a` =
+//! gathered feature rows and `b` = one offset's weight matrix; the weight-gradient kernels with `a`
+//! = columns of gathered inputs and `b` = gathered output gradients; all of these with the one tap
+//! `(0, 0)`. The dense forward passes a run of kernel taps, each shifting the weights and the
+//! padded input. Accumulation order per output element is always tap by tap, `t = 0, 1, ...`
+//! within each, whatever `MR` or the thread count, which keeps results bit-identical across thread
+//! counts.
 //!
 //! On x86-64 with AVX-512F the block is `MR <= 8` rows by 32 columns (16 zmm accumulators, two
 //! weight vectors, one broadcast: FMA-bound on one core), with masked loads for column tails.
