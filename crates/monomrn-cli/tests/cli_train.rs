@@ -43,6 +43,38 @@ fn weights(run: &Path, config: &Path) -> Vec<f32> {
     parameter_values(&load_model(&c, &ckpt, &path, &Device::flex()).unwrap())
 }
 
+/// With `RAYON_NUM_THREADS=1` the command holds the pool's one worker while it waits for the next batch, whose
+/// loading jobs queue on that same pool: `train` and `eval` still finish (the waiting worker runs them).
+#[test]
+fn one_thread_pool_trains_and_evaluates() {
+    let dir = tempfile::tempdir().unwrap();
+    let (data, config) = tiny_nyu_setup(dir.path(), 5, 1);
+    let run = dir.path().join("run");
+    let finishes = |mut cmd: Command, what: &str| {
+        let mut child = cmd
+            .env("RAYON_NUM_THREADS", "1")
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while child.try_wait().unwrap().is_none() {
+            if Instant::now() > deadline {
+                child.kill().unwrap();
+                panic!("{what} on a one-thread pool did not finish in 120 s");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        assert!(child.wait().unwrap().success(), "{what} failed");
+    };
+    finishes(train_cmd(&config, &data, &run), "train");
+    let mut eval = monomrn();
+    eval.args(["eval", "--split", "test", "--checkpoint"])
+        .arg(&run)
+        .arg("--data")
+        .arg(&data);
+    finishes(eval, "eval");
+}
+
 /// `synth --camera random --appearance random`, then training and evaluation on those scenes: images of other
 /// sizes and cameras go through the loader's fit to the model's input, and the run finishes with finite losses.
 #[test]

@@ -2,8 +2,9 @@
 //! while the caller runs the model on the current one.
 
 use std::sync::Arc;
-use std::sync::mpsc::{Receiver, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, sync_channel};
 use std::thread::JoinHandle;
+use std::time::Duration;
 
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -210,9 +211,24 @@ impl Iterator for Prefetcher {
     type Item = Result<HostBatch, DataError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        self.rx.as_ref()?.recv().ok()
+        let rx = self.rx.as_ref()?;
+        loop {
+            match rx.recv_timeout(POLL_WHILE_LOADING) {
+                Ok(batch) => return Some(batch),
+                Err(RecvTimeoutError::Disconnected) => return None,
+                // The loading thread's samples are jobs on rayon's pool. The commands run on one of its
+                // workers (the CLI's `on_a_pool_worker`), so a worker that only slept here would leave a
+                // one-thread pool (`RAYON_NUM_THREADS=1`) nobody to run them: it runs them itself.
+                Err(RecvTimeoutError::Timeout) => {
+                    while rayon::yield_now() == Some(rayon::Yield::Executed) {}
+                }
+            }
+        }
     }
 }
+
+/// How long [`Prefetcher::next`] waits for the loading thread before it helps with the pool's queued jobs.
+const POLL_WHILE_LOADING: Duration = Duration::from_millis(1);
 
 impl Drop for Prefetcher {
     fn drop(&mut self) {
