@@ -4,7 +4,8 @@
 //! the GRU; the coarse network's stride-2 3x3x3 conv (`.../phases`: ssc-sparse's kernels over the stride
 //! phases, which the model does not take) and 4x4x4 transposed conv; Flex's `conv2d` beside
 //! [`monomrn::model::conv::conv2d`] for ResNet-50's 3x3 convolutions; and the strided and transposed
-//! convolutions of `configs/nyu.toml` at their sizes, forward and forward + backward.
+//! convolutions of `configs/nyu.toml` at their sizes and the width-16 stems of `configs/synth-tiny-rgb.toml`,
+//! forward and forward + backward.
 //! Ids: `conv3d/<kernel>/c16/30x18x30/b2/<path>`, `conv3d/3x3x3s2/c16/30x18x30/b2/<path>`,
 //! `conv_transpose3d/4x4x4s2/c16/15x9x15/b2/<path>`, `conv2d/3x3/c<C>/<H>x<W>/b1/<path>`,
 //! `nyu/<layer>/<path>[-backward]`; inputs are drawn outside the timed loop.
@@ -119,9 +120,10 @@ fn bench(c: &mut Criterion) {
 }
 
 /// At the sizes of `configs/nyu.toml`, the coarse network's strided and transposed convs and ResNet-50's
-/// strided ones, Flex's against the stride phases on ssc-sparse's kernels: forward alone (inference) and
-/// forward and backward (`-backward`). This group is why [`conv3d`] leaves strided convolutions to Flex and
-/// [`conv_transpose3d`] takes the phases. Ids: `nyu/<layer>/<path>[-backward]`.
+/// strided ones, and the width-16 stems, Flex's against the stride phases on ssc-sparse's kernels: forward
+/// alone (inference) and forward and backward (`-backward`). This group is why [`conv3d`] leaves strided
+/// convolutions to Flex, [`conv2d`] takes the phases for the stems, and [`conv_transpose3d`] takes them.
+/// Ids: `nyu/<layer>/<path>[-backward]`.
 fn bench_nyu_strided(c: &mut Criterion) {
     let device = monomrn::compute::Compute::Flex.open().expect("Flex").device;
     let autodiff = device.clone().autodiff();
@@ -129,7 +131,7 @@ fn bench_nyu_strided(c: &mut Criterion) {
     group.sample_size(10);
     // (cin, cout, input, kernel, stride, padding): a 2D layer is a grid one voxel deep.
     type Layer = (usize, usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3]);
-    let convs: [Layer; 7] = [
+    let convs: [Layer; 9] = [
         (32, 64, [60, 36, 60], [3; 3], [2; 3], [1; 3]),
         (64, 128, [30, 18, 30], [3; 3], [2; 3], [1; 3]),
         (3, 64, [1, 480, 640], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
@@ -137,6 +139,10 @@ fn bench_nyu_strided(c: &mut Criterion) {
         (512, 512, [1, 30, 40], [1, 3, 3], [1, 2, 2], [0, 1, 1]),
         (256, 512, [1, 120, 160], [1; 3], [1, 2, 2], [0; 3]),
         (1024, 2048, [1, 30, 40], [1; 3], [1, 2, 2], [0; 3]),
+        // The width-16 stems of `configs/synth-tiny-rgb.toml`: the depth stage's on the image pooled 2x,
+        // the scene encoder's on the image pooled 4x.
+        (3, 16, [1, 240, 320], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
+        (3, 16, [1, 120, 160], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
     ];
     for (cin, cout, [d0, d1, d2], kernel, stride, [p0, p1, p2]) in convs {
         let layer = Conv3dConfig::new([cin, cout], kernel)

@@ -14,7 +14,9 @@
 //! - Strided convolutions (the coarse network's and the mask updater's down-sampling, ResNet's stem and stride-2
 //!   convs) and dilated ones: Flex's. ssc-sparse runs strided ones too (a transposed convolution is a strided
 //!   one's adjoint), but at nyu.toml's sizes Flex's im2col was as fast or faster, forward and backward (`cargo
-//!   bench -p monomrn --bench conv3d_shapes`, group `nyu`).
+//!   bench -p monomrn --bench conv3d_shapes`, group `nyu`). The exception is a 2D convolution with so few
+//!   channels that Flex takes its slow direct path instead of im2col: the width-16 encoders' stems run on
+//!   ssc-sparse's kernels over the stride phases.
 
 use burn::nn::conv::{Conv2d, Conv3d, ConvTranspose3d};
 use burn::nn::{PaddingConfig2d, PaddingConfig3d};
@@ -47,7 +49,9 @@ pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
 }
 
 /// `conv.forward(x)`, on the fastest path that computes it: a 2D convolution is the 3D one of a grid one voxel
-/// deep.
+/// deep. Strided ones stay Flex's (module docs), except where Flex would take its direct path for few
+/// channels (at most 4 in and 16 out: the width-16 encoders' stems), which run on ssc-sparse's kernels over
+/// the stride phases.
 ///
 /// # Shapes
 /// `x`: `[batch, cin, H, W]` -> `[batch, cout, H', W']`, as `Conv2d::forward`.
@@ -56,24 +60,46 @@ pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
     reason = "the router falls back on Burn's own forward"
 )]
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    let simple = conv.stride == [1; 2] && conv.dilation == [1; 2] && conv.groups == 1;
+    let [cout, cin, _, _] = conv.weight.dims();
+    let unit_stride = conv.stride == [1; 2];
+    let ours =
+        conv.dilation == [1; 2] && conv.groups == 1 && (unit_stride || flex_direct_path(cin, cout));
     let padding = match conv.padding {
         PaddingConfig2d::Valid => Some([0; 2]),
         PaddingConfig2d::Explicit(top, left, bottom, right) => {
             (top == bottom && left == right).then_some([top, left])
         }
-        PaddingConfig2d::Same => same_padding(&conv.kernel_size),
+        PaddingConfig2d::Same if unit_stride => same_padding(&conv.kernel_size),
+        PaddingConfig2d::Same => None,
     };
-    match padding.filter(|_| simple) {
-        Some([ph, pw]) => stride1(
+    let bias = || conv.bias.as_ref().map(|b| b.val());
+    match padding.filter(|_| ours) {
+        Some([ph, pw]) if unit_stride => stride1(
             x.unsqueeze_dim(2),
             conv.weight.val().unsqueeze_dim(2),
-            conv.bias.as_ref().map(|b| b.val()),
+            bias(),
+            [0, ph, pw],
+        )
+        .squeeze_dim(2),
+        Some([ph, pw]) => ssc_sparse::dense_conv3d(
+            x.unsqueeze_dim(2),
+            conv.weight.val().unsqueeze_dim(2),
+            bias(),
+            [1, conv.stride[0], conv.stride[1]],
             [0, ph, pw],
         )
         .squeeze_dim(2),
         None => conv.forward(x),
     }
+}
+
+/// Whether Flex runs a 2D convolution of `cin` input and `cout` output channels on its direct path for few
+/// channels (`conv3d_small_channel_impl`: at most 4 in and 16 out) rather than im2col and a matrix product.
+/// For the 7x7 stride-2 stems of the width-16 encoders that path was 10x slower forward and 6x slower forward
+/// and backward than ssc-sparse's kernels over the stride phases (`cargo bench -p monomrn --bench
+/// conv3d_shapes -- nyu/1x7x7s2/c3-16`), and the stem was over a third of a depth-stage training step.
+fn flex_direct_path(cin: usize, cout: usize) -> bool {
+    cin <= 4 && cout <= 16
 }
 
 /// `deconv.forward(x)`, on the fastest path that computes it: the transposed convolution's stride phases as
@@ -201,8 +227,8 @@ mod tests {
         }
     }
 
-    /// `conv2d` equals `Conv2d::forward` and its gradients: 1x1, 3x3 `Same`, 7x3 explicit, and the strided
-    /// stem (Flex's).
+    /// `conv2d` equals `Conv2d::forward` and its gradients: 1x1, 3x3 `Same`, 7x3 explicit, a width-16 stem
+    /// (ssc-sparse's stride phases: [`flex_direct_path`]) and a wider strided one (Flex's).
     #[test]
     fn conv2d_matches_conv2d_forward_on_every_path() {
         let device = autodiff_device();
@@ -212,14 +238,18 @@ mod tests {
             Conv2dConfig::new([4, 6], [7, 3])
                 .with_bias(false)
                 .with_padding(PaddingConfig2d::Explicit(3, 1, 3, 1)),
-            Conv2dConfig::new([4, 6], [7, 7])
+            Conv2dConfig::new([4, 16], [7, 7])
                 .with_stride([2, 2])
                 .with_padding(PaddingConfig2d::Explicit(3, 3, 3, 3)),
+            Conv2dConfig::new([4, 17], [3, 3])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)),
         ];
         for config in layers {
             let conv = config.init(&device);
+            let cin = conv.weight.dims()[1];
             let x =
-                Tensor::<4>::random([2, 4, 9, 11], Distribution::Default, &device).require_grad();
+                Tensor::<4>::random([2, cin, 9, 11], Distribution::Default, &device).require_grad();
             assert_same_layer(x, &conv.weight, |x| conv2d(&conv, x), |x| conv.forward(x));
         }
     }
