@@ -407,6 +407,8 @@ pub struct SscDataset {
     split: Split,
     image_transform: Option<ImageTransform>,
     skipped: Vec<BadScene>,
+    /// Whether samples carry their voxel labels ([`Self::without_labels`]).
+    labels: bool,
 }
 
 impl SscDataset {
@@ -464,6 +466,7 @@ impl SscDataset {
             split,
             image_transform: None,
             skipped,
+            labels: true,
         })
     }
 
@@ -578,6 +581,14 @@ impl SscDataset {
         self
     }
 
+    /// The samples without their voxel labels: every voxel of [`Sample::labels`] is 255 (unknown), for the
+    /// depth stage, which reads only the image, the camera and the depth map. Decoding and pooling a NYU
+    /// target was a sixth of the CPU time of a depth-stage training step.
+    pub fn without_labels(mut self) -> Self {
+        self.labels = false;
+        self
+    }
+
     /// The name of sample `index` (NYU `NYU0001_0000`, KITTI `08/000000`), known without loading it.
     ///
     /// # Panics
@@ -628,7 +639,11 @@ impl SscDataset {
 
     fn load_nyu(&self, scene: &nyu::NyuScene) -> Result<RawSample, DataError> {
         let vol = nyu::read_bin(&scene.bin_path)?;
-        let (target, _) = nyu::targets(&vol)?;
+        let target = if self.labels {
+            nyu::targets(&vol)?.0
+        } else {
+            Vec::new()
+        };
         let cam_from_world = vol.cam_from_world().ok_or_else(|| DataError::Geometry {
             path: scene.bin_path.clone(),
             source: GeometryError::SingularPose,
@@ -664,7 +679,9 @@ impl SscDataset {
             calib,
             ..
         } = KittiPaths::of(sequence_dir, frame);
-        let target = if self.split == Split::Benchmark && !label_path.exists() {
+        let target = if !self.labels {
+            Vec::new()
+        } else if self.split == Split::Benchmark && !label_path.exists() {
             vec![255; ssc_core::kitti::KITTI_VOXELS]
         } else {
             kitti::read_target(&label_path)?
@@ -802,8 +819,9 @@ impl SscDataset {
         path: &Path,
     ) -> Result<(Vec<u8>, VoxelGrid), DataError> {
         let want = self.config.grid.eval_dims();
+        let unlabelled = || vec![255; want.iter().product()];
         if grid.dims == want {
-            return Ok((target, grid));
+            return Ok((if self.labels { target } else { unlabelled() }, grid));
         }
         let mismatch = || DataError::GridMismatch {
             path: path.to_path_buf(),
@@ -813,6 +831,9 @@ impl SscDataset {
         let factor = grid.dims[0] / want[0].max(1);
         if factor < 2 || (0..3).any(|a| want[a] * factor != grid.dims[a]) {
             return Err(mismatch());
+        }
+        if !self.labels {
+            return Ok((unlabelled(), grid.downsampled(factor)));
         }
         let pooled =
             downsample::downsample_label(&target, grid.dims, factor).map_err(|source| {

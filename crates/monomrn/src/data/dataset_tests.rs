@@ -14,14 +14,19 @@ fn write_nyu_scenes(root: &Path) {
     }
 }
 
+/// The training split of [`write_nyu_scenes`]' scenes in `root`, for the tiny config.
+fn nyu_train_split(root: &Path) -> SscDataset {
+    write_nyu_scenes(root);
+    SscDataset::open(root, &tiny_nyu_config(), Split::Train).unwrap()
+}
+
 /// A synthetic NYU scene at 80x60 loads with its target pooled to the 30x18x30 evaluation grid; the
 /// augmentation flips the pixel lookup (and only it) on some draws and never touches the labels.
 #[test]
 fn nyu_sample_loads_and_flips_the_lookup() {
     let dir = tempfile::tempdir().unwrap();
-    write_nyu_scenes(dir.path());
+    let ds = nyu_train_split(dir.path());
     let config = tiny_nyu_config();
-    let ds = SscDataset::open(dir.path(), &config, Split::Train).unwrap();
     assert_eq!(ds.len(), 4);
     assert_eq!(
         SscDataset::open(dir.path(), &config, Split::Test)
@@ -56,6 +61,28 @@ fn nyu_sample_loads_and_flips_the_lookup() {
         }
     }
     assert!((1..8).contains(&flipped), "{flipped} of 8 flipped");
+}
+
+/// Without labels a sample is the same image, depth and camera geometry, augmentation included, and every
+/// voxel of its evaluation grid is unknown.
+#[test]
+fn samples_without_labels_keep_everything_else() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = nyu_train_split(dir.path());
+    let bare = ds.clone().without_labels();
+    for augment in [false, true] {
+        let mut rngs = [1, 2].map(|_| crate::data::sample_rng(5, 0, 1));
+        let [a, b] = &mut rngs;
+        let full = ds.load(1, augment.then_some(a)).unwrap();
+        let s = bare.load(1, augment.then_some(b)).unwrap();
+        assert!(full.labels.iter().any(|&l| l != 255));
+        assert_eq!(s.labels, vec![255; full.labels.len()]);
+        assert_eq!(s.image_chw, full.image_chw);
+        assert_eq!(s.depth_m, full.depth_m);
+        assert_eq!(s.geometry.voxel_u, full.geometry.voxel_u);
+        assert_eq!(s.geometry.voxel_v, full.geometry.voxel_v);
+        assert_eq!(s.geometry.grid, full.geometry.grid);
+    }
 }
 
 /// A synthetic KITTI frame (1/4 size) loads through the SemanticKITTI reader: calib, crop, remap, depth.

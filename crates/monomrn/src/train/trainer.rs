@@ -233,6 +233,12 @@ impl RunData {
         if let Some(n) = options.max_train_samples {
             train_set.truncate(n);
         }
+        // The depth stage learns and is scored on depth alone.
+        let depth_only = |set: SscDataset| match objective {
+            Objective::Depth => set.without_labels(),
+            Objective::Scene => set,
+        };
+        let train_set = depth_only(train_set);
         let val_set = match options.max_val_samples {
             Some(0) => None,
             _ => SscDataset::open_if_present(
@@ -245,7 +251,7 @@ impl RunData {
                 if let Some(n) = options.max_val_samples {
                     v.truncate(n);
                 }
-                Arc::new(v)
+                Arc::new(depth_only(v))
             }),
         };
         let mut skipped = train_set.skipped().to_vec();
