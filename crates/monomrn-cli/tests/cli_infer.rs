@@ -412,28 +412,28 @@ const DEMO_FILES: [&str; 7] = [
 /// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room
 /// from the image alone (the model predicts its own depth; the room's rendered depth only judges it), writes
 /// every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the printed
-/// scores pin the shipped model: its final SC IoU was 47.47 % and mIoU 18.12 % when it was committed, the MRN
-/// above the coarse stage's mIoU (14.26 %), and its predicted depth within abs_rel 0.0943 of the room's. Its m0
-/// is a real mask: it covers 66.6 % of the grid, and the first MRN step runs on fewer voxels than the grid holds.
+/// scores pin the shipped model: its final SC IoU was 50.83 % and mIoU 17.94 % when it was committed, the MRN
+/// above the coarse stage's mIoU (15.23 %), and its predicted depth within abs_rel 0.1437 of the room's. Its m0
+/// is a real mask: it covers 66.9 % of the grid, and the first MRN step runs on fewer voxels than the grid holds.
 #[test]
 fn demo_runs_the_shipped_checkpoint() {
     let d = run_shipped_demo(&[], &DEMO_FILES);
     let [final_iou, final_miou] = d.fin;
     assert!(
-        (final_iou - 47.47).abs() < 0.5 && (final_miou - 18.12).abs() < 0.5,
+        (final_iou - 50.83).abs() < 0.5 && (final_miou - 17.94).abs() < 0.5,
         "{}",
         d.stdout
     );
     assert!(final_miou > d.coarse[1], "{}", d.stdout);
-    assert!((d.m0_coverage - 66.61).abs() < 0.5, "{}", d.stdout);
+    assert!((d.m0_coverage - 66.93).abs() < 0.5, "{}", d.stdout);
     assert!(
-        d.stdout.contains("step 1   on m0: 10791 active"),
+        d.stdout.contains("step 1   on m0: 10842 active"),
         "{}",
         d.stdout
     );
     assert!(
         d.stdout
-            .contains("predicted depth vs the depth map: abs_rel 0.09"),
+            .contains("predicted depth vs the depth map: abs_rel 0.14"),
         "{}",
         d.stdout
     );
@@ -520,7 +520,8 @@ fn demo_names_a_missing_checkpoint() {
 /// size (640x480) and the shipped `assets/demo.ckpt`, from the image and intrinsics alone: the 741x500 image is
 /// centre-cropped to 667x500 (u0 = 37) and resized; `scene.json` records both cameras; the sensor's depth is
 /// only a judge. The network's own output (nothing carved) fills at most 15 % of the free space the sensor
-/// sees, and carving that free space removes exactly the voxels it reports.
+/// sees and covers over a quarter of its surface points, and carving that free space removes exactly the
+/// voxels it reports.
 #[test]
 fn infer_runs_on_the_real_middlebury_photo() {
     let real = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/real"));
@@ -596,13 +597,15 @@ fn infer_runs_on_the_real_middlebury_photo() {
     assert_eq!(scene["model_camera"]["size"], serde_json::json!([640, 480]));
     assert_eq!(scene["camera_placement"], "preset");
     assert_eq!(scene, report["scene"]);
-    // From the image alone the network fills at most 15 % of the free space the sensor sees (5.11 % when the
-    // model was committed); carving it leaves none.
+    // From the image alone the network fills at most 15 % of the free space the sensor sees (9.73 % when the
+    // model was committed), and over a quarter of the sensor's surface points land in occupied voxels (30.50 %;
+    // the model before it, 9.80 %); carving the free space leaves none.
     let a = &report["depth_agreement"];
     assert!(
         a["final"]["free_space_violations"].as_f64().unwrap() <= 0.15,
         "{a}"
     );
+    assert!(a["final"]["surface_hits"].as_f64().unwrap() >= 0.25, "{a}");
     assert_eq!(
         a["carved"]["free_space_violations"].as_f64(),
         Some(0.0),
