@@ -82,8 +82,10 @@ pub struct Args {
 /// Flags of `monomrn train-depth`: those of `train`.
 #[derive(clap::Args)]
 #[command(after_help = "Examples:
-  monomrn train-depth --config configs/synth-tiny-rgb.toml --data data/synth-nyu --out runs/depth --epochs 20
-  monomrn train --config configs/synth-tiny-rgb.toml --data data/synth-nyu --out runs/rgb --set depth.stage=runs/depth/latest.ckpt
+  monomrn train-depth --config configs/synth-tiny-rgb.toml --data data/depth-train --out runs/depth --epochs 6 --set train.batch_size=4 --set train.lr=1e-3
+  monomrn train --config configs/synth-tiny-rgb.toml --data data/mix-scene --out runs/rgb --set depth.stage=runs/depth/latest.ckpt
+
+scripts/demo-data.sh writes both data sets. The depth stage learns better with a smaller learning rate and larger batches than the scene model's (docs/depth.md).
 
 Trains the depth stage of a depth.source = \"stage\" config alone, by the SILog loss against the training
 split's depth maps, validated by its depth metrics (best.ckpt: the lowest RMS). A scene model trained with
