@@ -95,8 +95,8 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 
 /// Whether Flex runs a 2D convolution of `cin` input and `cout` output channels on its direct path for few
 /// channels (`conv3d_small_channel_impl`: at most 4 in and 16 out) rather than im2col and a matrix product.
-/// For the 7x7 stride-2 stems of the width-16 encoders that path was 10x slower forward and 6x slower forward
-/// and backward than ssc-sparse's kernels over the stride phases (`cargo bench -p monomrn --bench
+/// For the depth stage's 7x7 stride-2 stem (3 -> 16 on 240x320) that path was 10x slower forward and 6x slower
+/// forward and backward than ssc-sparse's kernels over the stride phases (`cargo bench -p monomrn --bench
 /// conv3d_shapes -- nyu/1x7x7s2/c3-16`), and the stem was over a third of a depth-stage training step.
 fn flex_direct_path(cin: usize, cout: usize) -> bool {
     cin <= 4 && cout <= 16
