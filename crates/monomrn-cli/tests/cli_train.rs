@@ -50,29 +50,21 @@ fn one_thread_pool_trains_and_evaluates() {
     let dir = tempfile::tempdir().unwrap();
     let (data, config) = tiny_nyu_setup(dir.path(), 5, 1);
     let run = dir.path().join("run");
-    let finishes = |mut cmd: Command, what: &str| {
-        let mut child = cmd
+    // Killed after 120 s: a hang fails the test instead of stalling the suite.
+    let finishes = |cmd: Command| {
+        assert_cmd::Command::from_std(cmd)
             .env("RAYON_NUM_THREADS", "1")
-            .stdout(std::process::Stdio::null())
-            .spawn()
-            .unwrap();
-        let deadline = Instant::now() + Duration::from_secs(120);
-        while child.try_wait().unwrap().is_none() {
-            if Instant::now() > deadline {
-                child.kill().unwrap();
-                panic!("{what} on a one-thread pool did not finish in 120 s");
-            }
-            std::thread::sleep(Duration::from_millis(50));
-        }
-        assert!(child.wait().unwrap().success(), "{what} failed");
+            .timeout(Duration::from_secs(120))
+            .assert()
+            .success();
     };
-    finishes(train_cmd(&config, &data, &run), "train");
+    finishes(train_cmd(&config, &data, &run));
     let mut eval = monomrn();
     eval.args(["eval", "--split", "test", "--checkpoint"])
         .arg(&run)
         .arg("--data")
         .arg(&data);
-    finishes(eval, "eval");
+    finishes(eval);
 }
 
 /// `synth --camera random --appearance random`, then training and evaluation on those scenes: images of other

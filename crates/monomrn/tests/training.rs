@@ -113,6 +113,14 @@ fn step_losses(dir: &Path) -> Vec<f64> {
         .collect()
 }
 
+/// Every tensor of the model in a run's `latest.ckpt`: parameters and BatchNorm running statistics (the
+/// visitor sees both).
+fn checkpoint_tensors(config: &MonoMrnConfig, dir: &Path) -> Vec<f32> {
+    let path = dir.join(LATEST_CHECKPOINT);
+    let ckpt = Checkpoint::read(&path).unwrap();
+    parameter_values(&load_model(config, &ckpt, &path, &Device::flex()).unwrap())
+}
+
 /// Stopping after 5 steps (mid-epoch, between two periodic checkpoints) and resuming gives exactly the
 /// weights, optimizer state and log of the uninterrupted run.
 #[test]
@@ -137,12 +145,10 @@ fn resume_continues_exactly() {
     let a = Checkpoint::read(&full.path().join(LATEST_CHECKPOINT)).unwrap();
     let b = Checkpoint::read(&split.path().join(LATEST_CHECKPOINT)).unwrap();
     assert_eq!(a.header.step, b.header.step);
-    let weights = |ckpt: &Checkpoint, dir: &Path| {
-        let model =
-            load_model(&config, ckpt, &dir.join(LATEST_CHECKPOINT), &Device::flex()).unwrap();
-        parameter_values(&model)
-    };
-    let (wa, wb) = (weights(&a, full.path()), weights(&b, split.path()));
+    let (wa, wb) = (
+        checkpoint_tensors(&config, full.path()),
+        checkpoint_tensors(&config, split.path()),
+    );
     assert!(!wa.is_empty());
     assert!(wa == wb, "weights differ after resume");
     // The loss of every step after the resume depends on the restored optimizer state (AdamW moments).
@@ -181,14 +187,8 @@ fn resume_without_validation_keeps_the_batchnorm_statistics() {
         ..opts(split.path())
     };
     train(&config, &second, &mut NoEvents).unwrap();
-    let tensors = |dir: &Path| {
-        let path = dir.join(LATEST_CHECKPOINT);
-        let ckpt = Checkpoint::read(&path).unwrap();
-        // Parameters and BatchNorm running statistics: the visitor sees both.
-        parameter_values(&load_model(&config, &ckpt, &path, &Device::flex()).unwrap())
-    };
     assert!(
-        tensors(full.path()) == tensors(split.path()),
+        checkpoint_tensors(&config, full.path()) == checkpoint_tensors(&config, split.path()),
         "tensors differ after resume"
     );
     assert_eq!(step_losses(full.path()), step_losses(split.path()));
@@ -211,11 +211,10 @@ fn recomputing_activations_trains_the_same_model() {
             ..options(data.path(), dir.path())
         };
         assert_eq!(train(&config, &opts, &mut NoEvents).unwrap().step, 4);
-        let path = dir.path().join(LATEST_CHECKPOINT);
-        let ckpt = Checkpoint::read(&path).unwrap();
-        let tensors =
-            parameter_values(&load_model(&config, &ckpt, &path, &Device::flex()).unwrap());
-        (tensors, step_losses(dir.path()))
+        (
+            checkpoint_tensors(&config, dir.path()),
+            step_losses(dir.path()),
+        )
     };
     let (kept, recomputed) = (run(false), run(true));
     assert!(kept.0 == recomputed.0, "tensors differ with recompute");

@@ -38,10 +38,11 @@ pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
         PaddingConfig3d::Same => same_padding(&conv.kernel_size),
     };
     match padding.filter(|_| simple) {
-        Some(padding) => stride1(
+        Some(padding) => on_our_kernels(
             x,
             conv.weight.val(),
             conv.bias.as_ref().map(|b| b.val()),
+            [1; 3],
             padding,
         ),
         None => conv.forward(x),
@@ -62,7 +63,7 @@ pub fn conv3d(conv: &Conv3d, x: Tensor<5>) -> Tensor<5> {
 pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     let [cout, cin, _, _] = conv.weight.dims();
     let unit_stride = conv.stride == [1; 2];
-    let ours =
+    let routed =
         conv.dilation == [1; 2] && conv.groups == 1 && (unit_stride || flex_direct_path(cin, cout));
     let padding = match conv.padding {
         PaddingConfig2d::Valid => Some([0; 2]),
@@ -72,19 +73,11 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         PaddingConfig2d::Same if unit_stride => same_padding(&conv.kernel_size),
         PaddingConfig2d::Same => None,
     };
-    let bias = || conv.bias.as_ref().map(|b| b.val());
-    match padding.filter(|_| ours) {
-        Some([ph, pw]) if unit_stride => stride1(
+    match padding.filter(|_| routed) {
+        Some([ph, pw]) => on_our_kernels(
             x.unsqueeze_dim(2),
             conv.weight.val().unsqueeze_dim(2),
-            bias(),
-            [0, ph, pw],
-        )
-        .squeeze_dim(2),
-        Some([ph, pw]) => ssc_sparse::dense_conv3d(
-            x.unsqueeze_dim(2),
-            conv.weight.val().unsqueeze_dim(2),
-            bias(),
+            conv.bias.as_ref().map(|b| b.val()),
             [1, conv.stride[0], conv.stride[1]],
             [0, ph, pw],
         )
@@ -133,20 +126,22 @@ fn same_padding<const D: usize>(kernel: &[usize; D]) -> Option<[usize; D]> {
         .then(|| kernel.map(|k| k / 2))
 }
 
-/// A stride-1, undilated, single-group convolution: `W [cout, cin] @ x [b, cin, n]` plus the bias for an
-/// unpadded 1x1x1 kernel, ssc-sparse's dense kernels otherwise.
+/// An undilated, single-group convolution on our paths: `W [cout, cin] @ x [b, cin, n]` plus the bias for an
+/// unpadded stride-1 1x1x1 kernel, ssc-sparse's dense kernels otherwise (over the stride phases when strided).
 ///
 /// # Shapes
-/// `x`: `[batch, cin, X, Y, Z]`, `weight`: `[cout, cin, k0, k1, k2]` -> `[batch, cout, X + 2 p0 - k0 + 1, ...]`.
-fn stride1(
+/// `x`: `[batch, cin, X, Y, Z]`, `weight`: `[cout, cin, k0, k1, k2]` ->
+/// `[batch, cout, (X + 2 p0 - k0) / s0 + 1, ...]`.
+fn on_our_kernels(
     x: Tensor<5>,
     weight: Tensor<5>,
     bias: Option<Tensor<1>>,
+    stride: [usize; 3],
     padding: [usize; 3],
 ) -> Tensor<5> {
     let [cout, cin, k0, k1, k2] = weight.dims();
-    if [k0, k1, k2] != [1; 3] || padding != [0; 3] {
-        return ssc_sparse::dense_conv3d(x, weight, bias, [1; 3], padding);
+    if [k0, k1, k2] != [1; 3] || padding != [0; 3] || stride != [1; 3] {
+        return ssc_sparse::dense_conv3d(x, weight, bias, stride, padding);
     }
     let [b, _, d1, d2, d3] = x.dims();
     let y = weight
