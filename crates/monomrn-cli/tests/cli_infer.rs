@@ -515,53 +515,74 @@ fn demo_names_a_missing_checkpoint() {
     assert!(!dir.path().join("d").exists());
 }
 
-/// A real photo, depth map and camera that no one here made (Middlebury 2014 "Motorcycle" from the
-/// scikit-image wheel, `fixtures/real/README.md`), through the whole pipeline with the full synth-tiny input
-/// size (640x480) and the shipped `assets/demo.ckpt`, from the image and intrinsics alone: the 741x500 image is
-/// centre-cropped to 667x500 (u0 = 37) and resized; `scene.json` records both cameras; the sensor's depth is
-/// only a judge. The network's own output (nothing carved) fills at most 15 % of the free space the sensor
-/// sees and covers over a quarter of its surface points, and carving that free space removes exactly the
-/// voxels it reports.
-#[test]
-fn infer_runs_on_the_real_middlebury_photo() {
+/// One view of Middlebury 2014 "Motorcycle" (`fixtures/real/README.md`): its image, its sensor depth (a judge
+/// only) and its camera, through `infer` with the shipped `assets/demo.ckpt`, writing `out` and `out.json`.
+/// Returns the printout and the JSON report.
+fn infer_real_view(
+    view: &str,
+    intrinsics: &str,
+    free_space: &str,
+    out: &Path,
+) -> (String, serde_json::Value) {
     let real = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/real"));
     let ckpt = Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../assets/demo.ckpt"
     ));
-    let dir = tempfile::tempdir().unwrap();
-    let run = |out: &Path, free_space: &str| {
-        let assert = monomrn()
-            .arg("infer")
-            .arg("--checkpoint")
-            .arg(ckpt)
-            .arg("--image")
-            .arg(real.join("motorcycle_left.jpg"))
-            .arg("--depth")
-            .arg(real.join("motorcycle_depth_mm.png"))
-            .args([
-                "--depth-format",
-                "mm-png",
-                "--intrinsics",
-                "994.978,994.978,311.193,254.877",
-                "--free-space",
-                free_space,
-                "--out",
-            ])
-            .arg(out)
-            .arg("--json")
-            .arg(out.with_extension("json"))
-            .assert()
-            .success();
-        let stdout = String::from_utf8_lossy(&assert.get_output().stdout).into_owned();
-        println!("{stdout}");
-        let report: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap())
-                .unwrap();
-        (stdout, report)
+    let depth = match view {
+        "left" => "motorcycle_depth_mm.png".to_string(),
+        _ => format!("motorcycle_{view}_depth_mm.png"),
     };
+    let assert = monomrn()
+        .arg("infer")
+        .arg("--checkpoint")
+        .arg(ckpt)
+        .arg("--image")
+        .arg(real.join(format!("motorcycle_{view}.jpg")))
+        .arg("--depth")
+        .arg(real.join(depth))
+        .args([
+            "--depth-format",
+            "mm-png",
+            "--intrinsics",
+            intrinsics,
+            "--free-space",
+            free_space,
+            "--out",
+        ])
+        .arg(out)
+        .arg("--json")
+        .arg(out.with_extension("json"))
+        .assert()
+        .success();
+    let stdout = String::from_utf8_lossy(&assert.get_output().stdout).into_owned();
+    println!("{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap())
+            .unwrap();
+    (stdout, report)
+}
+
+/// The network's own output (nothing carved) on a real view fills at most 15 % of the free space the sensor
+/// sees and covers over a quarter of its surface points (`infer`'s `depth_agreement`).
+fn assert_agrees_with_the_sensor(report: &serde_json::Value) {
+    let a = &report["depth_agreement"]["final"];
+    assert!(a["free_space_violations"].as_f64().unwrap() <= 0.15, "{a}");
+    assert!(a["surface_hits"].as_f64().unwrap() >= 0.25, "{a}");
+}
+
+/// A real photo, depth map and camera that no one here made (Middlebury 2014 "Motorcycle" from the
+/// scikit-image wheel, `fixtures/real/README.md`), through the whole pipeline with the full synth-tiny input
+/// size (640x480) and the shipped `assets/demo.ckpt`, from the image and intrinsics alone: the 741x500 image is
+/// centre-cropped to 667x500 (u0 = 37) and resized; `scene.json` records both cameras; the sensor's depth is
+/// only a judge. The network's own output agrees with the sensor ([`assert_agrees_with_the_sensor`]), and
+/// carving the free space removes exactly the voxels it reports.
+#[test]
+fn infer_runs_on_the_real_middlebury_photo() {
+    let dir = tempfile::tempdir().unwrap();
+    let left = "994.978,994.978,311.193,254.877";
     let out = dir.path().join("motorcycle");
-    let (stdout, report) = run(&out, "carve");
+    let (stdout, report) = infer_real_view("left", left, "carve", &out);
     assert!(
         stdout.contains("predicted depth vs the depth map: abs_rel"),
         "{stdout}"
@@ -597,15 +618,10 @@ fn infer_runs_on_the_real_middlebury_photo() {
     assert_eq!(scene["model_camera"]["size"], serde_json::json!([640, 480]));
     assert_eq!(scene["camera_placement"], "preset");
     assert_eq!(scene, report["scene"]);
-    // From the image alone the network fills at most 15 % of the free space the sensor sees (9.73 % when the
-    // model was committed), and over a quarter of the sensor's surface points land in occupied voxels (30.50 %;
-    // the model before it, 9.80 %); carving the free space leaves none.
+    // 9.73 % of the seen free space filled and 30.50 % of the surface points hit when the model was committed
+    // (the model before it: 5.11 % and 9.80 %); carving the free space leaves none.
+    assert_agrees_with_the_sensor(&report);
     let a = &report["depth_agreement"];
-    assert!(
-        a["final"]["free_space_violations"].as_f64().unwrap() <= 0.15,
-        "{a}"
-    );
-    assert!(a["final"]["surface_hits"].as_f64().unwrap() >= 0.25, "{a}");
     assert_eq!(
         a["carved"]["free_space_violations"].as_f64(),
         Some(0.0),
@@ -614,7 +630,7 @@ fn infer_runs_on_the_real_middlebury_photo() {
     assert!(a["carved_voxels"].as_u64().unwrap() > 0, "{a}");
     // --free-space keep writes the network's output: exactly the carved voxels more are occupied.
     let kept = dir.path().join("kept");
-    let (_, kept_report) = run(&kept, "keep");
+    let (_, kept_report) = infer_real_view("left", left, "keep", &kept);
     assert!(kept_report["depth_agreement"]["carved"].is_null());
     let occupied = |dir: &Path| {
         let a = ssc_core::npy::read_labels(&dir.join("prediction.npy")).unwrap();
@@ -624,6 +640,21 @@ fn infer_runs_on_the_real_middlebury_photo() {
         occupied(&kept) - occupied(&out),
         a["carved_voxels"].as_u64().unwrap()
     );
+}
+
+/// The same scene's right view, another camera (its principal point 31.086 px further right) and another
+/// image: the agreement holds there too, not on one view only (10.43 % of the seen free space filled, 28.42 %
+/// of the surface points hit when the model was committed).
+#[test]
+fn infer_agrees_with_the_sensor_on_the_other_middlebury_view() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, report) = infer_real_view(
+        "right",
+        "994.978,994.978,342.279,254.877",
+        "keep",
+        &dir.path().join("right"),
+    );
+    assert_agrees_with_the_sensor(&report);
 }
 
 /// A KITTI-kind model (`configs/synth-tiny-kitti.toml`: a 64x64x8 grid of 0.8 m, upsampled 4x to SemanticKITTI's

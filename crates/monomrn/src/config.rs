@@ -233,7 +233,21 @@ pub enum BlockKind {
     Basic,
 }
 
-/// `[encoder]`: a torchvision-shaped ResNet plus a light FPN decoder.
+/// The encoder's decoder: how the four ResNet stages become one feature map ([`crate::model::encoder`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum DecoderKind {
+    /// 1x1 laterals summed top-down, one 3x3 conv at the end: the scene encoders' features, where the 3D
+    /// network does the rest.
+    #[default]
+    Light,
+    /// The light decoder with a 3x3 conv + BN + ReLU after each top-down sum, so that the coarse stages'
+    /// context meets the fine stages' edges non-linearly before the end: a depth map is read off these
+    /// features by one small head, with no 3D network behind it.
+    Refined,
+}
+
+/// `[encoder]`: a torchvision-shaped ResNet plus an FPN decoder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EncoderSection {
@@ -254,6 +268,9 @@ pub struct EncoderSection {
     /// [`crate::model::MonoMrn::load_pretrained_encoder`]; a relative path is relative to the config file.
     #[serde(default)]
     pub pretrained: Option<PathBuf>,
+    /// The decoder after the ResNet (`"light"` unless set).
+    #[serde(default)]
+    pub decoder: DecoderKind,
 }
 
 /// Depth source.

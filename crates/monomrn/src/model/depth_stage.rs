@@ -100,7 +100,7 @@ impl DepthStage {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::BlockKind;
+    use crate::config::{BlockKind, DecoderKind};
     use ssc_core::camera::{Arithmetic, IDENTITY_4X4, ImageSize, Intrinsics};
     use ssc_core::grid::VoxelGrid;
 
@@ -132,6 +132,7 @@ mod tests {
             feature_channels: 4,
             input_downsample: 2,
             pretrained: None,
+            decoder: DecoderKind::Light,
         };
         let s = DepthStage::init(&e, 10.0, DatasetKind::Nyu, 96, &d);
         let f = f64::from(canonical_focal_px(DatasetKind::Nyu, 96));

@@ -7,7 +7,8 @@
 //! blocks is ResNet-50 exactly; `basic` blocks with `[2, 2, 2, 2]` is ResNet-18; narrow widths give tiny CPU
 //! encoders. The decoder is not in the paper (it only says "a backbone"); an FPN top-down path (1x1 laterals,
 //! nearest upsampling, sum, one 3x3 conv) is the lightest decoder that gives every voxel a feature that has seen
-//! all four stages.
+//! all four stages. The depth stage, whose features feed a 2D head alone, can add a 3x3 conv + BN + ReLU after
+//! each sum ([`DecoderKind::Refined`]).
 
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::AvgPool2dConfig;
@@ -19,7 +20,7 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 
 use super::conv::conv2d;
-use crate::config::{BlockKind, EncoderSection};
+use crate::config::{BlockKind, DecoderKind, EncoderSection};
 
 /// Output stride of the deepest ResNet stage (conv1 2 x maxpool 2 x stages 2, 2, 2).
 pub const ENCODER_STRIDE: usize = 32;
@@ -150,7 +151,12 @@ impl EncoderSection {
     pub fn init(&self, device: &Device) -> ImageEncoder {
         ImageEncoder {
             backbone: self.init_backbone(device),
-            decoder: FpnDecoder::new(stage_channels(self), self.feature_channels, device),
+            decoder: FpnDecoder::new(
+                stage_channels(self),
+                self.feature_channels,
+                self.decoder,
+                device,
+            ),
             input_downsample: self.input_downsample,
         }
     }
@@ -213,11 +219,35 @@ impl ResNet {
     }
 }
 
-/// The light FPN decoder.
+/// A 3x3 conv, batch norm and ReLU.
+#[derive(Module, Debug)]
+pub struct ConvBnRelu {
+    /// 3x3 conv, no bias.
+    pub conv: Conv2d,
+    /// Batch norm after it.
+    pub bn: BatchNorm,
+}
+
+impl ConvBnRelu {
+    fn new(channels: usize, device: &Device) -> Self {
+        Self {
+            conv: conv2d_layer(channels, channels, 3, 1, device),
+            bn: bn(channels, device),
+        }
+    }
+
+    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        relu(self.bn.forward(conv2d(&self.conv, x)))
+    }
+}
+
+/// The FPN decoder ([`DecoderKind`]).
 #[derive(Module, Debug)]
 pub struct FpnDecoder {
     /// 1x1 lateral convs of stages 1..4.
     pub lateral: Vec<Conv2d>,
+    /// After the sums into stages 3, 2 and 1, in that order; empty for the light decoder.
+    pub refine: Vec<ConvBnRelu>,
     /// 3x3 output conv.
     pub output: Conv2d,
     /// Batch norm after the output conv.
@@ -232,12 +262,17 @@ fn upsample_to(x: Tensor<4>, size: [usize; 2]) -> Tensor<4> {
 }
 
 impl FpnDecoder {
-    fn new(stage_channels: [usize; 4], f: usize, device: &Device) -> Self {
+    fn new(stage_channels: [usize; 4], f: usize, kind: DecoderKind, device: &Device) -> Self {
+        let sums = match kind {
+            DecoderKind::Light => 0,
+            DecoderKind::Refined => stage_channels.len() - 1,
+        };
         Self {
             lateral: stage_channels
                 .iter()
                 .map(|&c| Conv2dConfig::new([c, f], [1, 1]).init(device))
                 .collect(),
+            refine: (0..sums).map(|_| ConvBnRelu::new(f, device)).collect(),
             output: conv2d_layer(f, f, 3, 1, device),
             output_bn: bn(f, device),
         }
@@ -247,12 +282,19 @@ impl FpnDecoder {
     /// stage outputs -> `[batch, F, h1, w1]` at stage 1's resolution.
     pub fn forward(&self, stages: [Tensor<4>; 4]) -> Tensor<4> {
         let mut p: Option<Tensor<4>> = None;
+        let mut refine = self.refine.iter();
         for (c, lat) in stages.into_iter().zip(&self.lateral).rev() {
             let l = conv2d(lat, c);
             let [_, _, h, w] = l.dims();
             p = Some(match p {
                 None => l,
-                Some(top) => l + upsample_to(top, [h, w]),
+                Some(top) => {
+                    let sum = l + upsample_to(top, [h, w]);
+                    match refine.next() {
+                        Some(r) => r.forward(sum),
+                        None => sum,
+                    }
+                }
             });
         }
         let p = p.expect("four stages");
@@ -305,6 +347,7 @@ mod tests {
             feature_channels: 8,
             input_downsample: 1,
             pretrained: None,
+            decoder: DecoderKind::Light,
         }
     }
 
@@ -316,6 +359,23 @@ mod tests {
         let y = e.forward(Tensor::<4>::zeros([2, 3, 64, 96], &device));
         assert_eq!(y.dims(), [2, 8, 16, 24]);
         assert_eq!(e.output_stride(), 4);
+    }
+
+    /// The refined decoder keeps the light one's output shape and adds three 3x3 conv + BN blocks:
+    /// 3 x (8 * 8 * 9 + 2 * 8) trainable parameters.
+    #[test]
+    fn refined_decoder_adds_three_blocks() {
+        let device = Device::flex();
+        let light = config(BlockKind::Basic, [1, 1, 1, 1], 4);
+        let refined = EncoderSection {
+            decoder: DecoderKind::Refined,
+            ..light.clone()
+        };
+        let (light, refined) = (light.init(&device), refined.init(&device));
+        let x = Tensor::<4>::ones([1, 3, 64, 96], &device);
+        assert_eq!(refined.forward(x.clone()).dims(), light.forward(x).dims());
+        let params = |e: &ImageEncoder| crate::model::cost::trainable_params(e);
+        assert_eq!(params(&refined) - params(&light), 3 * (8 * 8 * 9 + 2 * 8));
     }
 
     /// ResNet-50 has 23,508,032 trunk parameters without `fc` (torchvision: 25,557,032 total minus the

@@ -171,7 +171,7 @@ mod tests {
     use burn::prelude::*;
 
     use super::*;
-    use crate::config::{BlockKind, EncoderSection};
+    use crate::config::{BlockKind, DecoderKind, EncoderSection};
 
     const DIR: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/resnet-keys");
 
@@ -188,6 +188,7 @@ mod tests {
             feature_channels: 4,
             input_downsample: 1,
             pretrained: None,
+            decoder: DecoderKind::Light,
         };
         c.init_backbone(device)
     }
