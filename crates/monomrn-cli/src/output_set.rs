@@ -15,6 +15,9 @@ use ssc_export::{ExportCamera, SceneExport, write_scene};
 
 /// Name of the label grid written by `infer` and `demo`.
 pub const PREDICTION_NPY: &str = "prediction.npy";
+/// Name of the predicted depth map (models that predict their depth): f32 metres, `[height, width]` of the
+/// model's input, the camera `scene.json` names `model_camera`.
+pub const DEPTH_NPY: &str = "depth.npy";
 /// Name of the SemanticKITTI submission file (KITTI models only).
 pub const PREDICTION_LABEL: &str = "prediction.label";
 /// Name of the model-size input image.
@@ -30,9 +33,15 @@ const OLD_PREFIX: &str = ".monomrn-old-";
 /// Every file name an output set may hold: what [`write_outputs`] writes and what an earlier run of it may
 /// have left (a KITTI model's `prediction.label`).
 pub fn output_names() -> impl Iterator<Item = &'static str> {
-    [PREDICTION_NPY, PREDICTION_LABEL, INPUT_PNG, SCENE_JSON]
-        .into_iter()
-        .chain(ssc_export::SCENE_FILES)
+    [
+        PREDICTION_NPY,
+        DEPTH_NPY,
+        PREDICTION_LABEL,
+        INPUT_PNG,
+        SCENE_JSON,
+    ]
+    .into_iter()
+    .chain(ssc_export::SCENE_FILES)
 }
 
 /// Writes every output into `dir`. Everything is written into a hidden staging folder beside `dir` first, then
@@ -57,9 +66,15 @@ pub fn write_outputs(
     let stage = staging.path();
     let grid = input.placement.eval_grid;
 
-    let npy_path = stage.join(PREDICTION_NPY);
-    let npy = ssc_core::npy::encode_npy(&npy_path, &grid.dims, &prediction.final_labels)?;
-    std::fs::write(&npy_path, npy).with_context(|| format!("writing {}", npy_path.display()))?;
+    let [w, h] = input.fit.model_size;
+    ssc_core::npy::write_npy(
+        &stage.join(PREDICTION_NPY),
+        &grid.dims,
+        &prediction.final_labels,
+    )?;
+    if let Some(depth) = &prediction.predicted_depth_m {
+        ssc_core::npy::write_npy(&stage.join(DEPTH_NPY), &[h, w], depth)?;
+    }
     if config.dataset.kind == DatasetKind::Kitti && grid.dims == ssc_core::grid::KITTI_DIMS {
         ssc_core::kitti::write_prediction_label(
             &stage.join(PREDICTION_LABEL),
@@ -77,7 +92,6 @@ pub fn write_outputs(
         .with_context(|| format!("writing {}", png_path.display()))?;
 
     let labels = config.dataset.kind.label_set();
-    let [w, h] = input.fit.model_size;
     let scene = SceneExport {
         title,
         grid,

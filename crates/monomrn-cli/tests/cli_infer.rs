@@ -599,9 +599,21 @@ fn infer_runs_on_the_real_middlebury_photo() {
         "render.png",
         "viewer.html",
         "input.png",
+        "depth.npy",
     ] {
         assert!(out.join(f).is_file(), "{f}");
     }
+    // depth.npy is the depth the network predicted at its 640x480 input, metres: the sensor puts this scene at
+    // 2.1-5.0 m (median 2.75 m), and the prediction's median is within a factor of two of that.
+    let depth = ssc_core::npy::read_npy(&out.join("depth.npy")).unwrap();
+    assert_eq!(depth.shape, vec![480, 640]);
+    let ssc_core::npy::NpyData::F32(mut depth) = depth.data else {
+        panic!("depth.npy holds f32")
+    };
+    assert!(depth.iter().all(|d| d.is_finite() && *d > 0.0));
+    depth.sort_by(f32::total_cmp);
+    let median = depth[depth.len() / 2];
+    assert!((1.375..5.5).contains(&median), "median {median} m");
     assert_eq!(
         image::open(out.join("input.png"))
             .unwrap()
@@ -704,6 +716,8 @@ fn infer_kitti_writes_a_submission_label() {
     assert!(stdout.contains("final        SC IoU"), "{stdout}");
     let npy = ssc_core::npy::read_labels(&out.join("prediction.npy")).unwrap();
     assert_eq!(npy.shape, vec![256, 256, 32]);
+    // The model reads the depth map as its input: there is no predicted depth to write.
+    assert!(!out.join("depth.npy").exists());
     let raw = ssc_core::kitti::read_label(&out.join("prediction.label"), 256 * 256 * 32).unwrap();
     for (&class, &id) in npy.labels.iter().zip(&raw).step_by(97) {
         assert_eq!(ssc_core::labels::kitti_learning_map_inv(class), Some(id));

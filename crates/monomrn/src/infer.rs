@@ -426,6 +426,10 @@ pub struct Prediction {
     /// ([`ssc_core::depth_metrics`]; a user's photo has no NYU border to crop); `None` when the model reads the
     /// map as its input or none was given.
     pub depth: Option<ssc_core::depth_metrics::DepthMetrics>,
+    /// The depth the model predicted and its projections used, metres, row-major at the model's input size
+    /// (`[height, width]` of `PreparedInput::fit`, the camera the network saw); `None` when the model reads a
+    /// depth map instead. The intermediate a user checks first when a scene looks wrong.
+    pub predicted_depth_m: Option<Vec<f32>>,
 }
 
 impl Prediction {
@@ -471,21 +475,22 @@ pub fn run_inference(
     let coarse_labels = argmax_labels(out.logits[0].clone(), upsample);
     let final_labels = argmax_labels(out.final_logits().clone(), upsample);
     let argmax_s = t2.elapsed().as_secs_f64();
-    let depth = match &input.depth_m {
-        Some(given) if out.depth_source.predicted() => {
+    let predicted_depth_m = out.depth_source.predicted().then(|| {
+        out.depth_m
+            .clone()
+            .into_data()
+            .convert::<f32>()
+            .try_into_vec::<f32>()
+            .expect("converted to f32")
+    });
+    let depth = match (&input.depth_m, &predicted_depth_m) {
+        (Some(given), Some(pred)) => {
             let region = ssc_core::depth_metrics::DepthRegion {
                 eigen_crop: false,
                 ..crate::train::depth_region(model.config())
             };
-            let pred: Vec<f32> = out
-                .depth_m
-                .clone()
-                .into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .expect("converted to f32");
             ssc_core::depth_metrics::DepthEval::new(region)
-                .add(&pred, given, w, h)
+                .add(pred, given, w, h)
                 .expect("the map was fitted to the model's input")
         }
         _ => None,
@@ -505,6 +510,7 @@ pub fn run_inference(
             argmax_s,
         },
         depth,
+        predicted_depth_m,
     })
 }
 

@@ -75,9 +75,9 @@ fn demo_kind(kind: DatasetKind) -> DemoKind {
     monomrn demo --out /tmp/demo --seed 7\n\n\
     Synthesizes an NYU-style room or, with --dataset kitti, a SemanticKITTI-style street (seed 20261214 by\n\
     default, not a training seed), runs the shipped checkpoint assets/demo.ckpt or assets/demo-kitti.ckpt on\n\
-    its image and depth, writes prediction.npy (and prediction.label for a street), scene.json, input.png,\n\
-    scene.ply, scene.glb, render.png (GT | prediction | difference) and viewer.html, and prints SC IoU / mIoU\n\
-    against the scene's ground truth.")]
+    its image (and its depth map only for a checkpoint that reads one), writes prediction.npy (and prediction.label for a street), depth.npy (the predicted depth),\n\
+    scene.json, input.png, scene.ply, scene.glb, render.png (GT | prediction | difference) and viewer.html, and\n\
+    prints SC IoU / mIoU and the depth's error against the scene's ground truth.")]
 pub struct Args {
     #[command(flatten)]
     pub device: super::DeviceArg,

@@ -70,7 +70,8 @@ pub enum FreeSpace {
     inside the image. Without --pose the camera is placed as in the dataset preset (NYU: 1.18 m above the floor\n\
     looking level at a room grid starting 0.5 m ahead; KITTI with --calib: calib.txt's Tr and SemanticKITTI's grid).\n\
     Writes prediction.npy (+ prediction.label for KITTI models: raw ids, ready for submission), input.png,\n\
-    scene.ply, scene.glb, render.png and viewer.html; nothing is written when an input is bad."
+    scene.json, scene.ply, scene.glb, render.png and viewer.html, and depth.npy (the predicted depth, f32 metres\n\
+    at the model input) when the model predicts its depth; nothing is written when an input is bad."
 )]
 pub struct Args {
     #[command(flatten)]
