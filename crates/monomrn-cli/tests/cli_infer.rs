@@ -515,37 +515,48 @@ fn demo_names_a_missing_checkpoint() {
     assert!(!dir.path().join("d").exists());
 }
 
-/// One view of Middlebury 2014 "Motorcycle" (`fixtures/real/README.md`): its image, its sensor depth (a judge
-/// only) and its camera, through `infer` with the shipped `assets/demo.ckpt`, writing `out` and `out.json`.
-/// Returns the printout and the JSON report.
-fn infer_real_view(
-    view: &str,
-    intrinsics: &str,
-    free_space: &str,
-    out: &Path,
-) -> (String, serde_json::Value) {
+/// One view of Middlebury 2014 "Motorcycle" in `fixtures/real/` (its README): the image, the sensor's depth
+/// and the camera's `--intrinsics`.
+struct RealView {
+    image: &'static str,
+    depth: &'static str,
+    intrinsics: &'static str,
+}
+
+const LEFT_VIEW: RealView = RealView {
+    image: "motorcycle_left.jpg",
+    depth: "motorcycle_depth_mm.png",
+    intrinsics: "994.978,994.978,311.193,254.877",
+};
+
+/// The right camera's principal point is doffs = 31.086 px further right.
+const RIGHT_VIEW: RealView = RealView {
+    image: "motorcycle_right.jpg",
+    depth: "motorcycle_right_depth_mm.png",
+    intrinsics: "994.978,994.978,342.279,254.877",
+};
+
+/// `view` through `infer` with the shipped `assets/demo.ckpt`, from its image and camera (the sensor's depth
+/// only judges), writing `out` and `out.json`. Returns the printout and the JSON report.
+fn infer_real_view(view: &RealView, free_space: &str, out: &Path) -> (String, serde_json::Value) {
     let real = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/real"));
     let ckpt = Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
         "/../../assets/demo.ckpt"
     ));
-    let depth = match view {
-        "left" => "motorcycle_depth_mm.png".to_string(),
-        _ => format!("motorcycle_{view}_depth_mm.png"),
-    };
     let assert = monomrn()
         .arg("infer")
         .arg("--checkpoint")
         .arg(ckpt)
         .arg("--image")
-        .arg(real.join(format!("motorcycle_{view}.jpg")))
+        .arg(real.join(view.image))
         .arg("--depth")
-        .arg(real.join(depth))
+        .arg(real.join(view.depth))
         .args([
             "--depth-format",
             "mm-png",
             "--intrinsics",
-            intrinsics,
+            view.intrinsics,
             "--free-space",
             free_space,
             "--out",
@@ -580,9 +591,8 @@ fn assert_agrees_with_the_sensor(report: &serde_json::Value) {
 #[test]
 fn infer_runs_on_the_real_middlebury_photo() {
     let dir = tempfile::tempdir().unwrap();
-    let left = "994.978,994.978,311.193,254.877";
     let out = dir.path().join("motorcycle");
-    let (stdout, report) = infer_real_view("left", left, "carve", &out);
+    let (stdout, report) = infer_real_view(&LEFT_VIEW, "carve", &out);
     assert!(
         stdout.contains("predicted depth vs the depth map: abs_rel"),
         "{stdout}"
@@ -642,7 +652,7 @@ fn infer_runs_on_the_real_middlebury_photo() {
     assert!(a["carved_voxels"].as_u64().unwrap() > 0, "{a}");
     // --free-space keep writes the network's output: exactly the carved voxels more are occupied.
     let kept = dir.path().join("kept");
-    let (_, kept_report) = infer_real_view("left", left, "keep", &kept);
+    let (_, kept_report) = infer_real_view(&LEFT_VIEW, "keep", &kept);
     assert!(kept_report["depth_agreement"]["carved"].is_null());
     let occupied = |dir: &Path| {
         let a = ssc_core::npy::read_labels(&dir.join("prediction.npy")).unwrap();
@@ -654,18 +664,13 @@ fn infer_runs_on_the_real_middlebury_photo() {
     );
 }
 
-/// The same scene's right view, another camera (its principal point 31.086 px further right) and another
-/// image: the agreement holds there too, not on one view only (10.43 % of the seen free space filled, 28.42 %
-/// of the surface points hit when the model was committed).
+/// The same scene's right view, another camera and another image: the agreement holds there too, not on one
+/// view only (10.43 % of the seen free space filled, 28.42 % of the surface points hit when the model was
+/// committed).
 #[test]
 fn infer_agrees_with_the_sensor_on_the_other_middlebury_view() {
     let dir = tempfile::tempdir().unwrap();
-    let (_, report) = infer_real_view(
-        "right",
-        "994.978,994.978,342.279,254.877",
-        "keep",
-        &dir.path().join("right"),
-    );
+    let (_, report) = infer_real_view(&RIGHT_VIEW, "keep", &dir.path().join("right"));
     assert_agrees_with_the_sensor(&report);
 }
 

@@ -73,11 +73,12 @@ fn demo_kind(kind: DatasetKind) -> DemoKind {
     monomrn demo\n  \
     monomrn demo --dataset kitti\n  \
     monomrn demo --out /tmp/demo --seed 7\n\n\
-    Synthesizes an NYU-style room or, with --dataset kitti, a SemanticKITTI-style street (seed 20261214 by\n\
-    default, not a training seed), runs the shipped checkpoint assets/demo.ckpt or assets/demo-kitti.ckpt on\n\
-    its image (and its depth map only for a checkpoint that reads one), writes prediction.npy (and prediction.label for a street), depth.npy (the predicted depth),\n\
-    scene.json, input.png, scene.ply, scene.glb, render.png (GT | prediction | difference) and viewer.html, and\n\
-    prints SC IoU / mIoU and the depth's error against the scene's ground truth.")]
+    Synthesizes an NYU-style room or, with --dataset kitti, a SemanticKITTI-style street (seed\n\
+    20261214 by default, not a training seed), runs the shipped checkpoint assets/demo.ckpt or\n\
+    assets/demo-kitti.ckpt on its image (and its depth map only for a checkpoint that reads one),\n\
+    writes prediction.npy (and prediction.label for a street), depth.npy (the predicted depth),\n\
+    scene.json, input.png, scene.ply, scene.glb, render.png (GT | prediction | difference) and\n\
+    viewer.html, and prints SC IoU / mIoU and the depth's error against the scene's ground truth.")]
 pub struct Args {
     #[command(flatten)]
     pub device: super::DeviceArg,
