@@ -131,7 +131,7 @@ fn bench_nyu_strided(c: &mut Criterion) {
     group.sample_size(10);
     // (cin, cout, input, kernel, stride, padding): a 2D layer is a grid one voxel deep.
     type Layer = (usize, usize, [usize; 3], [usize; 3], [usize; 3], [usize; 3]);
-    let convs: [Layer; 9] = [
+    let convs: [Layer; 10] = [
         (32, 64, [60, 36, 60], [3; 3], [2; 3], [1; 3]),
         (64, 128, [30, 18, 30], [3; 3], [2; 3], [1; 3]),
         (3, 64, [1, 480, 640], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
@@ -143,6 +143,8 @@ fn bench_nyu_strided(c: &mut Criterion) {
         // the scene encoder's on the image pooled 4x.
         (3, 16, [1, 240, 320], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
         (3, 16, [1, 120, 160], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
+        // The depth stage's stem with the camera's rays (`depth.camera_rays`): RGB and two ray channels.
+        (5, 16, [1, 240, 320], [1, 7, 7], [1, 2, 2], [0, 3, 3]),
     ];
     for (cin, cout, [d0, d1, d2], kernel, stride, [p0, p1, p2]) in convs {
         let layer = Conv3dConfig::new([cin, cout], kernel)

@@ -321,6 +321,11 @@ pub struct DepthSection {
     /// the config file.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub stage: Option<PathBuf>,
+    /// `source = "stage"`: the depth network also reads each pixel's ray through the camera,
+    /// `((u - cx) / fx, (v - cy) / fy)`, as two more input channels, so that it knows the lens it looks through
+    /// and not only the picture ([`crate::model::depth_stage`]). Off in checkpoints written before it existed.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub camera_rays: bool,
 }
 
 /// Projection used for the MRN input `x` (Table 4).
@@ -1070,6 +1075,7 @@ mod tests {
             (&["train.scal_loss=false"][..], "train.scal_outputs"),
             (&["train.frustum_size=4"][..], "train.frustum_size"),
             (&["mrn.iterations=0"][..], "mrn.conv"),
+            (&["depth.camera_rays=true"][..], "depth.camera_rays"),
         ] {
             let c = nyu.with_overrides(overrides).unwrap();
             let e = c.validate().unwrap_err().to_string();

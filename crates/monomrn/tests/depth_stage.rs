@@ -10,6 +10,7 @@ use burn::prelude::*;
 
 use common::{log_lines, options, short_run, write_dataset};
 use monomrn::config::{DepthSource, MonoMrnConfig};
+use monomrn::model::MonoMrn;
 use monomrn::train::*;
 
 /// `configs/synth-tiny-rgb.toml` shrunk for tests (the depth stage on the 80x60 image without pooling).
@@ -28,26 +29,40 @@ fn rgb_config(epochs: usize) -> MonoMrnConfig {
     short_run(c, epochs)
 }
 
+/// Trains `config`'s depth stage on `data` to the end: its run directory and last validation RMS, checked to
+/// have fallen below 0.8 of the first.
+fn train_stage(config: &MonoMrnConfig, data: &Path) -> (tempfile::TempDir, f64) {
+    let run = tempfile::tempdir().unwrap();
+    let summary = train_for(
+        Objective::Depth,
+        config,
+        &options(data, run.path()),
+        &mut NoEvents,
+    )
+    .unwrap();
+    assert_eq!(summary.stop, StopReason::Finished);
+    let epochs = log_lines(run.path(), "epoch");
+    let rms = |v: &serde_json::Value| v["depth_val"]["rmse"].as_f64().unwrap();
+    let (first, last) = (rms(&epochs[0]), rms(epochs.last().unwrap()));
+    assert!(last < 0.8 * first, "validation RMS {first} -> {last}");
+    (run, last)
+}
+
+/// Trains the scene model `scene` on `data` into `run`, and loads what it wrote.
+fn train_scene(scene: &MonoMrnConfig, data: &Path, run: &Path) -> (MonoMrn, MonoMrnConfig) {
+    train(scene, &options(data, run), &mut NoEvents).unwrap();
+    let (model, config, _) =
+        load_checkpoint(&run.join(LATEST_CHECKPOINT), &Device::flex()).unwrap();
+    (model, config)
+}
+
 #[test]
 fn depth_stage_trains_then_feeds_the_scene_model() {
     let data = tempfile::tempdir().unwrap();
     write_dataset(data.path());
 
     // 1. The depth stage alone: its validation RMS falls and is recorded in the checkpoint.
-    let depth_run = tempfile::tempdir().unwrap();
-    let config = rgb_config(6);
-    let summary = train_for(
-        Objective::Depth,
-        &config,
-        &options(data.path(), depth_run.path()),
-        &mut NoEvents,
-    )
-    .unwrap();
-    assert_eq!(summary.stop, StopReason::Finished);
-    let epochs = log_lines(depth_run.path(), "epoch");
-    let rms = |v: &serde_json::Value| v["depth_val"]["rmse"].as_f64().unwrap();
-    let (first, last) = (rms(&epochs[0]), rms(epochs.last().unwrap()));
-    assert!(last < 0.8 * first, "validation RMS {first} -> {last}");
+    let (depth_run, last) = train_stage(&rgb_config(6), data.path());
     assert!(
         log_lines(depth_run.path(), "step")
             .iter()
@@ -70,20 +85,11 @@ fn depth_stage_trains_then_feeds_the_scene_model() {
 
     // 3. With it: δ is the stage's RMS, the stage stays as trained, and the scene checkpoint carries it.
     scene.depth.stage = Some(latest.clone());
-    train(
-        &scene,
-        &options(data.path(), scene_run.path()),
-        &mut NoEvents,
-    )
-    .unwrap();
-    let (trained, trained_config, _) =
-        load_checkpoint(&scene_run.path().join(LATEST_CHECKPOINT), &Device::flex()).unwrap();
+    let (trained, trained_config) = train_scene(&scene, data.path(), scene_run.path());
     assert_eq!(trained_config.depth.source, DepthSource::Stage);
     assert_eq!(trained_config.depth.rms_error_m, last as f32);
     let (stage_model, _, _) = load_checkpoint(&latest, &Device::flex()).unwrap();
-    let stage = |model: &monomrn::model::MonoMrn| {
-        parameter_values(model.coarse.depth_stage.as_ref().unwrap())
-    };
+    let stage = |model: &MonoMrn| parameter_values(model.coarse.depth_stage.as_ref().unwrap());
     assert_eq!(stage(&trained), stage(&stage_model));
 
     // 4. Its validation reports the predicted depth against the maps, as the depth run measured it.
@@ -102,6 +108,36 @@ fn depth_stage_trains_then_feeds_the_scene_model() {
     let run = tempfile::tempdir().unwrap();
     let e = train(&other, &options(data.path(), run.path()), &mut NoEvents).unwrap_err();
     assert!(e.to_string().contains("differ"), "{e}");
+    // So is one that reads the camera's rays when the config's does not, and the other way round.
+    let mut rays = scene.clone();
+    rays.depth.camera_rays = true;
+    let run = tempfile::tempdir().unwrap();
+    let e = train(&rays, &options(data.path(), run.path()), &mut NoEvents).unwrap_err();
+    assert!(e.to_string().contains("camera_rays"), "{e}");
+}
+
+/// A stage that reads the camera's rays (`depth.camera_rays`): its stem has two more input channels, it
+/// learns, and the scene model it feeds carries it with the switch.
+#[test]
+fn a_stage_reading_the_rays_trains_and_is_carried() {
+    let data = tempfile::tempdir().unwrap();
+    write_dataset(data.path());
+    let mut config = rgb_config(6);
+    config.depth.camera_rays = true;
+    let (depth_run, _) = train_stage(&config, data.path());
+    let mut scene = rgb_config(1);
+    scene.depth.camera_rays = true;
+    scene.depth.stage = Some(depth_run.path().join(LATEST_CHECKPOINT));
+    let scene_run = tempfile::tempdir().unwrap();
+    let (trained, trained_config) = train_scene(&scene, data.path(), scene_run.path());
+    assert!(trained_config.depth.camera_rays);
+    let stage = trained.coarse.depth_stage.as_ref().unwrap();
+    assert!(stage.camera_rays);
+    assert_eq!(
+        stage.encoder.backbone.conv1.weight.dims()[1],
+        5,
+        "RGB and two rays"
+    );
 }
 
 /// `train-depth` of a config whose depth comes from a file is refused.

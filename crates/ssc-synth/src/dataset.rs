@@ -149,7 +149,10 @@ pub fn nyu_sample_with(seed: u64, index: u64, scale: f32, variation: Variation) 
     let mut s = indoor::generate(&mut rng, &pose);
     let mut vary = variation_rng(seed, index);
     if variation.camera {
-        s.camera = with_intrinsics(s.camera, sample_intrinsics(&mut vary, &ROOM_INTRINSICS));
+        s.camera = with_intrinsics(
+            s.camera,
+            sample_intrinsics(&mut vary, &variation.intrinsics(ROOM_INTRINSICS)),
+        );
     }
     if variation.appearance {
         vary_lighting(&mut s.scene.lighting, Some(s.room_m), &mut vary);
@@ -338,7 +341,10 @@ pub fn kitti_sample_with(seed: u64, index: u64, scale: f32, variation: Variation
     };
     let mut vary = variation_rng(seed, index);
     if variation.camera {
-        full = with_intrinsics(full, sample_intrinsics(&mut vary, &STREET_INTRINSICS));
+        full = with_intrinsics(
+            full,
+            sample_intrinsics(&mut vary, &variation.intrinsics(STREET_INTRINSICS)),
+        );
         let p = STREET_POSE;
         full.position_m.z += uni(&mut vary, p.height_m[0], p.height_m[1]);
         let pitch = uni(&mut vary, p.pitch_rad[0], p.pitch_rad[1]);

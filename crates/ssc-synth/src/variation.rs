@@ -39,13 +39,17 @@ use super::furniture::uni;
 use super::scene::{Light, Lighting, Primitive};
 
 /// What a scene randomises beyond its layout.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Variation {
     /// Random intrinsics, image size and a wider range of camera poses (module docs), instead of the
     /// dataset's own camera.
     pub camera: bool,
     /// Random light intensity, colour, direction and ambient level, texture scale and contrast.
     pub appearance: bool,
+    /// With `camera`: the horizontal field of view's range in degrees, instead of the generator's (indoor
+    /// 40°–75°, outdoor 70°–95°). It is drawn with the same one number as the default range, so every other
+    /// draw of a scene stays as it was.
+    pub hfov_deg: Option<[f32; 2]>,
 }
 
 impl Variation {
@@ -53,12 +57,22 @@ impl Variation {
     pub const NONE: Variation = Variation {
         camera: false,
         appearance: false,
+        hfov_deg: None,
     };
     /// Everything randomised.
     pub const ALL: Variation = Variation {
         camera: true,
         appearance: true,
+        hfov_deg: None,
     };
+
+    /// The intrinsics ranges of a random camera: `generator`'s, with this variation's field of view.
+    pub fn intrinsics(&self, generator: IntrinsicsRanges) -> IntrinsicsRanges {
+        IntrinsicsRanges {
+            hfov_deg: self.hfov_deg.unwrap_or(generator.hfov_deg),
+            ..generator
+        }
+    }
 }
 
 /// Ranges of a camera's pose, drawn in the scene generator's stream.
@@ -297,7 +311,18 @@ mod tests {
     /// 2000 draws of each range stay inside it, and the same stream gives the same cameras.
     #[test]
     fn sampled_intrinsics_stay_in_range_and_repeat() {
-        for ranges in [ROOM_INTRINSICS, STREET_INTRINSICS] {
+        let narrow = Variation {
+            hfov_deg: Some([30.0, 75.0]),
+            ..Variation::ALL
+        };
+        let all = [
+            ROOM_INTRINSICS,
+            STREET_INTRINSICS,
+            narrow.intrinsics(ROOM_INTRINSICS),
+        ];
+        assert_eq!(all[2].hfov_deg, [30.0, 75.0]);
+        assert_eq!(Variation::ALL.intrinsics(ROOM_INTRINSICS), ROOM_INTRINSICS);
+        for ranges in all {
             let mut rng = variation_rng(3, 1);
             let mut again = variation_rng(3, 1);
             for _ in 0..2000 {

@@ -79,6 +79,10 @@ pub struct Args {
     /// intrinsics, image size, height, pitch and roll, different in every scene.
     #[arg(long, value_enum, default_value_t = CameraArg::Dataset)]
     pub camera: CameraArg,
+    /// With --camera random: the horizontal field of view's range, degrees, as MIN,MAX (default 40,75 indoor,
+    /// 70,95 outdoor). Every other draw of a scene is the same with any range.
+    #[arg(long, value_name = "MIN,MAX", value_parser = hfov_range)]
+    pub hfov_deg: Option<[f32; 2]>,
     /// Lighting and textures: the generators' standard look, or random light intensity, colour and direction,
     /// ambient level, texture scale and contrast.
     #[arg(long, value_enum, default_value_t = AppearanceArg::Standard)]
@@ -123,6 +127,21 @@ fn image_scale(s: &str) -> Result<f32, String> {
     }
 }
 
+/// `--hfov-deg`: `MIN,MAX` with 10 <= MIN <= MAX <= 150 (a pinhole render beyond that is not a camera).
+fn hfov_range(s: &str) -> Result<[f32; 2], String> {
+    let parsed = s
+        .split_once(',')
+        .and_then(|(a, b)| Some([a.trim().parse::<f32>().ok()?, b.trim().parse::<f32>().ok()?]));
+    match parsed {
+        Some([lo, hi]) if (10.0..=150.0).contains(&lo) && (lo..=150.0).contains(&hi) => {
+            Ok([lo, hi])
+        }
+        _ => Err(format!(
+            "expected MIN,MAX in degrees with 10 <= MIN <= MAX <= 150, got {s}"
+        )),
+    }
+}
+
 /// Scenes shown in the preview sheet.
 const PREVIEW_SCENES: u64 = 8;
 
@@ -134,6 +153,8 @@ struct StatsReport {
     seed: u64,
     scale: f32,
     camera: CameraArg,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    hfov_deg: Option<[f32; 2]>,
     appearance: AppearanceArg,
     /// Share of valid depth pixels (inside the grid) whose back-projection lands on an occupied GT voxel.
     depth_on_occupied: f64,
@@ -152,14 +173,19 @@ impl Args {
         Variation {
             camera: self.camera == CameraArg::Random,
             appearance: self.appearance == AppearanceArg::Random,
+            hfov_deg: self.hfov_deg,
         }
     }
 
     /// The flag combination clap's attributes cannot express.
     pub fn usage_error(&self) -> Option<String> {
-        (self.test_scenes > 0 && self.kind != DatasetArg::Kitti).then(|| {
-            "--test-scenes applies only to --kind kitti (NYU has no hidden test split)".to_string()
-        })
+        if self.test_scenes > 0 && self.kind != DatasetArg::Kitti {
+            return Some(
+                "--test-scenes applies only to --kind kitti (NYU has no hidden test split)".into(),
+            );
+        }
+        (self.hfov_deg.is_some() && self.camera != CameraArg::Random)
+            .then(|| "--hfov-deg applies only to --camera random".to_string())
     }
 }
 
@@ -303,6 +329,7 @@ fn stats(args: &Args, checks: &[SceneCheck], seconds: f64) -> anyhow::Result<()>
         seed: args.seed,
         scale: args.scale,
         camera: args.camera,
+        hfov_deg: args.hfov_deg,
         appearance: args.appearance,
         depth_on_occupied: total.on_occupied_share(),
         occluded_occupied: total.occluded_share(),
@@ -354,6 +381,7 @@ mod tests {
             out: out.to_path_buf(),
             scale: 0.1,
             camera: CameraArg::Dataset,
+            hfov_deg: None,
             appearance: AppearanceArg::Standard,
             preview: false,
             stats: false,
@@ -425,6 +453,44 @@ mod tests {
         // Same room (labels after the 76-byte header), another camera pose.
         assert_eq!(random_bin[76..], nyu_bin[76..]);
         assert_ne!(random_bin[12..76], nyu_bin[12..76]);
+    }
+
+    /// `--hfov-deg` changes the lens alone: the same rooms, poses and image sizes as the default random
+    /// cameras, every field of view inside the range; it is refused without random cameras.
+    #[test]
+    fn nyu_hfov_range_changes_only_the_lens() {
+        let camera_files = |hfov_deg: Option<[f32; 2]>| {
+            let dir = tempfile::tempdir().unwrap();
+            let mut a = args(DatasetArg::Nyu, dir.path(), 4);
+            a.camera = CameraArg::Random;
+            a.hfov_deg = hfov_deg;
+            run(a).unwrap();
+            let scenes =
+                ssc_core::nyu::list_scenes(dir.path(), ssc_core::nyu::NyuSplit::Train).unwrap();
+            scenes
+                .iter()
+                .map(|s| {
+                    let cam = ssc_core::nyu::read_camera(&s.camera_path).unwrap();
+                    (cam, std::fs::read(&s.bin_path).unwrap())
+                })
+                .collect::<Vec<_>>()
+        };
+        let (default, narrow) = (camera_files(None), camera_files(Some([30.0, 32.0])));
+        assert_eq!(narrow.len(), 4);
+        for ((d, d_bin), (n, n_bin)) in default.iter().zip(&narrow) {
+            assert_eq!(d_bin, n_bin, "room and pose");
+            assert_eq!(d.image_size, n.image_size);
+            let hfov = 2.0
+                * (0.5 * n.image_size[0] as f64 / n.intrinsics.fx)
+                    .atan()
+                    .to_degrees();
+            assert!((30.0 - 0.01..=32.0 + 0.01).contains(&hfov), "{hfov}");
+        }
+        let mut refused = args(DatasetArg::Nyu, Path::new("unused"), 1);
+        refused.hfov_deg = Some([30.0, 75.0]);
+        assert!(refused.usage_error().unwrap().contains("--camera random"));
+        assert!(hfov_range("75,30").is_err() && hfov_range("30").is_err());
+        assert_eq!(hfov_range("30, 75"), Ok([30.0, 75.0]));
     }
 
     /// KITTI layout: frames enumerate through the reader, `--stats --json` writes the report, `--preview` the sheet.

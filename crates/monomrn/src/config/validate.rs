@@ -400,6 +400,7 @@ impl MonoMrnConfig {
         let unread = [
             ("depth.encoder", self.depth.encoder.is_some()),
             ("depth.stage", self.depth.stage.is_some()),
+            ("depth.camera_rays", self.depth.camera_rays),
         ];
         if let Some((field, _)) = unread.into_iter().find(|&(_, set)| set && !staged) {
             return Err(ConfigError::NoEffect {

@@ -67,6 +67,7 @@ impl CoarseStage {
                     config.depth.max_depth_m,
                     config.dataset.kind,
                     config.dataset.image_size[0],
+                    config.depth.camera_rays,
                     device,
                 )),
                 _ => None,

@@ -86,13 +86,15 @@ pub fn conv2d(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     }
 }
 
-/// Whether Flex runs a 2D convolution of `cin` input and `cout` output channels on its direct path for few
-/// channels (`conv3d_small_channel_impl`: at most 4 in and 16 out) rather than im2col and a matrix product.
-/// For the depth stage's 7x7 stride-2 stem (3 -> 16 on 240x320) that path was 10x slower forward and 6x slower
-/// forward and backward than ssc-sparse's kernels over the stride phases (`cargo bench -p monomrn --bench
-/// conv3d_shapes -- nyu/1x7x7s2/c3-16`), and the stem was over a third of a depth-stage training step.
+/// Whether a strided 2D convolution of `cin` input and `cout` output channels is a narrow stem that Flex runs
+/// slowly: on its direct path for few channels (`conv3d_small_channel_impl`: at most 4 in and 16 out), or,
+/// just past it, im2col with too few channels for the matrix product to pay. For the depth stage's 7x7
+/// stride-2 stem on 240x320, ssc-sparse's kernels over the stride phases were 10x faster forward and 6x faster
+/// forward and backward with 3 -> 16 channels (the stem was over a third of a depth-stage training step), and
+/// 2.6x and 2.8x with the 5 -> 16 of RGB and the camera's rays (`cargo bench -p monomrn --bench conv3d_shapes
+/// -- 'nyu/1x7x7s2/c[35]-16'`).
 fn flex_direct_path(cin: usize, cout: usize) -> bool {
-    cin <= 4 && cout <= 16
+    cin <= 8 && cout <= 16
 }
 
 /// `deconv.forward(x)`, on the fastest path that computes it: the transposed convolution's stride phases as

@@ -26,6 +26,8 @@ use crate::config::{BlockKind, DecoderKind, EncoderSection};
 pub const ENCODER_STRIDE: usize = 32;
 /// Output stride of the decoder's feature map w.r.t. the encoder input (the stage-1 resolution).
 pub const DECODER_STRIDE: usize = 4;
+/// Channels of an RGB image: the stem's input unless more are asked for.
+pub const RGB_CHANNELS: usize = 3;
 /// Channel expansion of a bottleneck block (torchvision `Bottleneck.expansion`).
 const BOTTLENECK_EXPANSION: usize = 4;
 
@@ -147,10 +149,16 @@ pub fn stage_channels(config: &EncoderSection) -> [usize; 4] {
 }
 
 impl EncoderSection {
-    /// A randomly initialised encoder of this shape: the backbone and the decoder.
+    /// A randomly initialised encoder of this shape for RGB images: the backbone and the decoder.
     pub fn init(&self, device: &Device) -> ImageEncoder {
+        self.init_with_inputs(RGB_CHANNELS, device)
+    }
+
+    /// A randomly initialised encoder of this shape whose stem reads `input_channels` channels: RGB and, for
+    /// the depth stage, the camera's rays.
+    pub fn init_with_inputs(&self, input_channels: usize, device: &Device) -> ImageEncoder {
         ImageEncoder {
-            backbone: self.init_backbone(device),
+            backbone: self.init_backbone(input_channels, device),
             decoder: FpnDecoder::new(
                 stage_channels(self),
                 self.feature_channels,
@@ -161,8 +169,9 @@ impl EncoderSection {
         }
     }
 
-    /// The backbone alone: a randomly initialised ResNet of this shape (what torchvision weights load into).
-    pub fn init_backbone(&self, device: &Device) -> ResNet {
+    /// The backbone alone: a randomly initialised ResNet of this shape whose stem reads `input_channels`
+    /// channels (what torchvision weights load into, with [`RGB_CHANNELS`]).
+    pub fn init_backbone(&self, input_channels: usize, device: &Device) -> ResNet {
         let config = self;
         let base = config.base_width;
         let mut c_in = base;
@@ -186,7 +195,7 @@ impl EncoderSection {
         };
         let (layer1, layer2, layer3, layer4) = (stage(0), stage(1), stage(2), stage(3));
         ResNet {
-            conv1: conv2d_layer(3, base, 7, 2, device),
+            conv1: conv2d_layer(input_channels, base, 7, 2, device),
             bn1: bn(base, device),
             maxpool: MaxPool2dConfig::new([3, 3])
                 .with_strides([2, 2])
@@ -384,7 +393,8 @@ mod tests {
     #[test]
     fn resnet50_parameter_count_matches_torchvision() {
         let device = Device::flex();
-        let r = config(BlockKind::Bottleneck, [3, 4, 6, 3], 64).init_backbone(&device);
+        let r =
+            config(BlockKind::Bottleneck, [3, 4, 6, 3], 64).init_backbone(RGB_CHANNELS, &device);
         assert_eq!(crate::model::cost::trainable_params(&r), 23_508_032);
         assert_eq!(r.num_params(), 23_508_032 + 2 * 26_560);
     }

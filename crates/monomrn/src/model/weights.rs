@@ -190,7 +190,7 @@ mod tests {
             pretrained: None,
             decoder: DecoderKind::Light,
         };
-        c.init_backbone(device)
+        c.init_backbone(crate::model::encoder::RGB_CHANNELS, device)
     }
 
     /// `x[0, c, i, j] = sin(0.05 (c H W + i W + j))`, as in gen.py.

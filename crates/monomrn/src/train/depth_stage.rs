@@ -63,11 +63,12 @@ pub fn load_stage(config: &MonoMrnConfig, device: &Device) -> Result<DepthStage,
     let (mine, theirs) = (&config.depth, &stage_config.depth);
     if mine.encoder != theirs.encoder
         || mine.max_depth_m != theirs.max_depth_m
+        || mine.camera_rays != theirs.camera_rays
         || config.dataset != stage_config.dataset
     {
         return Err(stage_error(
             &file,
-            "its [dataset], [depth.encoder] or depth.max_depth_m differ from the config's",
+            "its [dataset], [depth.encoder], depth.max_depth_m or depth.camera_rays differ from the config's",
         ));
     }
     let stage = model.coarse.depth_stage.ok_or_else(|| {
