@@ -309,9 +309,8 @@ pub fn read_image(path: &Path) -> anyhow::Result<RgbImage> {
 /// `--intrinsics`: four finite numbers, the focal lengths at least one pixel (where the principal point may lie
 /// depends on the image, which `prepare_input` checks).
 fn parse_intrinsics(s: &str) -> Result<Intrinsics, String> {
-    let numbers: Result<Vec<f64>, _> = s.split(',').map(|v| v.trim().parse::<f64>()).collect();
-    match numbers.as_deref() {
-        Ok(&[fx, fy, cx, cy]) if [fx, fy, cx, cy].iter().all(|v| v.is_finite()) => {
+    match super::parse::numbers(s) {
+        Some([fx, fy, cx, cy]) if [fx, fy, cx, cy].iter().all(|v| v.is_finite()) => {
             // A focal length below one pixel is no camera (1e-30 would put every voxel on one pixel).
             if fx >= 1.0 && fy >= 1.0 {
                 Ok(Intrinsics { fx, fy, cx, cy })

@@ -84,6 +84,16 @@ pub mod parse {
             .map_err(|e| e.to_string())
     }
 
+    /// Exactly `N` comma-separated numbers (spaces around each allowed), or `None`: the shape of
+    /// `--intrinsics` and `--hfov-deg`, whose parsers check the values.
+    pub fn numbers<const N: usize>(s: &str) -> Option<[f64; N]> {
+        let v: Vec<f64> = s
+            .split(',')
+            .map(|x| x.trim().parse().ok())
+            .collect::<Option<_>>()?;
+        v.try_into().ok()
+    }
+
     /// A finite angle in degrees.
     pub fn degrees(s: &str) -> Result<f64, String> {
         match s.parse::<f64>() {

@@ -129,12 +129,9 @@ fn image_scale(s: &str) -> Result<f32, String> {
 
 /// `--hfov-deg`: `MIN,MAX` with 10 <= MIN <= MAX <= 150 (a pinhole render beyond that is not a camera).
 fn hfov_range(s: &str) -> Result<[f32; 2], String> {
-    let parsed = s
-        .split_once(',')
-        .and_then(|(a, b)| Some([a.trim().parse::<f32>().ok()?, b.trim().parse::<f32>().ok()?]));
-    match parsed {
+    match super::parse::numbers(s) {
         Some([lo, hi]) if (10.0..=150.0).contains(&lo) && (lo..=150.0).contains(&hi) => {
-            Ok([lo, hi])
+            Ok([lo as f32, hi as f32])
         }
         _ => Err(format!(
             "expected MIN,MAX in degrees with 10 <= MIN <= MAX <= 150, got {s}"
