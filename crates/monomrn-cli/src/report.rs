@@ -56,6 +56,12 @@ impl Outcome<'_> {
                 depth_metrics_text(d)
             );
         }
+        if let Some(margin_m) = self.config.depth.carve_margin_m {
+            println!(
+                "own depth: {} voxels of the final output lay more than {margin_m} m in front of the model's own depth and were read as empty (depth.carve_margin_m)",
+                self.prediction.carved_by_depth
+            );
+        }
         if let Some(a) = self.agreement {
             print_agreement(a);
         }

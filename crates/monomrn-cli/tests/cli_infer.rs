@@ -412,28 +412,28 @@ const DEMO_FILES: [&str; 7] = [
 /// The README's quick start: `monomrn demo` runs the shipped `assets/demo.ckpt` on its unseen synthetic room
 /// from the image alone (the model predicts its own depth; the room's rendered depth only judges it), writes
 /// every output and scores it. The demo is deterministic (fixed scene seed, fixed checkpoint), so the printed
-/// scores pin the shipped model: its final SC IoU was 50.83 % and mIoU 17.94 % when it was committed, the MRN
-/// above the coarse stage's mIoU (15.23 %), and its predicted depth within abs_rel 0.1437 of the room's. Its m0
-/// is a real mask: it covers 66.9 % of the grid, and the first MRN step runs on fewer voxels than the grid holds.
+/// scores pin the shipped model: its final SC IoU was 47.83 % and mIoU 16.61 % when it was committed, the MRN
+/// above the coarse stage's mIoU (15.51 %), and its predicted depth within abs_rel 0.2636 of the room's. Its m0
+/// is a real mask: it covers 66.4 % of the grid, and the first MRN step runs on fewer voxels than the grid holds.
 #[test]
 fn demo_runs_the_shipped_checkpoint() {
     let d = run_shipped_demo(&[], &DEMO_FILES);
     let [final_iou, final_miou] = d.fin;
     assert!(
-        (final_iou - 50.83).abs() < 0.5 && (final_miou - 17.94).abs() < 0.5,
+        (final_iou - 47.83).abs() < 0.5 && (final_miou - 16.61).abs() < 0.5,
         "{}",
         d.stdout
     );
     assert!(final_miou > d.coarse[1], "{}", d.stdout);
-    assert!((d.m0_coverage - 66.93).abs() < 0.5, "{}", d.stdout);
+    assert!((d.m0_coverage - 66.43).abs() < 0.5, "{}", d.stdout);
     assert!(
-        d.stdout.contains("step 1   on m0: 10842 active"),
+        d.stdout.contains("step 1   on m0: 10761 active"),
         "{}",
         d.stdout
     );
     assert!(
         d.stdout
-            .contains("predicted depth vs the depth map: abs_rel 0.14"),
+            .contains("predicted depth vs the depth map: abs_rel 0.26"),
         "{}",
         d.stdout
     );
@@ -539,6 +539,15 @@ const RIGHT_VIEW: RealView = RealView {
 /// `view` through `infer` with the shipped `assets/demo.ckpt`, from its image and camera (the sensor's depth
 /// only judges), writing `out` and `out.json`. Returns the printout and the JSON report.
 fn infer_real_view(view: &RealView, free_space: &str, out: &Path) -> (String, serde_json::Value) {
+    infer_real_view_with(view, &["--free-space", free_space], out)
+}
+
+/// [`infer_real_view`] with `flags` for the free space (`--free-space`, `--uncarved`).
+fn infer_real_view_with(
+    view: &RealView,
+    flags: &[&str],
+    out: &Path,
+) -> (String, serde_json::Value) {
     let real = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../fixtures/real"));
     let ckpt = Path::new(concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -552,15 +561,9 @@ fn infer_real_view(view: &RealView, free_space: &str, out: &Path) -> (String, se
         .arg(real.join(view.image))
         .arg("--depth")
         .arg(real.join(view.depth))
-        .args([
-            "--depth-format",
-            "mm-png",
-            "--intrinsics",
-            view.intrinsics,
-            "--free-space",
-            free_space,
-            "--out",
-        ])
+        .args(["--depth-format", "mm-png", "--intrinsics", view.intrinsics])
+        .args(flags)
+        .arg("--out")
         .arg(out)
         .arg("--json")
         .arg(out.with_extension("json"))
@@ -574,12 +577,13 @@ fn infer_real_view(view: &RealView, free_space: &str, out: &Path) -> (String, se
     (stdout, report)
 }
 
-/// The network's own output (nothing carved) on a real view fills at most 15 % of the free space the sensor
-/// sees and covers over a quarter of its surface points (`infer`'s `depth_agreement`).
+/// The model's output (nothing carved by the sensor: the model's carving by its own depth only) on a real view
+/// fills at most 15 % of the free space the sensor sees and covers at least 40 % of its surface points
+/// (`infer`'s `depth_agreement`).
 fn assert_agrees_with_the_sensor(report: &serde_json::Value) {
     let a = &report["depth_agreement"]["final"];
     assert!(a["free_space_violations"].as_f64().unwrap() <= 0.15, "{a}");
-    assert!(a["surface_hits"].as_f64().unwrap() >= 0.25, "{a}");
+    assert!(a["surface_hits"].as_f64().unwrap() >= 0.40, "{a}");
 }
 
 /// A real photo, depth map and camera that no one here made (Middlebury 2014 "Motorcycle" from the
@@ -640,8 +644,8 @@ fn infer_runs_on_the_real_middlebury_photo() {
     assert_eq!(scene["model_camera"]["size"], serde_json::json!([640, 480]));
     assert_eq!(scene["camera_placement"], "preset");
     assert_eq!(scene, report["scene"]);
-    // 9.73 % of the seen free space filled and 30.50 % of the surface points hit when the model was committed
-    // (the model before it: 5.11 % and 9.80 %); carving the free space leaves none.
+    // 14.11 % of the seen free space filled and 45.71 % of the surface points hit when the model was committed
+    // (the model before it: 9.73 % and 30.50 %); carving the free space leaves none.
     assert_agrees_with_the_sensor(&report);
     let a = &report["depth_agreement"];
     assert_eq!(
@@ -665,13 +669,38 @@ fn infer_runs_on_the_real_middlebury_photo() {
 }
 
 /// The same scene's right view, another camera and another image: the agreement holds there too, not on one
-/// view only (10.43 % of the seen free space filled, 28.42 % of the surface points hit when the model was
-/// committed).
+/// view only (12.61 % of the seen free space filled, 46.82 % of the surface points hit when the model was
+/// committed). The model's carving by its own depth is what keeps the free space clear: `--uncarved` writes the
+/// network's arg-max, with exactly the voxels the report counts as carved more occupied, and fills more than a
+/// fifth of the free space (24.67 % when the model was committed).
 #[test]
 fn infer_agrees_with_the_sensor_on_the_other_middlebury_view() {
     let dir = tempfile::tempdir().unwrap();
-    let (_, report) = infer_real_view(&RIGHT_VIEW, "keep", &dir.path().join("right"));
+    let out = dir.path().join("right");
+    let (stdout, report) = infer_real_view(&RIGHT_VIEW, "keep", &out);
     assert_agrees_with_the_sensor(&report);
+    let carved = report["carved_by_own_depth"].as_u64().unwrap();
+    assert!(carved > 500, "{report}");
+    assert!(
+        stdout.contains(&format!("own depth: {carved} voxels")),
+        "{stdout}"
+    );
+    let raw = dir.path().join("raw");
+    let (_, raw_report) =
+        infer_real_view_with(&RIGHT_VIEW, &["--free-space", "keep", "--uncarved"], &raw);
+    assert_eq!(raw_report["carved_by_own_depth"], 0);
+    let filled = |r: &serde_json::Value| {
+        r["depth_agreement"]["final"]["free_space_violations"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!(filled(&raw_report) > 0.2, "{raw_report}");
+    assert!(filled(&raw_report) > filled(&report));
+    let occupied = |dir: &Path| {
+        let a = ssc_core::npy::read_labels(&dir.join("prediction.npy")).unwrap();
+        a.labels.iter().filter(|&&l| l != 0).count() as u64
+    };
+    assert_eq!(occupied(&raw) - occupied(&out), carved);
 }
 
 /// A KITTI-kind model (`configs/synth-tiny-kitti.toml`: a 64x64x8 grid of 0.8 m, upsampled 4x to SemanticKITTI's

@@ -949,15 +949,17 @@ fn synth_never_overwrites_a_dataset() {
 }
 
 /// A `predict` rerun redoes the frames whose files do not check out (a cut `.npy`, an empty scene file) and
-/// skips the rest; another checkpoint's rerun into the folder is refused with every file as it was. Each
-/// scene file records the checkpoint's digest and the split.
+/// skips the rest; another checkpoint's rerun into the folder is refused with every file as it was, and so is
+/// the same checkpoint's with `--uncarved`. Each scene file records the checkpoint's digest and the split.
 #[test]
 fn a_predict_rerun_knows_what_made_the_files() {
     let c = Campaign::new();
     let out = c.path("preds");
-    let predict = |ckpt: &Path| {
+    let predict_with = |ckpt: &Path, flags: &[&str]| {
         monomrn()
-            .args(["predict", "--split", "train", "--checkpoint"])
+            .args(["predict", "--split", "train"])
+            .args(flags)
+            .arg("--checkpoint")
             .arg(ckpt)
             .arg("--data")
             .arg(&c.data)
@@ -966,6 +968,7 @@ fn a_predict_rerun_knows_what_made_the_files() {
             .output()
             .unwrap()
     };
+    let predict = |ckpt: &Path| predict_with(ckpt, &[]);
     common::assert_success(&predict(&c.checkpoint));
     let scene: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(out.join("NYU0001_0000.scene.json")).unwrap(),
@@ -1008,6 +1011,15 @@ fn a_predict_rerun_knows_what_made_the_files() {
     assert_eq!(o.status.code(), Some(1), "{stderr}");
     assert!(
         stderr.contains("holds the predictions of checkpoint"),
+        "{stderr}"
+    );
+    assert_eq!(snapshot(&out), before);
+    // The same checkpoint read `--uncarved` writes other labels: refused too, and said so.
+    let o = predict_with(&c.checkpoint, &["--uncarved"]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("split (uncarved); choose another"),
         "{stderr}"
     );
     assert_eq!(snapshot(&out), before);

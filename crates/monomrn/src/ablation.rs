@@ -82,6 +82,7 @@ pub const VARIANTS: &[Variant] = &[
             "train.scal_outputs=final",
             "projection.dap_front=as-printed",
             "mask.detach_input=false",
+            "depth.carve_margin_m=",
         ],
     },
     Variant {
@@ -963,6 +964,11 @@ mod tests {
                 want
             );
         }
+        // The demo preset's carving by its own depth is not the paper's either.
+        let rgb = preset("synth-tiny-rgb.toml");
+        assert!(rgb.depth.carve_margin_m.is_some());
+        let c = variant_config(&rgb, variant(PAPER_AS_PRINTED).unwrap()).unwrap();
+        assert_eq!(c.depth.carve_margin_m, None);
     }
 
     /// The tables name only variants that exist, every variant appears in some table, and the ids are unique

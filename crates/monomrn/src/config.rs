@@ -326,6 +326,12 @@ pub struct DepthSection {
     /// and not only the picture ([`crate::model::depth_stage`]). Off in checkpoints written before it existed.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub camera_rays: bool,
+    /// Read the voxels this depth sees through, more than this many metres in front of its surface, as
+    /// empty whatever the network scored them ([`crate::train::output_labels`]), so that the scene agrees
+    /// with the depth it was completed from. Absent (the paper) writes the arg-max as it is. Applied after
+    /// the forward pass only: training and its losses never see it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub carve_margin_m: Option<f32>,
 }
 
 /// Projection used for the MRN input `x` (Table 4).
@@ -1180,6 +1186,8 @@ mod tests {
             ("train.frustum_size=100000000", "train.frustum_size"),
             ("train.epochs=4611686018427387904", "train.epochs"),
             ("grid.dims=[1024, 1024, 1024]", "grid.dims"),
+            ("depth.carve_margin_m=-0.1", "depth.carve_margin_m"),
+            ("depth.carve_margin_m=nan", "depth.carve_margin_m"),
             // Each size allowed, the feature map they make together is not (26 GB).
             (
                 "grid.dims=[400, 400, 40];mrn.hidden_channels=512",

@@ -48,7 +48,7 @@ pub use scene::{
     SceneDescription, SensorView,
 };
 
-use crate::train::{Checkpoint, CheckpointError, CheckpointHeader, argmax_labels};
+use crate::train::{Checkpoint, CheckpointError, CheckpointHeader, output_labels};
 
 /// How much larger than the model's input an image may be and still be cropped top-left without resizing
 /// (KITTI-style): 5% covers every SemanticKITTI camera (at most 1241/1220 = 1.7% wider, 376/370 = 1.6% taller).
@@ -405,7 +405,7 @@ pub struct StageTimings {
     pub coarse_and_heads_s: f64,
     /// Each MS-GRU iteration (the MRN's output steps y1..yN).
     pub mrn_steps_s: Vec<f64>,
-    /// Arg-max of the coarse and final logits to labels.
+    /// Arg-max of the coarse and final logits to labels (and `depth.carve_margin_m`'s carving).
     pub argmax_s: f64,
 }
 
@@ -416,6 +416,8 @@ pub struct Prediction {
     pub final_labels: Vec<u8>,
     /// Coarse labels `y0` on the evaluation grid.
     pub coarse_labels: Vec<u8>,
+    /// Voxels of `yN` that `depth.carve_margin_m` emptied because the model's depth sees through them.
+    pub carved_by_depth: usize,
     /// The masks `m0..mN` on the model grid (storage order).
     pub masks: Vec<Vec<bool>>,
     /// What each MS-GRU step ran (active voxels, MACs).
@@ -471,9 +473,7 @@ pub fn run_inference(
     let stats = out.gru_steps.clone();
     let forward_s = t1.elapsed().as_secs_f64();
     let t2 = Instant::now();
-    let upsample = model.config().grid.eval_upsample;
-    let coarse_labels = argmax_labels(out.logits[0].clone(), upsample);
-    let final_labels = argmax_labels(out.final_logits().clone(), upsample);
+    let labels = output_labels(&out, &batch.geometry, model.config());
     let argmax_s = t2.elapsed().as_secs_f64();
     let predicted_depth_m = out.depth_source.predicted().then(|| {
         out.depth_m
@@ -498,8 +498,9 @@ pub fn run_inference(
     let mrn_steps_s: Vec<f64> = stats.iter().map(|s| s.elapsed.as_secs_f64()).collect();
     let coarse_and_heads_s = (forward_s - mrn_steps_s.iter().sum::<f64>()).max(0.0);
     Ok(Prediction {
-        final_labels,
-        coarse_labels,
+        final_labels: labels.r#final,
+        coarse_labels: labels.coarse,
+        carved_by_depth: labels.carved,
         masks: host_masks(&out.masks),
         gru_steps: stats,
         timings: StageTimings {

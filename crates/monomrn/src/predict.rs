@@ -24,7 +24,7 @@ use crate::config::DatasetKind;
 use crate::data::{HostBatch, Sample, SscDataset};
 use crate::infer::{CameraPlacement, ImageFit, PlacementSource, SceneDescription};
 use crate::model::{ForwardOptions, MonoMrn};
-use crate::train::{RunLock, TrainError, argmax_labels};
+use crate::train::{RunLock, TrainError, output_labels};
 
 /// Errors that stop a whole run (a bad frame does not: it is a [`FailedFrame`]).
 #[derive(Debug, thiserror::Error)]
@@ -41,16 +41,16 @@ pub enum PredictError {
     Claim(#[from] TrainError),
     /// The output folder holds the predictions of another checkpoint or split.
     #[error(
-        "--out {} holds the predictions of checkpoint {} on the {} split, not of {} on the {} split; choose another --out",
-        out.display(), recorded.checkpoint_digest, recorded.split, given.checkpoint_digest, given.split
+        "--out {} holds the predictions of {recorded}, not of {given}; choose another --out",
+        out.display()
     )]
     Foreign {
         /// The output folder.
         out: PathBuf,
         /// What its `predict.json` records.
-        recorded: PredictionSource,
+        recorded: Box<PredictionSource>,
         /// What this run predicts with.
-        given: PredictionSource,
+        given: Box<PredictionSource>,
     },
     /// The dataset's frames do not fit the model.
     #[error("batch starting at {first_sample}")]
@@ -73,6 +73,23 @@ pub struct PredictionSource {
     pub checkpoint_digest: String,
     /// The split predicted (`test`, `benchmark`, ...).
     pub split: String,
+    /// The checkpoint's carving by its own depth was turned off (`--uncarved`).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub uncarved: bool,
+}
+
+impl std::fmt::Display for PredictionSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "checkpoint {} on the {} split",
+            self.checkpoint_digest, self.split
+        )?;
+        if self.uncarved {
+            write!(f, " (uncarved)")?;
+        }
+        Ok(())
+    }
 }
 
 /// A digest of a file's bytes: `crc32-XXXXXXXX-<size>` (CRC-32 of the content and its length), which tells
@@ -220,8 +237,7 @@ pub fn predict(
                         source,
                     })?;
                 let output = model.forward(&input, ForwardOptions::model_grid());
-                let predicted =
-                    argmax_labels(output.final_logits().clone(), config.grid.eval_upsample);
+                let predicted = output_labels(&output, &input.geometry, config).r#final;
                 let per_frame = predicted.len() / cameras.len();
                 for ((name, camera), frame_labels) in
                     cameras.iter().zip(predicted.chunks(per_frame))
@@ -290,8 +306,8 @@ fn record_source(out: &Path, source: &PredictionSource) -> Result<(), PredictErr
         if &recorded != source {
             return Err(PredictError::Foreign {
                 out: out.to_path_buf(),
-                recorded,
-                given: source.clone(),
+                recorded: Box::new(recorded),
+                given: Box::new(source.clone()),
             });
         }
     } else {

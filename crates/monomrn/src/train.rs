@@ -26,7 +26,8 @@ pub use checkpoint::{
     load_checkpoint, load_checkpoint_bytes, load_model, resolve_checkpoint,
 };
 pub use evaluate::{
-    InitialMask, argmax_labels, class_names, depth_region, evaluate, evaluate_depth, evaluate_with,
+    InitialMask, OutputLabels, argmax_labels, class_names, depth_region, evaluate, evaluate_depth,
+    evaluate_with, output_labels,
 };
 pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, TrainEvents};
 pub use lock::{LOCK_FILE, RunLock};

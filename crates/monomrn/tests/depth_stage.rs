@@ -91,6 +91,10 @@ fn depth_stage_trains_then_feeds_the_scene_model() {
     let (stage_model, _, _) = load_checkpoint(&latest, &Device::flex()).unwrap();
     let stage = |model: &MonoMrn| parameter_values(model.coarse.depth_stage.as_ref().unwrap());
     assert_eq!(stage(&trained), stage(&stage_model));
+    // The preset's stage reads the camera's rays: RGB and two rays into its stem.
+    let carried = trained.coarse.depth_stage.as_ref().unwrap();
+    assert!(carried.camera_rays && trained_config.depth.camera_rays);
+    assert_eq!(carried.encoder.backbone.conv1.weight.dims()[1], 5);
 
     // 4. Its validation reports the predicted depth against the maps, as the depth run measured it.
     let val = log_lines(scene_run.path(), "epoch")
@@ -110,34 +114,30 @@ fn depth_stage_trains_then_feeds_the_scene_model() {
     assert!(e.to_string().contains("differ"), "{e}");
     // So is one that reads the camera's rays when the config's does not, and the other way round.
     let mut rays = scene.clone();
-    rays.depth.camera_rays = true;
+    rays.depth.camera_rays = !scene.depth.camera_rays;
     let run = tempfile::tempdir().unwrap();
     let e = train(&rays, &options(data.path(), run.path()), &mut NoEvents).unwrap_err();
     assert!(e.to_string().contains("camera_rays"), "{e}");
 }
 
-/// A stage that reads the camera's rays (`depth.camera_rays`): its stem has two more input channels, it
-/// learns, and the scene model it feeds carries it with the switch.
+/// A stage without the camera's rays (`depth.camera_rays = false`, the depth stages before the switch): its
+/// stem reads RGB alone, it learns, and the scene model it feeds carries it with the switch off.
 #[test]
-fn a_stage_reading_the_rays_trains_and_is_carried() {
+fn a_stage_without_the_rays_trains_and_is_carried() {
     let data = tempfile::tempdir().unwrap();
     write_dataset(data.path());
     let mut config = rgb_config(6);
-    config.depth.camera_rays = true;
+    config.depth.camera_rays = false;
     let (depth_run, _) = train_stage(&config, data.path());
     let mut scene = rgb_config(1);
-    scene.depth.camera_rays = true;
+    scene.depth.camera_rays = false;
     scene.depth.stage = Some(depth_run.path().join(LATEST_CHECKPOINT));
     let scene_run = tempfile::tempdir().unwrap();
     let (trained, trained_config) = train_scene(&scene, data.path(), scene_run.path());
-    assert!(trained_config.depth.camera_rays);
+    assert!(!trained_config.depth.camera_rays);
     let stage = trained.coarse.depth_stage.as_ref().unwrap();
-    assert!(stage.camera_rays);
-    assert_eq!(
-        stage.encoder.backbone.conv1.weight.dims()[1],
-        5,
-        "RGB and two rays"
-    );
+    assert!(!stage.camera_rays);
+    assert_eq!(stage.encoder.backbone.conv1.weight.dims()[1], 3, "RGB only");
 }
 
 /// `train-depth` of a config whose depth comes from a file is refused.

@@ -82,6 +82,8 @@ pub struct EvalInput {
     pub max_samples: Option<usize>,
     #[command(flatten)]
     pub skip_bad: super::SkipBadArg,
+    #[command(flatten)]
+    pub uncarved: super::UncarvedArg,
 }
 
 /// An opened [`EvalInput`]: the model, its config and the split's samples.
@@ -113,7 +115,8 @@ impl EvalInput {
     /// way; the scenes `--skip-bad` leaves out are reported.
     pub fn open(&self) -> anyhow::Result<OpenedEval> {
         let device = self.device.device()?;
-        let (model, config, path) = load_checkpoint(&self.checkpoint, &device)?;
+        let (mut model, mut config, path) = load_checkpoint(&self.checkpoint, &device)?;
+        self.uncarved.apply(&mut model, &mut config);
         let split = split_of(self.split);
         let mut dataset =
             SscDataset::open_with(&self.data, &config, split, self.skip_bad.policy())?;

@@ -110,6 +110,8 @@ pub struct Args {
     /// model that reads the map as its input, keep for one that predicts depth from the image.
     #[arg(long, value_enum)]
     pub free_space: Option<FreeSpace>,
+    #[command(flatten)]
+    pub uncarved: super::UncarvedArg,
     /// Write the report (scores, masks, depth agreement, timings) as JSON to FILE.
     #[arg(long, value_name = "FILE")]
     pub json: Option<PathBuf>,
@@ -129,6 +131,9 @@ struct InferReport {
     /// The predicted depth against `--depth` (Eigen et al.'s metrics), for a model that predicts depth.
     #[serde(skip_serializing_if = "Option::is_none")]
     depth: Option<ssc_core::depth_metrics::DepthMetrics>,
+    /// Voxels of the final output emptied because the model's own depth sees through them
+    /// (`depth.carve_margin_m`; 0 without it).
+    carved_by_own_depth: usize,
     timings_s: monomrn::infer::StageTimings,
     files: Vec<PathBuf>,
 }
@@ -155,7 +160,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     let opened = args.device.open()?;
     let device = opened.device.clone();
     let t = Instant::now();
-    let (model, config, ckpt_path) = load_checkpoint(&args.checkpoint, &device)?;
+    let (mut model, mut config, ckpt_path) = load_checkpoint(&args.checkpoint, &device)?;
+    args.uncarved.apply(&mut model, &mut config);
     let load_s = t.elapsed().as_secs_f64();
 
     let t = Instant::now();
@@ -268,6 +274,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             masks,
             depth_agreement: agreement,
             depth: prediction.depth,
+            carved_by_own_depth: prediction.carved_by_depth,
             timings_s: prediction.timings.clone(),
             files,
         };

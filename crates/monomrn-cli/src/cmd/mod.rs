@@ -123,6 +123,29 @@ impl SkipBadArg {
     }
 }
 
+/// `--uncarved`, for every command that runs a checkpoint on images.
+#[derive(clap::Args, Clone, Copy, Debug)]
+pub struct UncarvedArg {
+    /// Read the network's arg-max as it is: leave filled the voxels that the model's own depth sees through,
+    /// which a checkpoint with depth.carve_margin_m reads as empty.
+    #[arg(long)]
+    pub uncarved: bool,
+}
+
+impl UncarvedArg {
+    /// Turns the checkpoint's carving off in the loaded model and its config, when asked.
+    pub fn apply(
+        self,
+        model: &mut monomrn::model::MonoMrn,
+        config: &mut monomrn::config::MonoMrnConfig,
+    ) {
+        if self.uncarved {
+            model.settings.depth.carve_margin_m = None;
+            config.depth.carve_margin_m = None;
+        }
+    }
+}
+
 /// A backend named on the command line (`--device`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum DeviceChoice {

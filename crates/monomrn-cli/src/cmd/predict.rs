@@ -52,6 +52,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         checkpoint_digest: file_digest(&opened.path)
             .with_context(|| format!("reading checkpoint {}", opened.path.display()))?,
         split: format!("{:?}", args.input.split).to_lowercase(),
+        uncarved: args.input.uncarved.uncarved,
     };
     let bar = if args.quiet || !std::io::stderr().is_terminal() {
         ProgressBar::hidden()

@@ -421,7 +421,16 @@ impl MonoMrnConfig {
             f32_value(m),
             m > 0.0,
             "a positive length in metres",
-        )
+        )?;
+        if let Some(m) = self.depth.carve_margin_m {
+            in_range(
+                "depth.carve_margin_m",
+                f32_value(m),
+                m >= 0.0,
+                "a non-negative length in metres",
+            )?;
+        }
+        Ok(())
     }
 
     fn check_coarse(&self) -> Result<(), ConfigError> {

@@ -284,15 +284,7 @@ impl SensorView {
     /// # Panics
     /// If `labels` is not the grid's size.
     pub fn carve(&self, labels: &mut [u8]) -> usize {
-        assert_eq!(labels.len(), self.free.len(), "labels and free-space mask");
-        let mut carved = 0;
-        for (l, &f) in labels.iter_mut().zip(&self.free) {
-            if f && *l != 0 {
-                *l = 0;
-                carved += 1;
-            }
-        }
-        carved
+        crate::model::geometry::empty_where(labels, &self.free)
     }
 }
 

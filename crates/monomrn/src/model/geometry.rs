@@ -63,6 +63,26 @@ pub enum GeometryError {
     },
 }
 
+/// Sets the labels where `empty` is true to 0 (empty), unknown ones too; returns how many changed.
+///
+/// # Panics
+/// If the two do not have the same length.
+pub fn empty_where(labels: &mut [u8], empty: &[bool]) -> usize {
+    assert_eq!(
+        labels.len(),
+        empty.len(),
+        "labels and their free-space mask"
+    );
+    let mut emptied = 0;
+    for (l, &e) in labels.iter_mut().zip(empty) {
+        if e && *l != 0 {
+            *l = 0;
+            emptied += 1;
+        }
+    }
+    emptied
+}
+
 /// The model grid for an evaluation (target) grid: `eval_grid` coarsened by `grid.eval_upsample`, checked
 /// against `grid.dims` (NYU: the 60x36x60 target itself; KITTI: 256x256x32 -> 128x128x16 at 0.4 m).
 ///
@@ -255,6 +275,60 @@ impl SceneGeometry {
         self.grid.num_voxels()
     }
 
+    /// Which voxels of this grid refined `upsample` times (the evaluation grid) `depth_m` sees through: the
+    /// centre projects onto a pixel with a depth and lies more than `margin_m` in front of it. C order over the
+    /// refined grid's storage axes, like the labels the arg-max reads off it.
+    ///
+    /// # Errors
+    /// [`GeometryError::DepthSize`] when `depth_m` does not have `W * H` entries.
+    pub fn seen_through(
+        &self,
+        depth_m: &[f32],
+        upsample: usize,
+        margin_m: f32,
+    ) -> Result<Vec<bool>, GeometryError> {
+        let [w, h] = self.image_size;
+        if depth_m.len() != w * h {
+            return Err(GeometryError::DepthSize {
+                expected: w * h,
+                actual: depth_m.len(),
+            });
+        }
+        let fine = VoxelGrid {
+            dims: self.grid.dims.map(|d| d * upsample),
+            voxel_size_m: self.grid.voxel_size_m / upsample as f32,
+            ..self.grid
+        };
+        let cam_from_world =
+            inverse_4x4(&self.world_from_cam).ok_or(GeometryError::SingularPose)?;
+        let image = ImageSize {
+            width: w,
+            height: h,
+        };
+        let vox = vox2pix(
+            &cam_from_world,
+            &self.intrinsics,
+            &fine,
+            image,
+            Arithmetic::F64,
+        )
+        .to_storage_order(&fine);
+        Ok(vox
+            .fov_mask
+            .iter()
+            .zip(&vox.pixel_uv)
+            .zip(&vox.pixel_depth_m)
+            .map(|((&in_view, &[u, v]), &z)| {
+                if !in_view {
+                    return false;
+                }
+                let u = if self.flipped { w as i64 - 1 - u } else { u };
+                let d = f64::from(depth_m[v as usize * w + u as usize]);
+                d > 0.0 && d.is_finite() && z < d - f64::from(margin_m)
+            })
+            .collect())
+    }
+
     /// For every pixel of a depth map (row-major `v * W + u`, metres, `0` = missing), the storage-order flat
     /// index of the voxel its back-projection lands in, or `None` (missing or non-finite depth, outside the
     /// grid). SSCNet / SATNet convention: the pixel's integer coordinates, floor into the grid
@@ -321,6 +395,51 @@ mod tests {
             Arithmetic::F64,
         )
         .unwrap()
+    }
+
+    /// A wall 4 m away: voxel centres at z = 2.5, 3.5, 4.5 are seen through while more than the margin in
+    /// front of it; refined 2x the grid's 0.5 m voxels at z = 2.25 .. 3.75 are; a pixel without depth sees
+    /// nothing; the flip mirrors which pixel a voxel reads.
+    #[test]
+    fn seen_through_is_the_space_in_front_of_the_depth() {
+        let g = tiny();
+        let wall = vec![4.0f32; 100];
+        // C order [i, 0, k]: k is the fastest axis.
+        assert_eq!(
+            g.seen_through(&wall, 1, 0.0).unwrap(),
+            [true, true, false, true, true, false]
+        );
+        assert_eq!(
+            g.seen_through(&wall, 1, 0.5).unwrap(),
+            [true, false, false, true, false, false]
+        );
+        let fine = g.seen_through(&wall, 2, 0.0).unwrap();
+        assert_eq!(fine.len(), 4 * 2 * 6);
+        for (flat, &through) in fine.iter().enumerate() {
+            assert_eq!(through, flat % 6 < 4, "voxel {flat}");
+        }
+        // Depth only on the right half (u >= 5): voxel i = 0 projects to u = 3, i = 1 to u = 6 or 7.
+        let right: Vec<f32> = (0..100)
+            .map(|p| if p % 10 >= 5 { 4.0 } else { 0.0 })
+            .collect();
+        let through = g.seen_through(&right, 1, 0.0).unwrap();
+        assert_eq!(through, [false, false, false, true, true, false]);
+        let mirrored = g
+            .flipped_horizontally()
+            .seen_through(&right, 1, 0.0)
+            .unwrap();
+        assert_eq!(mirrored, [true, true, false, false, false, false]);
+        assert!(matches!(
+            g.seen_through(&wall[..99], 1, 0.0),
+            Err(GeometryError::DepthSize { .. })
+        ));
+    }
+
+    #[test]
+    fn empty_where_counts_what_it_changes() {
+        let mut labels = [0u8, 3, 255, 7];
+        assert_eq!(empty_where(&mut labels, &[true, true, true, false]), 2);
+        assert_eq!(labels, [0, 0, 0, 7]);
     }
 
     /// Centre of voxel [0, 0, 0] is (-0.5, 0, 2.5): u = round(-0.5 * 10 / 2.5 + 5) = 3, v = 5, z = 2.5.

@@ -15,8 +15,9 @@ use crate::config::{DatasetKind, ModelSettings};
 use crate::data::{HostBatch, Prefetcher, SscDataset};
 use crate::loss::GridOccupancy;
 use crate::mask_report::MaskTally;
+use crate::model::geometry::empty_where;
 use crate::model::resample::LineUpsampler;
-use crate::model::{ForwardOptions, MonoMrn};
+use crate::model::{ForwardOptions, MonoMrn, MonoMrnOutput, SceneGeometry};
 
 /// Per-voxel arg-max over the class axis of the logits upsampled trilinearly by `upsample` (1: as given), as
 /// labels; the upsampled logits are read line by line ([`LineUpsampler`]) and never stored, so the model-grid
@@ -32,6 +33,63 @@ pub fn argmax_labels(logits: Tensor<5>, upsample: usize) -> Vec<u8> {
         .try_into_vec::<f32>()
         .expect("converted to f32");
     LineUpsampler::new(dims, upsample).argmax(&values)
+}
+
+/// The labels of a forward pass on the evaluation grid, as every command reads them: the arg-max of `y0` and
+/// of the final `yN` ([`argmax_labels`]), then, with `depth.carve_margin_m`, the voxels the pass's depth sees
+/// through set to empty (label 0) in both.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutputLabels {
+    /// `y0`'s labels, `batch * eval voxels` (C order).
+    pub coarse: Vec<u8>,
+    /// `yN`'s labels, likewise.
+    pub r#final: Vec<u8>,
+    /// Voxels of `yN` the carving emptied (0 without `depth.carve_margin_m`): how much the network's scene and its
+    /// depth disagreed.
+    pub carved: usize,
+}
+
+/// Reads [`OutputLabels`] off `out`, the pass over images seen through `geometry` (one per image).
+///
+/// # Panics
+/// If `geometry` does not have one entry per image of `out`.
+pub fn output_labels(
+    out: &MonoMrnOutput,
+    geometry: &[SceneGeometry],
+    settings: &ModelSettings,
+) -> OutputLabels {
+    let f = settings.grid.eval_upsample;
+    let mut labels = OutputLabels {
+        coarse: argmax_labels(out.logits[0].clone(), f),
+        r#final: argmax_labels(out.final_logits().clone(), f),
+        carved: 0,
+    };
+    let Some(margin_m) = settings.depth.carve_margin_m else {
+        return labels;
+    };
+    let depth: Vec<f32> = out
+        .depth_m
+        .clone()
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("converted to f32");
+    assert_eq!(
+        out.depth_m.dims()[0],
+        geometry.len(),
+        "one geometry per image"
+    );
+    let per_image = depth.len() / geometry.len();
+    let per_grid = labels.r#final.len() / geometry.len();
+    for (i, g) in geometry.iter().enumerate() {
+        let through = g
+            .seen_through(&depth[i * per_image..][..per_image], f, margin_m)
+            .expect("the pass's depth has its image's size");
+        let grid = i * per_grid..(i + 1) * per_grid;
+        empty_where(&mut labels.coarse[grid.clone()], &through);
+        labels.carved += empty_where(&mut labels.r#final[grid], &through);
+    }
+    labels
 }
 
 /// Where the MRN's initial mask comes from during an evaluation.
@@ -99,11 +157,9 @@ pub fn evaluate_with(
             &input,
             ForwardOptions::model_grid().with_initial_mask(given),
         );
-        let f = config.grid.eval_upsample;
-        let y0 = argmax_labels(out.logits[0].clone(), f);
-        let y_n = argmax_labels(out.final_logits().clone(), f);
-        coarse.add_batch(&y0, &batch.labels)?;
-        final_.add_batch(&y_n, &batch.labels)?;
+        let labels = output_labels(&out, &input.geometry, &config);
+        coarse.add_batch(&labels.coarse, &batch.labels)?;
+        final_.add_batch(&labels.r#final, &batch.labels)?;
         masks.add_batch(&out.masks, &out.gru_steps, Some(&truth));
         if out.depth_source.predicted() {
             add_depth(&mut depth, out.depth_m, &batch);
@@ -210,6 +266,52 @@ pub fn class_names(dataset: &crate::config::DatasetSection) -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// With `depth.carve_margin_m`, exactly the voxels the pass's depth sees through change, all to empty, in
+    /// y0 and yN alike, and `carved` counts yN's; without it the labels are the arg-max.
+    #[test]
+    fn carving_empties_what_the_depth_sees_through() {
+        use burn::tensor::Distribution;
+        let device = Device::flex();
+        device.seed(7);
+        let mut config = crate::config::MonoMrnConfig::synth_tiny();
+        let model = MonoMrn::init(&config, &device);
+        let [w, h] = config.dataset.image_size;
+        let geometry = crate::model::geometry::standard_geometry(&config).unwrap();
+        let batch = crate::model::SceneBatch {
+            image: Tensor::<4>::random([1, 3, h, w], Distribution::Normal(0.0, 1.0), &device),
+            depth_m: Some(Tensor::<3>::full([1, h, w], 3.0, &device)),
+            geometry: vec![geometry.clone()],
+        };
+        let out = model.forward(&batch, ForwardOptions::model_grid());
+        let settings = ModelSettings::from(&config);
+        let plain = output_labels(&out, &batch.geometry, &settings);
+        assert_eq!(plain.carved, 0);
+        assert_eq!(plain.r#final, argmax_labels(out.final_logits().clone(), 2));
+        config.depth.carve_margin_m = Some(0.16);
+        let carved = output_labels(&out, &batch.geometry, &ModelSettings::from(&config));
+        let through = geometry.seen_through(&vec![3.0; w * h], 2, 0.16).unwrap();
+        assert!(through.iter().filter(|&&t| t).count() > 1000);
+        for (before, after) in [
+            (&plain.coarse, &carved.coarse),
+            (&plain.r#final, &carved.r#final),
+        ] {
+            for ((b, a), t) in before.iter().zip(after).zip(&through) {
+                assert_eq!(*a, if *t { 0 } else { *b });
+            }
+        }
+        let changed = plain
+            .r#final
+            .iter()
+            .zip(&carved.r#final)
+            .filter(|(b, a)| b != a)
+            .count();
+        assert!(
+            changed > 0,
+            "random weights label some of the free space occupied"
+        );
+        assert_eq!(carved.carved, changed);
+    }
 
     /// Two voxels, three classes: logits (0, 5, 1) and (2, 0, 1) give labels 1 and 0.
     #[test]
