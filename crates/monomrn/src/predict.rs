@@ -24,7 +24,7 @@ use crate::config::DatasetKind;
 use crate::data::{HostBatch, Sample, SscDataset};
 use crate::infer::{CameraPlacement, ImageFit, PlacementSource, SceneDescription};
 use crate::model::{ForwardOptions, MonoMrn};
-use crate::train::{RunLock, TrainError, output_labels};
+use crate::train::{RunLock, TrainError, final_labels};
 
 /// Errors that stop a whole run (a bad frame does not: it is a [`FailedFrame`]).
 #[derive(Debug, thiserror::Error)]
@@ -237,7 +237,7 @@ pub fn predict(
                         source,
                     })?;
                 let output = model.forward(&input, ForwardOptions::model_grid());
-                let predicted = output_labels(&output, &input.geometry, config).r#final;
+                let predicted = final_labels(&output, &input.geometry, config);
                 let per_frame = predicted.len() / cameras.len();
                 for ((name, camera), frame_labels) in
                     cameras.iter().zip(predicted.chunks(per_frame))

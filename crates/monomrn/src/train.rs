@@ -27,7 +27,7 @@ pub use checkpoint::{
 };
 pub use evaluate::{
     InitialMask, OutputLabels, argmax_labels, class_names, depth_region, evaluate, evaluate_depth,
-    evaluate_with, output_labels,
+    evaluate_with, final_labels, output_labels,
 };
 pub use events::{EpochReport, EvalScores, NoEvents, StepReport, StopReason, TrainEvents};
 pub use lock::{LOCK_FILE, RunLock};

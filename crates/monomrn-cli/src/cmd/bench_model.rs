@@ -40,7 +40,7 @@ use monomrn::model::mrn::ReadoutHead;
 use monomrn::model::ms_gru::StepOptions;
 use monomrn::model::projection::surface_projection;
 use monomrn::model::{ForwardOptions, MonoMrn, MonoMrnOutput, SceneBatch};
-use monomrn::train::output_labels;
+use monomrn::train::final_labels;
 use serde::Serialize;
 
 use super::stats::scene_labels;
@@ -767,7 +767,7 @@ fn bench_config(
                 let _grads = loss.backward();
                 ssc_sparse::bench::wait(device);
             } else {
-                let _labels = output_labels(&out, &batch.geometry, model.config());
+                let _labels = final_labels(&out, &batch.geometry, model.config());
             }
             if i > 0 {
                 times.push(t0.elapsed().as_secs_f64());

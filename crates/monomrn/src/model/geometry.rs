@@ -275,6 +275,19 @@ impl SceneGeometry {
         self.grid.num_voxels()
     }
 
+    /// A depth map of this geometry's image: `W * H` entries.
+    fn check_depth_size(&self, depth_m: &[f32]) -> Result<(), GeometryError> {
+        let [w, h] = self.image_size;
+        if depth_m.len() == w * h {
+            Ok(())
+        } else {
+            Err(GeometryError::DepthSize {
+                expected: w * h,
+                actual: depth_m.len(),
+            })
+        }
+    }
+
     /// Which voxels of this grid refined `upsample` times (the evaluation grid) `depth_m` sees through: the
     /// centre projects onto a pixel with a depth and lies more than `margin_m` in front of it. C order over the
     /// refined grid's storage axes, like the labels the arg-max reads off it.
@@ -287,13 +300,8 @@ impl SceneGeometry {
         upsample: usize,
         margin_m: f32,
     ) -> Result<Vec<bool>, GeometryError> {
+        self.check_depth_size(depth_m)?;
         let [w, h] = self.image_size;
-        if depth_m.len() != w * h {
-            return Err(GeometryError::DepthSize {
-                expected: w * h,
-                actual: depth_m.len(),
-            });
-        }
         let fine = VoxelGrid {
             dims: self.grid.dims.map(|d| d * upsample),
             voxel_size_m: self.grid.voxel_size_m / upsample as f32,
@@ -338,13 +346,8 @@ impl SceneGeometry {
     /// # Errors
     /// [`GeometryError::DepthSize`] when `depth_m` does not have `W * H` entries.
     pub fn surface_voxels(&self, depth_m: &[f32]) -> Result<Vec<Option<usize>>, GeometryError> {
-        let [w, h] = self.image_size;
-        if depth_m.len() != w * h {
-            return Err(GeometryError::DepthSize {
-                expected: w * h,
-                actual: depth_m.len(),
-            });
-        }
+        self.check_depth_size(depth_m)?;
+        let w = self.image_size[0];
         let k = &self.intrinsics;
         Ok(depth_m
             .iter()

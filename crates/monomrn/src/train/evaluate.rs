@@ -64,9 +64,43 @@ pub fn output_labels(
         r#final: argmax_labels(out.final_logits().clone(), f),
         carved: 0,
     };
-    let Some(margin_m) = settings.depth.carve_margin_m else {
-        return labels;
-    };
+    if let Some(through) = seen_through(out, geometry, settings) {
+        empty_where(&mut labels.coarse, &through);
+        labels.carved = empty_where(&mut labels.r#final, &through);
+    }
+    labels
+}
+
+/// The final labels of [`output_labels`] alone, for the readers that keep nothing else (`predict`, the
+/// benchmarks): the coarse output is not read off.
+///
+/// # Panics
+/// As [`output_labels`].
+pub fn final_labels(
+    out: &MonoMrnOutput,
+    geometry: &[SceneGeometry],
+    settings: &ModelSettings,
+) -> Vec<u8> {
+    let mut labels = argmax_labels(out.final_logits().clone(), settings.grid.eval_upsample);
+    if let Some(through) = seen_through(out, geometry, settings) {
+        empty_where(&mut labels, &through);
+    }
+    labels
+}
+
+/// With `depth.carve_margin_m`: which voxels of the batch's evaluation grids (image after image, like the
+/// labels) the pass's depth sees through.
+fn seen_through(
+    out: &MonoMrnOutput,
+    geometry: &[SceneGeometry],
+    settings: &ModelSettings,
+) -> Option<Vec<bool>> {
+    let margin_m = settings.depth.carve_margin_m?;
+    assert_eq!(
+        out.depth_m.dims()[0],
+        geometry.len(),
+        "one geometry per image"
+    );
     let depth: Vec<f32> = out
         .depth_m
         .clone()
@@ -74,22 +108,15 @@ pub fn output_labels(
         .convert::<f32>()
         .try_into_vec::<f32>()
         .expect("converted to f32");
-    assert_eq!(
-        out.depth_m.dims()[0],
-        geometry.len(),
-        "one geometry per image"
-    );
     let per_image = depth.len() / geometry.len();
-    let per_grid = labels.r#final.len() / geometry.len();
-    for (i, g) in geometry.iter().enumerate() {
-        let through = g
-            .seen_through(&depth[i * per_image..][..per_image], f, margin_m)
-            .expect("the pass's depth has its image's size");
-        let grid = i * per_grid..(i + 1) * per_grid;
-        empty_where(&mut labels.coarse[grid.clone()], &through);
-        labels.carved += empty_where(&mut labels.r#final[grid], &through);
+    let mut through = Vec::new();
+    for (g, d) in geometry.iter().zip(depth.chunks_exact(per_image)) {
+        through.extend(
+            g.seen_through(d, settings.grid.eval_upsample, margin_m)
+                .expect("the pass's depth has its image's size"),
+        );
     }
-    labels
+    Some(through)
 }
 
 /// Where the MRN's initial mask comes from during an evaluation.
